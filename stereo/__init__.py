@@ -1,0 +1,1 @@
+"""Stereo stage: rig calibration, rectification, SGBM disparities, fused person clouds."""

@@ -1,0 +1,1 @@
+"""Tracking stage: skeleton, soft-object body, PCA motion models and the deterministic tracker."""
