@@ -1,0 +1,212 @@
+"""Cameras and trinocular rigs: the ``rig.yaml`` contract (OpenCV FileStorage YAML).
+
+A camera is an OpenCV pinhole camera (x right, y down, z forward) with intrinsics ``K`` (3×3, pixels),
+distortion ``dist`` (5,: k1 k2 p1 p2 k3), image size, and the world→camera transform
+``x_cam = R · x_world + t`` (R 3×3, t metres). The world frame is Z up, metres. Camera 0 is the
+reference of the rig; camera 1 is beside it (horizontal baseline), camera 2 above or below it.
+
+File layout (``rig.yaml``)::
+
+    %YAML:1.0
+    ---
+    fps: 14.
+    cameras:
+       - { name: cam0, width: 640, height: 480, K: !!opencv-matrix ..., dist: ..., R: ..., t: ... }
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from stereo.errors import InputError
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One pinhole camera. K: (3, 3) px; dist: (5,); R: (3, 3) world→camera; t: (3,) metres."""
+
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    dist: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+    @property
+    def center_world(self) -> np.ndarray:
+        """The optical centre in the world frame (3,), metres: ``−Rᵀ t``."""
+        return -self.R.T @ self.t
+
+    def world_to_camera(self, points_world: np.ndarray) -> np.ndarray:
+        """(N, 3) world points → (N, 3) camera-frame points (metres)."""
+        return points_world @ self.R.T + self.t
+
+    def project(self, points_world: np.ndarray, *, distort: bool = True) -> np.ndarray:
+        """(N, 3) world points → (N, 2) pixel coordinates (with lens distortion unless ``distort=False``)."""
+        pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+        dist = self.dist if distort else np.zeros(5)
+        rvec, _ = cv2.Rodrigues(self.R)
+        px, _ = cv2.projectPoints(pts, rvec, self.t.astype(np.float64), self.K, dist)
+        return px.reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class Rig:
+    """A synchronised multi-camera rig; ``cameras[0]`` is the reference camera. fps: frames per second."""
+
+    cameras: tuple[Camera, ...]
+    fps: float
+    source: str = field(default="", compare=False)
+
+    def camera(self, name: str) -> Camera:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise KeyError(name)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.cameras)
+
+
+def validate_camera(cam: Camera, where: str) -> None:
+    """Raise InputError (naming ``where`` and the field) unless ``cam`` is a usable pinhole camera."""
+    if cam.width <= 0 or cam.height <= 0:
+        raise InputError(f"{where}: camera {cam.name}: width/height must be positive, found "
+                         f"{cam.width}×{cam.height}")
+    K = np.asarray(cam.K)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise InputError(f"{where}: camera {cam.name}: K must be a finite 3×3 matrix")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(f"{where}: camera {cam.name}: K: focal length must be positive, found "
+                         f"fx={K[0, 0]:g} fy={K[1, 1]:g}")
+    if abs(K[2, 2] - 1) > 1e-9 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9:
+        raise InputError(f"{where}: camera {cam.name}: K: last row must be [0 0 1]")
+    if np.asarray(cam.dist).shape != (5,) or not np.all(np.isfinite(cam.dist)):
+        raise InputError(f"{where}: camera {cam.name}: dist must hold 5 finite values (k1 k2 p1 p2 k3)")
+    R = np.asarray(cam.R)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise InputError(f"{where}: camera {cam.name}: R must be a finite 3×3 matrix")
+    if np.max(np.abs(R @ R.T - np.eye(3))) > 1e-4 or np.linalg.det(R) < 0:
+        raise InputError(f"{where}: camera {cam.name}: R is not a rotation (RRᵀ ≠ I or det < 0)")
+    if np.asarray(cam.t).shape != (3,) or not np.all(np.isfinite(cam.t)):
+        raise InputError(f"{where}: camera {cam.name}: t must hold 3 finite values")
+
+
+def validate_rig(rig: Rig, where: str) -> None:
+    """Raise InputError unless the rig has ≥ 2 uniquely named valid cameras and a positive fps."""
+    if len(rig.cameras) < 2:
+        raise InputError(f"{where}: cameras: a stereo rig needs at least 2 cameras, found {len(rig.cameras)}")
+    names = [c.name for c in rig.cameras]
+    if len(set(names)) != len(names):
+        raise InputError(f"{where}: cameras: camera names must be unique, found {names}")
+    if not (np.isfinite(rig.fps) and rig.fps > 0):
+        raise InputError(f"{where}: fps must be positive, found {rig.fps}")
+    for cam in rig.cameras:
+        validate_camera(cam, where)
+
+
+def _node_matrix(node: cv2.FileNode, key: str, shape: tuple[int, ...], where: str, name: str) -> np.ndarray:
+    sub = node.getNode(key)
+    if sub.empty() or sub.isNone():
+        raise InputError(f"{where}: camera {name}: missing field '{key}'")
+    if sub.isSeq():
+        values = np.array([sub.at(i).real() for i in range(sub.size())], dtype=float)
+    else:
+        mat = sub.mat()
+        if mat is None:
+            raise InputError(f"{where}: camera {name}: field '{key}' is not a matrix")
+        values = np.asarray(mat, dtype=float)
+    if values.size != int(np.prod(shape)):
+        raise InputError(f"{where}: camera {name}: field '{key}' must have {int(np.prod(shape))} values, "
+                         f"found {values.size}")
+    return values.reshape(shape)
+
+
+def read_rig_yaml(path: str | os.PathLike[str]) -> Rig:
+    """Read and validate a ``rig.yaml`` (see module docstring). Errors name the file and the field."""
+    where = str(path)
+    if not Path(path).is_file():
+        raise InputError(f"{where}: no such rig file")
+    try:
+        fs = cv2.FileStorage(where, cv2.FILE_STORAGE_READ)
+    except cv2.error as e:
+        raise InputError(f"{where}: not a readable OpenCV YAML file ({str(e).strip().splitlines()[-1]})") from e
+    if not fs.isOpened():
+        raise InputError(f"{where}: not a readable OpenCV YAML file")
+    try:
+        fps_node = fs.getNode("fps")
+        if fps_node.empty() or fps_node.isNone():
+            raise InputError(f"{where}: missing field 'fps'")
+        fps = float(fps_node.real())
+        cams_node = fs.getNode("cameras")
+        if cams_node.empty() or cams_node.isNone() or not cams_node.isSeq():
+            raise InputError(f"{where}: missing field 'cameras' (a sequence of camera maps)")
+        cameras = []
+        for i in range(cams_node.size()):
+            node = cams_node.at(i)
+            name_node = node.getNode("name")
+            if name_node.empty() or name_node.isNone():
+                raise InputError(f"{where}: camera {i}: missing field 'name'")
+            name = name_node.string() or str(int(name_node.real()))
+            size = []
+            for key in ("width", "height"):
+                sub = node.getNode(key)
+                if sub.empty() or sub.isNone():
+                    raise InputError(f"{where}: camera {name}: missing field '{key}'")
+                size.append(int(round(sub.real())))
+            cameras.append(Camera(
+                name=name, width=size[0], height=size[1],
+                K=_node_matrix(node, "K", (3, 3), where, name),
+                dist=_node_matrix(node, "dist", (5,), where, name),
+                R=_node_matrix(node, "R", (3, 3), where, name),
+                t=_node_matrix(node, "t", (3,), where, name),
+            ))
+    finally:
+        fs.release()
+    rig = Rig(tuple(cameras), fps, source=where)
+    validate_rig(rig, where)
+    return rig
+
+
+def write_rig_yaml(path: str | os.PathLike[str], rig: Rig) -> None:
+    """Write ``rig`` as ``rig.yaml`` (atomically: a temporary name, then a rename)."""
+    target = Path(path)
+    tmp = target.with_name(f".{target.stem}.partial.yaml")
+    fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+    try:
+        fs.write("fps", float(rig.fps))
+        fs.startWriteStruct("cameras", cv2.FILE_NODE_SEQ)
+        for cam in rig.cameras:
+            fs.startWriteStruct("", cv2.FILE_NODE_MAP)
+            fs.write("name", cam.name)
+            fs.write("width", int(cam.width))
+            fs.write("height", int(cam.height))
+            fs.write("K", np.asarray(cam.K, dtype=np.float64))
+            fs.write("dist", np.asarray(cam.dist, dtype=np.float64).reshape(1, 5))
+            fs.write("R", np.asarray(cam.R, dtype=np.float64))
+            fs.write("t", np.asarray(cam.t, dtype=np.float64).reshape(3, 1))
+            fs.endWriteStruct()
+        fs.endWriteStruct()
+    finally:
+        fs.release()
+    os.replace(tmp, target)
+
+
+def look_at(center_world: np.ndarray, target_world: np.ndarray, up_world=(0.0, 0.0, 1.0)) -> tuple[np.ndarray,
+                                                                                                  np.ndarray]:
+    """World→camera (R, t) of a camera at ``center_world`` looking at ``target_world`` (image y down)."""
+    c = np.asarray(center_world, dtype=float)
+    z = np.asarray(target_world, dtype=float) - c
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up_world, dtype=float))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return R, -R @ c
