@@ -11,7 +11,8 @@ Frames and units
 - The root's own angles are not used: the global pose ``G = (tx, ty, tz, θx, θy, θz)`` (metres,
   radians) places the root, with ``R_G = R_Z(θz) R_Y(θy) R_X(θx)`` (paper §4, the six DOF of G_t).
 
-Forward kinematics: ``R_j = R_parent(j) · E_j``, ``p_j = p_parent(j) + R_parent(j) · offset_j``.
+Forward kinematics: ``R_j = R_parent(j) · E_j``, ``p_j = p_parent(j) + R_parent(j) · offset_j``; the root
+sits at G's translation (a BVH root's OFFSET is folded into its position channels on reading).
 
 Derivatives: a world point P rigidly attached to joint b's frame moves, for any rotational DOF k that is
 an ancestor of b (or b itself), as ``dP/dθ_k = ω_k × (P − c_k)`` where ω_k is the DOF's world axis and
@@ -110,7 +111,7 @@ def forward_kinematics(
         p = skeleton.parents[j]
         if p < 0:
             rotations[..., j, :, :] = global_rotation(g)
-            positions[..., j, :] = g[..., :3] + skeleton.offsets[j]
+            positions[..., j, :] = g[..., :3]
         else:
             rp = rotations[..., p, :, :]
             rotations[..., j, :, :] = rp @ local[..., j, :, :]

@@ -1,0 +1,155 @@
+"""End to end: an input folder (issue-4 layout) → stereo clouds → tracked poses → an output folder.
+
+:func:`run_track` only calls the stages: read frames one at a time (streaming, stereo.frames), turn each
+triple into a person cloud (stereo.pipeline), track the sequence (tracking.tracker), export (app.export)
+and render the video (app.render, when available). The output folder is built under a temporary name
+beside its final place and renamed when complete, so an interrupted run leaves nothing under OUT.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tracking.motion_model import MotionModel, load_motion_model
+
+from app.progress import Progress
+from stereo.errors import InputError
+from tracking.tracker import Track, TrackerOptions, track_sequence
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrackJob:
+    """What `strider track` was asked to do."""
+
+    input_dir: Path
+    output_dir: Path
+    model: str = "multi"
+    options: TrackerOptions = field(default_factory=TrackerOptions)
+    method: str = "deterministic"          # or "particle", "annealed"
+    particles: int = 500
+    layers: int = 5
+    video: bool = True
+    video_view: str = "grid"
+    save_clouds: bool = False
+    overwrite: bool = False
+    quiet: bool = False
+
+
+class OutputFolder:
+    """A folder filled under a temporary name and renamed to its final name by :meth:`commit`."""
+
+    def __init__(self, final: Path, *, overwrite: bool) -> None:
+        self.final = Path(final)
+        if self.final.exists() and not overwrite:
+            raise InputError(f"{self.final}: output folder exists (use --overwrite to replace it)")
+        if self.final.exists() and not self.final.is_dir():
+            raise InputError(f"{self.final}: exists and is not a folder")
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.final.with_name(f".{self.final.name}.partial-{os.getpid()}")
+        if self.tmp.exists():
+            shutil.rmtree(self.tmp)
+        self.tmp.mkdir()
+
+    def commit(self) -> None:
+        old = None
+        if self.final.exists():
+            old = self.final.with_name(f".{self.final.name}.old-{os.getpid()}")
+            os.replace(self.final, old)
+        os.replace(self.tmp, self.final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+    def abort(self) -> None:
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None
+                   ) -> tuple[list[np.ndarray], float, dict]:
+    """Stereo for every frame of ``input_dir`` → (clouds (T × (N_t, 3) float32, world m), fps, summary)."""
+    from stereo.pipeline import StereoProcessor, write_cloud_ply
+
+    from stereo.frames import iter_frames, open_input_folder
+
+    folder = open_input_folder(input_dir)
+    processor = StereoProcessor.for_folder(folder)
+    clouds: list[np.ndarray] = []
+    stage_ms: dict[str, list[float]] = {}
+    with Progress("stereo", folder.n_frames, quiet=quiet) as progress:
+        for index, images in iter_frames(folder):
+            cloud = processor.process(images, frame=index)
+            clouds.append(np.asarray(cloud.points, dtype=np.float32))
+            for k, v in cloud.timings_ms.items():
+                stage_ms.setdefault(k, []).append(v)
+            if clouds_dir is not None:
+                write_cloud_ply(clouds_dir / f"{index:06d}.ply", cloud)
+            progress.step(note=f"{len(cloud.points)} points")
+    summary = {"points_per_frame": [len(c) for c in clouds],
+               "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
+    return clouds, folder.rig.fps, summary
+
+
+def track_clouds(clouds: list[np.ndarray], fps: float, model: MotionModel, job: TrackJob) -> Track:
+    """The tracking method asked for, on clouds."""
+    if job.method == "deterministic":
+        return track_sequence(clouds, fps, model, job.options)
+    from tracking.particle import track_annealed, track_condensation
+
+    if job.method == "particle":
+        return track_condensation(clouds, fps, model, job.options, particles=job.particles)
+    if job.method == "annealed":
+        return track_annealed(clouds, fps, model, job.options, particles=job.particles, layers=job.layers)
+    raise InputError(f"--method: unknown tracking method {job.method!r} (deterministic, particle, annealed)")
+
+
+def write_outputs(folder: Path, track: Track, model: MotionModel, extra: dict) -> None:
+    """joints.csv, angles.csv, track.json and poses.bvh into ``folder``."""
+    from app.export import write_angles_csv, write_joints_csv, write_poses_bvh, write_track_json
+
+    write_joints_csv(folder / "joints.csv", track)
+    write_angles_csv(folder / "angles.csv", track, model.dof_joints)
+    write_poses_bvh(folder / "poses.bvh", track)
+    write_track_json(folder / "track.json", track, extra)
+
+
+def run_track(job: TrackJob) -> Track:
+    """`strider track`: images → clouds → poses → files (+ video), atomically. Returns the track."""
+    if not Path(job.input_dir).is_dir():
+        raise InputError(f"{job.input_dir}: no such input folder")
+    model = load_motion_model(job.model)
+    out = OutputFolder(job.output_dir, overwrite=job.overwrite)
+    try:
+        clock = time.perf_counter()
+        clouds_dir = out.tmp / "clouds" if job.save_clouds else None
+        if clouds_dir is not None:
+            clouds_dir.mkdir()
+        clouds, fps, stereo_summary = compute_clouds(job.input_dir, quiet=job.quiet, clouds_dir=clouds_dir)
+        stereo_s = time.perf_counter() - clock
+        clock = time.perf_counter()
+        track = track_clouds(clouds, fps, model, job)
+        tracking_s = time.perf_counter() - clock
+        extra = {"input": str(job.input_dir), "model": job.model, "fps": fps,
+                 "timings_stage_s": {"stereo": stereo_s, "tracking": tracking_s},
+                 "stereo": stereo_summary}
+        write_outputs(out.tmp, track, model, extra)
+        if job.video:
+            from app.render import render_video
+
+            render_video(out.tmp, out.tmp / "video.mp4", input_dir=job.input_dir, view=job.video_view,
+                         quiet=job.quiet, track=track, clouds=clouds)
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
+    if not job.quiet:
+        flagged = sum(1 for f in track.flags if f)
+        print(f"tracked {track.n_frames} frames ({flagged} flagged) in {stereo_s + tracking_s:.1f} s "
+              f"→ {job.output_dir}")
+    return track

@@ -1,0 +1,250 @@
+"""Residuals and Jacobians of the tracking objectives (paper Eq. 4, 7–10), shaped for :mod:`tracking.solver`.
+
+Three problems share one body model (soft objects, Eq. 2–4) and one attachment mechanism (Eq. 3):
+
+- :class:`GlobalPoseProblem` — one frame, x = G_t (6,), joint angles fixed at Θ0(μ_t) or any Θ (§4,
+  the recursive global-pose step).
+- :class:`SequenceProblem` — all frames at once (Eq. 7), x = [G_1..G_T, μ_1..μ_T, α¹..α^W]: steady style
+  (W = 1, Eq. 8) or variable style (one α per window of frames, Eq. 10). Each frame's residuals touch only
+  its own G_t, μ_t and its window's α, so the Jacobian is sparse (block structure). Its α and μ columns
+  come from the chain rule of Eq. 9: ∂r/∂α_i = ∂r/∂θ · Θ_i(μ_t), ∂r/∂μ_t = ∂r/∂θ · ∂Θ/∂μ(μ_t, α).
+- :class:`FramePoseProblem` — one frame, x = [G_t, θ] over every joint angle of the model's DOFs,
+  without the motion model (the §4.1 baseline).
+
+Point residuals of frame t are scaled by 1/√n_t (n_t attached points), so F_t is a mean squared field
+error and every frame counts alike whatever its point count; soft priors are added as extra rows:
+α against the model's eigenvalues, smoothness of α between windows (Eq. 10 "with a smoothness term"),
+constant gait frequency (second differences of μ) and smooth global motion (second differences of G).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from tracking.body import BodyModel
+from tracking.motion_model import MotionModel
+
+
+def model_dofs(model: MotionModel, skeleton) -> list[tuple[int, int]]:
+    """The (joint index, Euler slot) pair of each of the model's DOFs in ``skeleton``."""
+    out = []
+    for joint, axis in zip(model.dof_joints, model.dof_axes, strict=True):
+        j = skeleton.index(joint)
+        out.append((j, skeleton.orders[j].index(axis)))
+    return out
+
+
+@dataclass(frozen=True)
+class PriorWeights:
+    """Weights of the soft terms of :class:`SequenceProblem` (dimensionless, relative to a frame's F_t).
+
+    coefficients: α_i/√λ_i (keeps the style within the learnt distribution).
+    style_smoothness: (α^{w+1} − α^w)/√λ_i between neighbouring windows (variable style).
+    phase_acceleration: μ_{t+1} − 2μ_t + μ_{t−1} (cycles per frame²).
+    translation_acceleration: per metre of second difference of the root position.
+    rotation_acceleration: per radian of second difference of the root orientation.
+    """
+
+    coefficients: float = 0.02
+    style_smoothness: float = 0.3
+    phase_acceleration: float = 30.0
+    translation_acceleration: float = 5.0
+    rotation_acceleration: float = 2.0
+
+
+class GlobalPoseProblem:
+    """F_t(G_t) with the joint angles held (Eq. 4 over G only). x = G_t (6,)."""
+
+    def __init__(self, body: BodyModel, points: np.ndarray, joint_angles: np.ndarray,
+                 *, max_distance_m: float = 0.1) -> None:
+        self.body = body
+        self.points = np.asarray(points, dtype=float)
+        self.joint_angles = joint_angles
+        self.max_distance_m = max_distance_m
+        self.attachment = np.full(len(self.points), -1)
+
+    def reattach(self, x: np.ndarray) -> None:
+        self.attachment = self.body.attach(x, self.joint_angles, self.points, max_distance_m=self.max_distance_m)
+
+    def _scale(self) -> float:
+        return 1.0 / np.sqrt(max(int(np.count_nonzero(self.attachment >= 0)), 1))
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        return self.body.residuals(x, self.joint_angles, self.points, self.attachment) * self._scale()
+
+    def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, jg, _ = self.body.residuals_and_jacobian(x, self.joint_angles, self.points, self.attachment, [])
+        s = self._scale()
+        return r * s, jg * s
+
+
+class FramePoseProblem:
+    """The no-motion-model baseline (§4.1): x = [G_t (6), θ (ndof)] for one frame.
+
+    A weak prior ``stiffness·(θ − θ_prev)`` keeps directions the points do not constrain where they were
+    (it is small: it only conditions the normal equations).
+    """
+
+    def __init__(self, body: BodyModel, model: MotionModel, points: np.ndarray, theta_previous: np.ndarray,
+                 *, max_distance_m: float = 0.1, stiffness: float = 1e-3) -> None:
+        self.body = body
+        self.model = model
+        self.points = np.asarray(points, dtype=float)
+        self.dofs = model_dofs(model, body.skeleton)
+        self.theta_previous = np.asarray(theta_previous, dtype=float)
+        self.stiffness = stiffness
+        self.max_distance_m = max_distance_m
+        self.attachment = np.full(len(self.points), -1)
+
+    def angles(self, x: np.ndarray) -> np.ndarray:
+        return self.model.joint_angles(x[None, 6:], self.body.skeleton)[0]
+
+    def reattach(self, x: np.ndarray) -> None:
+        self.attachment = self.body.attach(x[:6], self.angles(x), self.points, max_distance_m=self.max_distance_m)
+
+    def _scale(self) -> float:
+        return 1.0 / np.sqrt(max(int(np.count_nonzero(self.attachment >= 0)), 1))
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        r = self.body.residuals(x[:6], self.angles(x), self.points, self.attachment) * self._scale()
+        return np.concatenate([r, self.stiffness * (x[6:] - self.theta_previous)])
+
+    def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, jg, jt = self.body.residuals_and_jacobian(x[:6], self.angles(x), self.points, self.attachment, self.dofs)
+        s = self._scale()
+        n_theta = len(x) - 6
+        prior_j = np.hstack([np.zeros((n_theta, 6)), self.stiffness * np.eye(n_theta)])
+        return (np.concatenate([r * s, self.stiffness * (x[6:] - self.theta_previous)]),
+                np.vstack([np.hstack([jg * s, jt * s]), prior_j]))
+
+
+class SequenceProblem:
+    """Eq. 7 over T frames. x = [G (T·6), μ (T), α (W·m)], ``window[t]`` the α block of frame t.
+
+    Steady style: W = 1 (Eq. 8). Variable style: W > 1 (Eq. 10).
+    """
+
+    def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
+                 *, priors: PriorWeights | None = None, max_distance_m: float = 0.1) -> None:
+        self.body = body
+        self.model = model
+        self.clouds = [np.asarray(c, dtype=float) for c in clouds]
+        self.window = np.asarray(window, dtype=int)
+        self.n_frames = len(clouds)
+        self.n_windows = int(self.window.max()) + 1
+        self.m = model.n_components
+        self.priors = priors or PriorWeights()
+        self.max_distance_m = max_distance_m
+        self.dofs = model_dofs(model, body.skeleton)
+        self.attachments = [np.full(len(c), -1) for c in self.clouds]
+        self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
+        self._prior_matrix = self._build_prior_matrix()
+
+    # -- parameter layout ------------------------------------------------------------------------------
+    @property
+    def n_parameters(self) -> int:
+        return 7 * self.n_frames + self.n_windows * self.m
+
+    def pack(self, global_poses: np.ndarray, phases: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
+        """(T, 6), (T,), (W, m) → x."""
+        return np.concatenate([np.ravel(global_poses), np.ravel(phases), np.ravel(coefficients)])
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x → global poses (T, 6), phases (T,), coefficients per window (W, m)."""
+        t = self.n_frames
+        return x[: 6 * t].reshape(t, 6), x[6 * t: 7 * t], x[7 * t:].reshape(self.n_windows, self.m)
+
+    def frame_angles(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per-frame G (T,6), μ (T,), α (T,m) and full joint angles (T, J, 3) of Eq. 6."""
+        g, mu, alpha_w = self.unpack(x)
+        alpha = alpha_w[self.window]
+        theta = self.model.theta(mu, alpha)
+        return g, mu, alpha, self.model.joint_angles(theta, self.body.skeleton)
+
+    # -- attachment (Eq. 3) ----------------------------------------------------------------------------
+    def reattach(self, x: np.ndarray) -> None:
+        g, _, _, angles = self.frame_angles(x)
+        self.attachments = [
+            self.body.attach(g[t], angles[t], self.clouds[t], max_distance_m=self.max_distance_m)
+            for t in range(self.n_frames)
+        ]
+
+    def _scales(self) -> np.ndarray:
+        return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])
+
+    # -- priors ----------------------------------------------------------------------------------------
+    def _build_prior_matrix(self) -> sp.csr_matrix:
+        """Linear prior rows P so that the prior residuals are P @ x (all priors are linear in x)."""
+        t, m, w = self.n_frames, self.m, self.n_windows
+        pw = self.priors
+        n = self.n_parameters
+        blocks = []
+        # α magnitude against the eigenvalues, every window
+        a_rows = sp.kron(sp.eye(w), sp.diags(self.inv_sqrt_eig)) * np.sqrt(pw.coefficients)
+        blocks.append(sp.hstack([sp.csr_matrix((w * m, 7 * t)), a_rows]))
+        if w > 1:
+            diff = sp.diags([-np.ones(w - 1), np.ones(w - 1)], [0, 1], shape=(w - 1, w))
+            s_rows = sp.kron(diff, sp.diags(self.inv_sqrt_eig)) * np.sqrt(pw.style_smoothness)
+            blocks.append(sp.hstack([sp.csr_matrix(((w - 1) * m, 7 * t)), s_rows]))
+        if t >= 3:
+            d2 = sp.diags([np.ones(t - 2), -2 * np.ones(t - 2), np.ones(t - 2)], [0, 1, 2], shape=(t - 2, t))
+            mu_rows = d2 * np.sqrt(pw.phase_acceleration)
+            blocks.append(sp.hstack([sp.csr_matrix((t - 2, 6 * t)), mu_rows, sp.csr_matrix((t - 2, w * m))]))
+            weights = np.array([pw.translation_acceleration] * 3 + [pw.rotation_acceleration] * 3)
+            g_rows = sp.kron(d2, sp.diags(np.sqrt(weights)))
+            blocks.append(sp.hstack([g_rows, sp.csr_matrix((6 * (t - 2), t + w * m))]))
+        p = sp.vstack(blocks).tocsr()
+        assert p.shape[1] == n
+        return p
+
+    # -- residuals and Jacobian ------------------------------------------------------------------------
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        g, _, _, angles = self.frame_angles(x)
+        scales = self._scales()
+        parts = [self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t]) * scales[t]
+                 for t in range(self.n_frames)]
+        parts.append(self._prior_matrix @ x)
+        return np.concatenate(parts)
+
+    def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+        g, mu, alpha, angles = self.frame_angles(x)
+        t_count, m = self.n_frames, self.m
+        dtheta_dmu = self.model.dtheta_dphase(mu, alpha)          # (T, ndof)
+        dtheta_dalpha = self.model.dtheta_dcoefficients(mu)       # (T, ndof, m)
+        scales = self._scales()
+        residual_parts, rows, cols, vals = [], [], [], []
+        offset = 0
+        for t in range(t_count):
+            r, jg, jt = self.body.residuals_and_jacobian(g[t], angles[t], self.clouds[t], self.attachments[t],
+                                                         self.dofs)
+            n = len(r)
+            s = scales[t]
+            residual_parts.append(r * s)
+            if n == 0:
+                continue
+            block = np.hstack([jg, (jt @ dtheta_dmu[t])[:, None], jt @ dtheta_dalpha[t]]) * s   # (n, 7 + m)
+            col = np.concatenate([6 * t + np.arange(6), [6 * t_count + t],
+                                  7 * t_count + self.window[t] * m + np.arange(m)])
+            rows.append(np.repeat(offset + np.arange(n), 7 + m))
+            cols.append(np.tile(col, n))
+            vals.append(block.ravel())
+            offset += n
+        data_j = sp.csr_matrix(
+            (np.concatenate(vals) if vals else np.zeros(0),
+             (np.concatenate(rows) if rows else np.zeros(0, int), np.concatenate(cols) if cols else np.zeros(0, int))),
+            shape=(offset, self.n_parameters),
+        )
+        residual_parts.append(self._prior_matrix @ x)
+        return np.concatenate(residual_parts), sp.vstack([data_j, self._prior_matrix]).tocsr()
+
+    def frame_costs(self, x: np.ndarray) -> np.ndarray:
+        """F_t / n_t for every frame (T,): the mean squared field residual of each frame."""
+        g, _, _, angles = self.frame_angles(x)
+        out = np.empty(self.n_frames)
+        for t in range(self.n_frames):
+            r = self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t])
+            out[t] = float(r @ r) / max(len(r), 1)
+        return out

@@ -1,0 +1,120 @@
+"""Levenberg–Marquardt for the tracking problems (the "standard least-squares technique" of §4, [16]).
+
+The problem is two callables, like ``scipy.optimize.least_squares``: ``residuals(x) -> r (m,)`` and
+``residuals_and_jacobian(x) -> (r (m,), J (m, n))``, J dense or ``scipy.sparse``. Each iteration solves
+
+    (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀ r                                                      (LM step)
+
+and accepts ``x + δ`` when the cost ½‖r‖² decreases (λ ← λ/4), else retries with λ ← 4λ. Because the
+attachment of data points to body parts (Eq. 3) changes with the pose, an optional ``on_accept(x)``
+hook re-attaches after every accepted step; the next cost is then measured with the new attachment.
+Converged when the relative decrease of the cost or the relative step is below tolerance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+@dataclass(frozen=True)
+class Result:
+    """Outcome of :func:`levenberg_marquardt`. cost = ½‖r‖² at ``x``; status > 0 means converged."""
+
+    x: np.ndarray
+    cost: float
+    iterations: int
+    nfev: int
+    njev: int
+    status: int
+    message: str
+    cost_history: tuple[float, ...] = field(default=())
+
+    @property
+    def success(self) -> bool:
+        return self.status > 0
+
+
+def _solve(jtj, g: np.ndarray, damping: float) -> np.ndarray:
+    if sp.issparse(jtj):
+        d = jtj.diagonal()
+        scale = np.maximum(d, 1e-9 * max(float(d.max(initial=0.0)), 1e-12))
+        a = (jtj + sp.diags(damping * scale)).tocsc()
+        return spla.spsolve(a, -g)
+    d = np.diag(jtj)
+    scale = np.maximum(d, 1e-9 * max(float(d.max(initial=0.0)), 1e-12))
+    a = jtj + np.diag(damping * scale)
+    try:
+        return np.linalg.solve(a, -g)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(a, -g, rcond=None)[0]
+
+
+def levenberg_marquardt(
+    residuals: Callable[[np.ndarray], np.ndarray],
+    residuals_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, object]],
+    x0: np.ndarray,
+    *,
+    max_iterations: int = 15,
+    initial_damping: float = 1e-3,
+    ftol: float = 1e-4,
+    xtol: float = 1e-6,
+    on_accept: Callable[[np.ndarray], None] | None = None,
+    max_retries: int = 8,
+) -> Result:
+    """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method."""
+    x = np.array(x0, dtype=float)
+    r, jac = residuals_and_jacobian(x)
+    nfev, njev = 1, 1
+    cost = 0.5 * float(r @ r)
+    history = [cost]
+    damping = initial_damping
+    status, message = 0, "maximum number of iterations reached"
+    iteration = 0
+    while iteration < max_iterations:
+        iteration += 1
+        jtj = jac.T @ jac
+        g = jac.T @ r
+        if sp.issparse(jtj):
+            jtj = sp.csr_matrix(jtj)
+        g = np.asarray(g).ravel()
+        if not np.all(np.isfinite(g)):
+            status, message = -1, "non-finite gradient"
+            break
+        accepted = False
+        for _ in range(max_retries):
+            step = _solve(jtj, g, damping)
+            x_new = x + step
+            r_new = residuals(x_new)
+            nfev += 1
+            cost_new = 0.5 * float(r_new @ r_new)
+            if np.isfinite(cost_new) and cost_new < cost:
+                accepted = True
+                break
+            damping *= 4.0
+        if not accepted:
+            status, message = 2, "no decrease along the damped step (at a minimum)"
+            break
+        decrease = (cost - cost_new) / max(cost, 1e-300)
+        small_step = np.linalg.norm(step) <= xtol * (np.linalg.norm(x) + xtol)
+        x = x_new
+        damping = max(damping / 4.0, 1e-9)
+        if on_accept is not None:
+            on_accept(x)
+        r, jac = residuals_and_jacobian(x)
+        nfev += 1
+        njev += 1
+        cost = 0.5 * float(r @ r)
+        history.append(cost)
+        if decrease < ftol:
+            status, message = 1, "relative decrease of the cost below ftol"
+            break
+        if small_step:
+            status, message = 3, "relative step below xtol"
+            break
+    return Result(x=x, cost=cost, iterations=iteration, nfev=nfev, njev=njev, status=status, message=message,
+                  cost_history=tuple(history))

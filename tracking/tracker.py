@@ -1,0 +1,420 @@
+"""The deterministic tracker of §4: initialisation, recursive global pose, batch fit of Eq. 7.
+
+Steps (:func:`track_sequence`):
+
+1. **Initialisation without a hand** (:func:`initialise`). Stature from the clouds (ground at z = 0) →
+   the generic skeleton's scale; root position per frame from the cloud's median; heading from the
+   cloud's motion over the sequence (the person faces where they go); initial phases μ_t = μ_1 + f·t/fps
+   by a search over μ_1, the gait frequency f and the activity's mean style (the paper placed frame 1
+   by hand and interpolated μ linearly between hand-set ends).
+2. **Recursive global pose** (§4): G_t fitted by Levenberg–Marquardt with Θ(μ_t) held, started from
+   G_{t−1} moved by the cloud's displacement.
+3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8), then, for ``style="variable"``,
+   one α per window of frames (Eq. 10) started from the steady solution. Both refine G_t and μ_t; points
+   are re-attached (Eq. 3) after every accepted step. Long sequences are fitted in overlapping chunks,
+   so memory and time grow linearly with length.
+
+The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
+and every joint angle, started from the previous frame's result.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracking.body import BodyModel
+from tracking.motion_model import MotionModel
+from tracking.problem import (
+    FramePoseProblem,
+    GlobalPoseProblem,
+    PriorWeights,
+    SequenceProblem,
+)
+from tracking.skeleton import Skeleton, forward_kinematics, generic_skeleton
+from tracking.solver import levenberg_marquardt
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrackerOptions:
+    """Settings of the tracker. Lengths in metres, angles in radians, rates in Hz."""
+
+    style: str = "variable"                # "steady" (Eq. 8) or "variable" (Eq. 10)
+    use_motion_model: bool = True          # False: the §4.1 per-frame baseline
+    window_frames: int = 3                 # frames per α block in the variable style
+    max_iterations: int = 15
+    max_distance_m: float = 0.1            # attachment outlier distance (Eq. 3)
+    max_points: int = 1500                 # points per frame kept for fitting (random subset, seeded)
+    min_points: int = 60                   # fewer → the frame is "lost"
+    init_phase: float | None = None        # μ_1 override
+    heading: float | None = None           # heading override (radians, 0 = walking towards −Y)
+    height_m: float | None = None          # stature override
+    skeleton: Skeleton | None = None       # a known subject's skeleton instead of the scaled generic one
+    chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
+    chunk_overlap: int = 8
+    divergence_rms: float = 0.25           # RMS field residual above which a frame is flagged
+    min_inlier_ratio: float = 0.5          # attached/used below which a frame is flagged
+    seed: int = 0
+    priors: PriorWeights = field(default_factory=PriorWeights)
+
+
+@dataclass(frozen=True)
+class Track:
+    """A tracked sequence. T frames, J joints, m coefficients.
+
+    times_s (T,); global_poses (T, 6) (tx, ty, tz m; θx, θy, θz rad); phases (T,) μ_t (unwrapped, cycles);
+    coefficients (T, m) α per frame; activity (T,) "walk"/"run"; joint_angles (T, J, 3) rad;
+    joint_positions (T, J, 3) world metres; residual_rms (T,) RMS of f − C over attached points;
+    points_used (T,), points_attached (T,); flags: per frame a tuple of flag words ("lost", "diverged").
+    """
+
+    skeleton: Skeleton
+    times_s: np.ndarray
+    global_poses: np.ndarray
+    phases: np.ndarray
+    coefficients: np.ndarray
+    activity: tuple[str, ...]
+    joint_angles: np.ndarray
+    joint_positions: np.ndarray
+    residual_rms: np.ndarray
+    points_used: np.ndarray
+    points_attached: np.ndarray
+    flags: tuple[tuple[str, ...], ...]
+    method: str
+    iterations: dict[str, int]
+    timings_s: dict[str, float]
+    settings: dict[str, object]
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.times_s)
+
+
+@dataclass(frozen=True)
+class Initialisation:
+    """Result of :func:`initialise`: scaled skeleton, per-frame G_t, μ_t, the style α, and the search."""
+
+    skeleton: Skeleton
+    height_m: float
+    global_poses: np.ndarray
+    phases: np.ndarray
+    coefficients: np.ndarray
+    activity: str
+    frequency_hz: float
+    lost: np.ndarray
+
+
+def subsample(clouds: list[np.ndarray], max_points: int, seed: int) -> list[np.ndarray]:
+    """A seeded random subset of at most ``max_points`` points per frame."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for c in clouds:
+        c = np.asarray(c, dtype=float).reshape(-1, 3)
+        if len(c) > max_points:
+            c = c[np.sort(rng.choice(len(c), max_points, replace=False))]
+        out.append(c)
+    return out
+
+
+def estimate_stature(clouds: list[np.ndarray], lost: np.ndarray) -> float:
+    """Stature (m) from the clouds: median over frames of the 99th percentile of z (ground at z = 0)."""
+    tops = [np.percentile(c[:, 2], 99.0) for c, bad in zip(clouds, lost, strict=True) if not bad]
+    return float(np.median(tops))
+
+
+def heading_from_track(centres: np.ndarray, valid: np.ndarray, fps: float) -> tuple[float, float]:
+    """Heading (rad, 0 = facing −Y) and speed (m/s) from a straight-line fit of the root track (T, 2)."""
+    t = np.flatnonzero(valid)
+    if len(t) < 2:
+        return 0.0, 0.0
+    a = np.vstack([t / fps, np.ones(len(t))]).T
+    velocity = np.linalg.lstsq(a, centres[t], rcond=None)[0][0]
+    speed = float(np.linalg.norm(velocity))
+    if speed < 1e-6:
+        return 0.0, 0.0
+    return float(np.arctan2(velocity[1], velocity[0]) + np.pi / 2), speed
+
+
+def _stature_ratio(body: BodyModel) -> tuple[float, float]:
+    """(skin height / skeleton rest height, root height above the soles / skin height) at rest."""
+    mesh = body.skin_mesh(np.zeros(6), np.zeros((body.skeleton.n_joints, 3)), voxel_m=0.02)
+    z = mesh.vertices[:, 2]
+    return float((z.max() - z.min()) / body.skeleton.rest_height()), float(-z.min() / (z.max() - z.min()))
+
+
+def _frequency_prior(model: MotionModel, activity: str, speed: float, leg_length: float) -> float:
+    """Gait frequency (Hz) of the training cycles of ``activity`` whose leg-normalised speed is nearest."""
+    sel = np.array([a == activity for a in model.cycle_activity])
+    if not np.any(sel):
+        sel = np.ones(len(model.cycle_activity), dtype=bool)
+    norm_speed = model.cycle_speed_mps[sel] / model.cycle_leg_length_m[sel]
+    duration = model.cycle_duration_s[sel]
+    order = np.argsort(np.abs(norm_speed - speed / leg_length))[: max(3, len(duration) // 5)]
+    return float(1.0 / np.median(duration[order]))
+
+
+def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions,
+               body_factory=BodyModel) -> Initialisation:
+    """Initial skeleton, global poses, phases and style from the clouds alone (step 1 of the module doc)."""
+    t_count = len(clouds)
+    lost = np.array([len(c) < options.min_points for c in clouds])
+    if np.all(lost):
+        raise ValueError("no frame has enough points to track")
+    generic = options.skeleton or generic_skeleton()
+    ratio, root_fraction = _stature_ratio(body_factory(generic))
+    if options.skeleton is not None:
+        skeleton = options.skeleton
+        height = ratio * skeleton.rest_height()
+    else:
+        height = options.height_m or estimate_stature(clouds, lost)
+        skeleton = generic_skeleton(height / ratio)
+    body = body_factory(skeleton)
+    centres = np.array([np.median(c[:, :2], axis=0) if not bad else [np.nan, np.nan]
+                        for c, bad in zip(clouds, lost, strict=True)])
+    centres = _fill_missing(centres, ~lost)
+    heading, speed = heading_from_track(centres, ~lost, fps)
+    if options.heading is not None:
+        heading = options.heading
+    root_z = root_fraction * height
+    g = np.zeros((t_count, 6))
+    g[:, :2] = centres
+    g[:, 2] = root_z
+    g[:, 5] = heading
+    leg = _leg_length(skeleton)
+    activities = [a for a in model.activities] or ["walk"]
+    search_frames = np.flatnonzero(~lost)[:24]
+    best = (np.inf, 0.0, 0.0, activities[0])
+    frames_t = np.arange(t_count)
+    for activity in activities:
+        alpha = _activity_mean(model, activity)
+        f0 = _frequency_prior(model, activity, speed, leg)
+        phases_1 = [options.init_phase] if options.init_phase is not None else np.linspace(0, 1, 20, endpoint=False)
+        for f in f0 * np.array([0.85, 1.0, 1.15]):
+            for mu1 in phases_1:
+                mu = mu1 + f * frames_t / fps
+                theta = model.theta(mu[search_frames], alpha)
+                angles = model.joint_angles(theta, skeleton)
+                cost = 0.0
+                for k, t in enumerate(search_frames):
+                    att = body.attach(g[t], angles[k], clouds[t], max_distance_m=2 * options.max_distance_m)
+                    r = body.residuals(g[t], angles[k], clouds[t], att)
+                    outliers = len(clouds[t]) - len(r)
+                    cost += (float(r @ r) + outliers * _outlier_cost(body)) / max(len(clouds[t]), 1)
+                if cost < best[0]:
+                    best = (cost, float(mu1), float(f), activity)
+    _, mu1, f, activity = best
+    log.info("initial phase %.2f, frequency %.2f Hz, activity %s, heading %.2f rad, stature %.2f m",
+             mu1, f, activity, heading, height)
+    return Initialisation(skeleton=skeleton, height_m=height, global_poses=g, phases=mu1 + f * frames_t / fps,
+                          coefficients=_activity_mean(model, activity), activity=activity, frequency_hz=f,
+                          lost=lost)
+
+
+def _outlier_cost(body: BodyModel) -> float:
+    """Squared residual charged to a point attached to no part during the phase search."""
+    return float(body.level) ** 2
+
+
+def _leg_length(skeleton: Skeleton) -> float:
+    return float(np.linalg.norm(skeleton.offsets[skeleton.index("LeftLeg")])
+                 + np.linalg.norm(skeleton.offsets[skeleton.index("LeftFoot")]))
+
+
+def _activity_mean(model: MotionModel, activity: str) -> np.ndarray:
+    sel = np.array([a == activity for a in model.cycle_activity])
+    if not np.any(sel):
+        return np.zeros(model.n_components)
+    return model.cycle_coefficients[sel].mean(axis=0)
+
+
+def _fill_missing(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Linear interpolation (constant at the ends) of rows of ``values`` (T, k) where ``valid`` is False."""
+    out = np.array(values, dtype=float)
+    t = np.arange(len(values))
+    good = np.flatnonzero(valid)
+    for k in range(out.shape[1]):
+        out[:, k] = np.interp(t, good, out[good, k])
+    return out
+
+
+def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], init: Initialisation,
+                          options: TrackerOptions) -> tuple[np.ndarray, int]:
+    """Step 2: G_t frame by frame with Θ(μ_t, α) held, started from G_{t−1} (§4). Returns (T, 6), iterations."""
+    theta = model.theta(init.phases, init.coefficients)
+    angles = model.joint_angles(theta, body.skeleton)
+    g = init.global_poses.copy()
+    iterations = 0
+    previous = None
+    for t in range(len(clouds)):
+        if init.lost[t]:
+            if previous is not None:
+                g[t, 2:] = previous[2:]
+            continue
+        start = g[t].copy()
+        if previous is not None:
+            start[2:] = previous[2:]
+        problem = GlobalPoseProblem(body, clouds[t], angles[t], max_distance_m=options.max_distance_m)
+        problem.reattach(start)
+        result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, start,
+                                     max_iterations=options.max_iterations, on_accept=problem.reattach)
+        g[t] = result.x
+        previous = result.x
+        iterations += result.iterations
+    return g, iterations
+
+
+def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
+    if style == "steady":
+        return np.zeros(t_count, dtype=int)
+    return np.arange(t_count) // max(1, window_frames)
+
+
+def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
+              phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start. Returns G, μ, α (T, m), iters."""
+    t_count = len(clouds)
+    window = _windows(t_count, style, options.window_frames)
+    problem = SequenceProblem(body, model, clouds, window, priors=options.priors,
+                              max_distance_m=options.max_distance_m)
+    coefficients = np.asarray(coefficients, dtype=float)
+    if coefficients.ndim == 1:
+        alpha_w = np.tile(coefficients, (problem.n_windows, 1))
+    else:
+        alpha_w = np.array([coefficients[window == w].mean(axis=0) for w in range(problem.n_windows)])
+    x0 = problem.pack(global_poses, phases, alpha_w)
+    problem.reattach(x0)
+    result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, x0,
+                                 max_iterations=options.max_iterations, on_accept=problem.reattach)
+    g, mu, alpha_w = problem.unpack(result.x)
+    return g.copy(), mu.copy(), alpha_w[window].copy(), result.iterations
+
+
+def _chunks(t_count: int, size: int, overlap: int) -> list[tuple[int, int, int, int]]:
+    """(start, stop, keep_from, keep_to) per chunk covering [0, T) with overlapping margins."""
+    if t_count <= size:
+        return [(0, t_count, 0, t_count)]
+    out, start, step = [], 0, size - overlap
+    while True:
+        stop = min(start + size, t_count)
+        keep_from = 0 if start == 0 else start + overlap // 2
+        keep_to = t_count if stop == t_count else stop - overlap // 2
+        out.append((start, stop, keep_from, keep_to))
+        if stop == t_count:
+            return out
+        start += step
+
+
+def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
+                   options: TrackerOptions | None = None) -> Track:
+    """Track a sequence of clouds (T × (N_t, 3) world metres) at ``fps`` Hz with the motion model (§4)."""
+    options = options or TrackerOptions()
+    if not options.use_motion_model:
+        return track_without_model(clouds, fps, model, options)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+    clouds = subsample(clouds, options.max_points, options.seed)
+    init = initialise(clouds, fps, model, options)
+    body = BodyModel(init.skeleton)
+    timings["initialise"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    g, it_recursive = recursive_global_pose(body, model, clouds, init, options)
+    timings["recursive_global_pose"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    t_count = len(clouds)
+    mu = init.phases.copy()
+    alpha = np.tile(init.coefficients, (t_count, 1))
+    iterations = {"recursive": it_recursive, "steady": 0, "variable": 0}
+    styles = ["steady"] if options.style == "steady" else ["steady", "variable"]
+    for style in styles:
+        for start, stop, keep_from, keep_to in _chunks(t_count, options.chunk_frames, options.chunk_overlap):
+            sl = slice(start, stop)
+            start_alpha = alpha[sl].mean(axis=0) if style == "steady" else alpha[sl]
+            g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], start_alpha, style, options)
+            keep = slice(keep_from - start, keep_to - start)
+            g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
+            # keep phases continuous across chunks: shift the chunk by whole cycles to match
+            shift = 0.0 if keep_from == 0 else np.round(mu[keep_from] - mu_c[keep_from - start])
+            mu[keep_from:keep_to] = mu_c[keep] + shift
+            iterations[style] = max(iterations[style], its)
+    timings["batch"] = time.perf_counter() - clock
+    return _make_track(body, model, clouds, g, mu, alpha, init.lost, "deterministic-" + options.style, iterations,
+                       timings, options, fps)
+
+
+def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel,
+                        options: TrackerOptions) -> Track:
+    """The §4.1 baseline: each frame fitted over G_t and all joint angles from frame t−1's result."""
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+    clouds = subsample(clouds, options.max_points, options.seed)
+    init = initialise(clouds, fps, model, options)
+    body = BodyModel(init.skeleton)
+    timings["initialise"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    t_count = len(clouds)
+    theta0 = model.theta(init.phases[:1], init.coefficients)[0]
+    x = np.concatenate([init.global_poses[0], theta0])
+    thetas = np.zeros((t_count, model.n_dofs))
+    g = init.global_poses.copy()
+    total_iterations = 0
+    previous_centre = init.global_poses[0, :2].copy()
+    for t in range(t_count):
+        if not init.lost[t]:
+            x[:2] += init.global_poses[t, :2] - previous_centre
+            previous_centre = init.global_poses[t, :2].copy()
+            problem = FramePoseProblem(body, model, clouds[t], x[6:], max_distance_m=options.max_distance_m)
+            problem.reattach(x)
+            result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, x,
+                                         max_iterations=options.max_iterations, on_accept=problem.reattach)
+            x = result.x
+            total_iterations = max(total_iterations, result.iterations)
+        g[t], thetas[t] = x[:6], x[6:]
+    timings["per_frame_fit"] = time.perf_counter() - clock
+    angles = model.joint_angles(thetas, body.skeleton)
+    return _assemble(body, clouds, g, np.full(t_count, np.nan), np.full((t_count, model.n_components), np.nan),
+                     ("unknown",) * t_count, angles, init.lost, "no-motion-model",
+                     {"per_frame": total_iterations}, timings, options, fps)
+
+
+def _make_track(body, model, clouds, g, mu, alpha, lost, method, iterations, timings, options, fps) -> Track:
+    theta = model.theta(mu, alpha)
+    angles = model.joint_angles(theta, body.skeleton)
+    activity = tuple(str(a) for a in model.classify(alpha))
+    return _assemble(body, clouds, g, mu, alpha, activity, angles, lost, method, iterations, timings, options, fps)
+
+
+def _assemble(body, clouds, g, mu, alpha, activity, angles, lost, method, iterations, timings, options,
+              fps) -> Track:
+    t_count = len(clouds)
+    _, positions = forward_kinematics(body.skeleton, g, angles)
+    rms = np.full(t_count, np.nan)
+    attached = np.zeros(t_count, dtype=int)
+    flags: list[tuple[str, ...]] = []
+    for t in range(t_count):
+        f: list[str] = []
+        if lost[t]:
+            f.append("lost")
+        elif len(clouds[t]):
+            att = body.attach(g[t], angles[t], clouds[t], max_distance_m=options.max_distance_m)
+            r = body.residuals(g[t], angles[t], clouds[t], att)
+            attached[t] = len(r)
+            rms[t] = float(np.sqrt(np.mean(r**2))) if len(r) else np.nan
+            if not (rms[t] <= options.divergence_rms) or attached[t] < options.min_inlier_ratio * len(clouds[t]):
+                f.append("diverged")
+        flags.append(tuple(f))
+    settings = {k: v for k, v in options.__dict__.items() if k not in ("priors", "skeleton")}
+    settings["skeleton"] = "given" if options.skeleton is not None else "generic, scaled to the stature"
+    settings["priors"] = dict(options.priors.__dict__)
+    return Track(
+        skeleton=body.skeleton, times_s=np.arange(t_count) / fps, global_poses=g, phases=mu, coefficients=alpha,
+        activity=tuple(activity), joint_angles=angles, joint_positions=positions, residual_rms=rms,
+        points_used=np.array([len(c) for c in clouds]), points_attached=attached, flags=tuple(flags),
+        method=method, iterations=iterations, timings_s=timings, settings=settings,
+    )
+
