@@ -1,0 +1,363 @@
+"""The articulated soft-object body: field (Eq. 2), attachment (Eq. 3), the objective Eq. 4 and its Jacobian.
+
+Field
+-----
+Primitive i (an ellipsoid with radii r_i, riding on joint j_i; layout in :mod:`tracking.body_shape`) maps a
+world point X to its scaled coordinates ``u_i = diag(1/r_i) A_iᵀ (R_jᵀ (X − p_j) − c_i)`` (R_j, p_j the
+joint's world rotation and position from forward kinematics, c_i, A_i the centre and axes in the bone
+frame). Its algebraic distance is ``d_i = |u_i|² − 1`` (0 on the ellipsoid, −1 at its centre) and its field
+
+    f_i(X) = b_i · exp(−a_i · d_i(X)),    b_i = C,    a_i = sharpness · r̄_i / 2,
+
+with r̄_i the mean of the two smaller radii. So an isolated primitive's level set f_i = C is exactly its
+ellipsoid, and the field's gradient there is |∇f_i| ≈ C · sharpness (the same on thin and thick parts,
+``BodyShape.field_sharpness_per_m``, default 60 /m): near the skin, ``(f − C) / (C·sharpness)`` is about
+the depth below the skin in metres. Part b's field is the sum over its primitives, f^b = Σ f_i (Eq. 2);
+primitives of one part blend, parts do not. The level is C = 1 (:attr:`BodyModel.level`).
+
+Attachment (Eq. 3): X goes to argmin_b |f^b(X) − C|. It is an outlier (−1) when it lies more than
+``max_distance_m`` outside every part. The metric distance to part b is estimated as the smallest radial
+distance to its ellipsoids, ``|q_i| (1 − 1/|u_i|)`` with q_i = r_i ⊙ u_i (exact for spheres and along
+principal axes, an overestimate elsewhere; negative inside), so points inside the body are never outliers.
+
+Jacobian
+--------
+Moving DOF k moves every descendant bone by the screw ``dP/dθ_k = ω_k × (P − c_k)`` (world axis ω_k,
+centre c_k; :func:`tracking.skeleton.dof_axes`). A data point X is fixed in the world, so relative to the
+bone it moves the other way and, with g = ∇_X f^b(X),
+
+    ∂f^b/∂θ_k = −g · (ω_k × (X − c_k)) = [g, X × g] · [ω_k × c_k, −ω_k],     ∂f^b/∂t = −g.
+
+Each point therefore needs only its field gradient g (3) and moment X × g (3); each DOF a 6-vector twist;
+the Jacobian is one (n, 6) @ (6, K) product masked by "DOF k is an ancestor of the point's part" — the
+O(log ndof)-times-F cost of the paper's §4.4 in practice (see ``benchmarks/objective.py``). A point is
+only evaluated against the primitives of the part it is attached to. The chain rule to the motion model's
+μ and α (Eq. 9) is ``J_dofs @ ∂θ/∂(μ, α)``, done by :mod:`tracking.problem`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from stereo.errors import InputError
+from tracking.body_mesh import SkinMesh, marching_cubes_skin, sample_mesh
+from tracking.body_shape import PART_JOINT_NAMES, PART_NAMES, BodyShape, build_primitives
+from tracking.skeleton import Skeleton
+
+__all__ = ["PART_NAMES", "BodyModel", "BodyShape", "SkinMesh", "robust_weights"]
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3) → (..., 3, 3) cross-product matrices."""
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (cheaper than np.cross for small n)."""
+    out = np.empty_like(b)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def robust_weights(residuals: np.ndarray, scale: float, kind: str = "geman_mcclure") -> np.ndarray:
+    """Multipliers w (n,) for the residuals (pass as ``weights``) so that Σ (w r)² is, at the current
+    residuals, an iteratively reweighted form of a robust cost (IRLS).
+
+    kind: ``"geman_mcclure"`` (ρ = r²/(r² + σ²): w = σ² / (r² + σ²)) or ``"huber"`` (w = 1 inside σ,
+    √(σ/|r|) outside). scale σ is in field units (≈ C·sharpness·metres near the skin).
+    """
+    r = np.asarray(residuals, dtype=float)
+    if not scale > 0:
+        raise InputError(f"robust_weights: scale must be positive, found {scale!r}")
+    if kind == "geman_mcclure":
+        return scale**2 / (r**2 + scale**2)
+    if kind == "huber":
+        a = np.abs(r)
+        return np.where(a <= scale, 1.0, np.sqrt(scale / np.maximum(a, scale)))
+    raise InputError(f"robust_weights: kind must be 'geman_mcclure' or 'huber', found {kind!r}")
+
+
+class BodyModel:
+    """Soft-object body dressed on a skeleton (paper §3.1).
+
+    Attributes: ``skeleton``; ``shape`` (:class:`BodyShape`); ``level`` C; ``part_names`` (B,);
+    ``part_joint`` (B,) the skeleton joint each part rides on; ``primitives`` (layout in bone frames).
+    Every method takes ``global_pose`` (6,) = (tx, ty, tz m, θx, θy, θz rad) and ``joint_angles`` (J, 3)
+    radians in ``skeleton.orders``; points are (N, 3) metres, world frame.
+    """
+
+    def __init__(self, skeleton: Skeleton, shape: BodyShape | None = None) -> None:
+        self.skeleton = skeleton
+        self.shape = shape if shape is not None else BodyShape.default()
+        self.level = 1.0
+        self.part_names = PART_NAMES
+        self.part_joint = np.array([skeleton.index(PART_JOINT_NAMES[b]) for b in PART_NAMES])
+        prims = build_primitives(skeleton, self.shape)
+        self.primitives = prims
+        n_prim, n_parts = len(prims.part), len(PART_NAMES)
+        self._n_prim = n_prim
+        radii = prims.radii
+        rbar = 0.5 * (np.sort(radii, axis=1)[:, :2]).sum(axis=1)
+        # per-primitive constants, with a dummy primitive at index n_prim (b = 0: no field)
+        self._a = np.append(0.5 * self.shape.field_sharpness_per_m * rbar, 0.0)
+        self._b = np.append(np.full(n_prim, self.level), 0.0)
+        self._radii = np.vstack([radii, np.ones(3)])
+        self._scaled_axes = prims.axes.transpose(0, 2, 1) / radii[:, :, None]  # diag(1/r) Aᵀ
+        counts = np.bincount(prims.part, minlength=n_parts)
+        self._starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        slots = np.full((n_parts, counts.max()), n_prim)
+        for b in range(n_parts):
+            slots[b, : counts[b]] = np.flatnonzero(prims.part == b)
+        self._slots = slots
+        self._part_of_prim = np.zeros((n_prim, n_parts))
+        self._part_of_prim[np.arange(n_prim), prims.part] = 1.0
+        # kinematics: only the joints that carry parts and their ancestors
+        n_joints = skeleton.n_joints
+        anc = skeleton.ancestors_mask()
+        anc[0, :] = False  # the root's own angles are ignored by forward kinematics
+        self._anc_part = anc[:, self.part_joint]  # (J, B): DOFs of joint j move part b
+        anc_full = skeleton.ancestors_mask()
+        needed = anc_full[:, self.part_joint].any(axis=1)
+        depth = np.zeros(n_joints, dtype=int)
+        for j in range(1, n_joints):
+            depth[j] = depth[skeleton.parents[j]] + 1
+        self._levels = [np.flatnonzero(needed & (depth == d)) for d in range(1, depth.max() + 1)]
+        self._levels = [js for js in self._levels if len(js)]
+        self._needed_joints = np.flatnonzero(needed)
+        order_axes = np.array([["XYZ".index(c) for c in o] for o in skeleton.orders])  # (J, 3)
+        self._order_axes = order_axes
+        eye = np.eye(3)
+        self._k1 = _skew(eye[order_axes])  # (J, 3 slots, 3, 3)
+        self._k2 = self._k1 @ self._k1
+        self._parent0 = np.maximum(skeleton.parents, 0)
+
+    # ---------------------------------------------------------------- kinematics
+    def relevant_dofs(self) -> list[tuple[int, int]]:
+        """Every (joint, slot) whose angle moves some part: all three slots of the part joints and their
+        ancestors, the root excluded (it moves through the global pose)."""
+        js = [j for j in self._needed_joints if j != 0]
+        return [(int(j), s) for j in js for s in range(3)]
+
+    def _kinematics(self, global_pose: np.ndarray, joint_angles: np.ndarray):
+        """World rotations (J,3,3) and positions (J,3) of the needed joints (zeros elsewhere), the root's
+        rotation factors, and the per-joint partial products needed for DOF axes."""
+        g = global_pose
+        cx, sx, cy, sy, cz, sz = (math.cos(g[3]), math.sin(g[3]), math.cos(g[4]), math.sin(g[4]),
+                                  math.cos(g[5]), math.sin(g[5]))
+        rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+        ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+        rzy = rz @ ry
+        s = np.sin(joint_angles)[:, :, None, None]
+        c = np.cos(joint_angles)[:, :, None, None]
+        e = np.eye(3) + s * self._k1 + (1.0 - c) * self._k2  # (J, 3, 3, 3): Rodrigues per slot
+        e01 = e[:, 0] @ e[:, 1]
+        local = e01 @ e[:, 2]
+        n = self.skeleton.n_joints
+        rot = np.zeros((n, 3, 3))
+        pos = np.zeros((n, 3))
+        rot[0] = rzy @ rx
+        pos[0] = g[:3] + self.skeleton.offsets[0]
+        parents, offsets = self.skeleton.parents, self.skeleton.offsets
+        for js in self._levels:
+            ps = parents[js]
+            rp = rot[ps]
+            rot[js] = rp @ local[js]
+            pos[js] = pos[ps] + (rp @ offsets[js][:, :, None])[:, :, 0]
+        return rot, pos, (rz, rzy), (e[:, 0], e01)
+
+    def _dof_twists(self, rot, pos, factors, partial, dofs: np.ndarray) -> np.ndarray:
+        """(6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``."""
+        rz, rzy = factors
+        e0, e01 = partial
+        j, slot = dofs[:, 0], dofs[:, 1]
+        ax = self._order_axes[j, slot]
+        local = np.where((slot == 0)[:, None], np.eye(3)[ax], 0.0)
+        local = np.where((slot == 1)[:, None], e0[j, :, ax], local)
+        local = np.where((slot == 2)[:, None], e01[j, :, ax], local)
+        omega = (rot[self._parent0[j]] @ local[:, :, None])[:, :, 0]
+        centre = pos[j]
+        omega = np.vstack([rzy[:, 0], rz[:, 1], [0.0, 0.0, 1.0], omega])
+        centre = np.vstack([np.broadcast_to(pos[0], (3, 3)), centre])
+        return np.vstack([np.cross(omega, centre).T, -omega.T])
+
+    def _prim_transforms(self, rot: np.ndarray, pos: np.ndarray):
+        """Per primitive (with the dummy last): S (P+1, 3, 3) world → scaled coordinates, and S·o (P+1, 3)."""
+        pj = self.primitives.joint
+        rj = rot[pj]
+        s = np.zeros((self._n_prim + 1, 3, 3))
+        s[:-1] = self._scaled_axes @ rj.transpose(0, 2, 1)
+        origin = pos[pj] + (rj @ self.primitives.centres[:, :, None])[:, :, 0]
+        so = np.zeros((self._n_prim + 1, 3))
+        so[:-1] = (s[:-1] @ origin[:, :, None])[:, :, 0]
+        return s, so
+
+    @staticmethod
+    def _scaled_coordinates(points: np.ndarray, s: np.ndarray, so: np.ndarray) -> np.ndarray:
+        """u (N, P+1, 3) of every point in every primitive: one (N, 3) @ (3, 3P) product."""
+        t = s.transpose(2, 0, 1).reshape(3, -1)
+        return (points @ t - so.reshape(-1)).reshape(len(points), len(s), 3)
+
+    # ---------------------------------------------------------------- validation
+    def _check(self, global_pose, joint_angles, points, attachment=None):
+        g = np.asarray(global_pose, dtype=float)
+        a = np.asarray(joint_angles, dtype=float)
+        x = np.asarray(points, dtype=float)
+        if g.shape != (6,):
+            raise InputError(f"global_pose: expected shape (6,), found {g.shape}")
+        if a.shape != (self.skeleton.n_joints, 3):
+            raise InputError(f"joint_angles: expected shape ({self.skeleton.n_joints}, 3), found {a.shape}")
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise InputError(f"points: expected shape (N, 3), found {x.shape}")
+        if attachment is None:
+            return g, a, x
+        att = np.asarray(attachment)
+        if att.shape != (len(x),):
+            raise InputError(f"attachment: expected shape ({len(x)},), found {att.shape}")
+        if len(att) and (att.min() < -1 or att.max() >= len(PART_NAMES)):
+            raise InputError(f"attachment: expected part indices in [-1, {len(PART_NAMES)}), "
+                             f"found [{att.min()}, {att.max()}]")
+        return g, a, x, att
+
+    # ---------------------------------------------------------------- Eq. 2 and 3
+    def part_fields(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """f^b(X) of every part at every point (Eq. 2): (N, B), field units (C on the skin)."""
+        g, a, x = self._check(global_pose, joint_angles, points)
+        rot, pos, _, _ = self._kinematics(g, a)
+        return self._fields_and_distances(x, *self._prim_transforms(rot, pos))[0]
+
+    def _fields_and_distances(self, x, s, so):
+        u = self._scaled_coordinates(x, s, so)[:, :-1]
+        rho2 = np.einsum("npk,npk->np", u, u)
+        f = self._b[:-1] * np.exp(-self._a[:-1] * (rho2 - 1.0))
+        fields = f @ self._part_of_prim
+        q = np.sqrt(np.einsum("npk,npk->np", u * self._radii[:-1], u * self._radii[:-1]))
+        rho = np.sqrt(rho2)
+        radial = np.where(rho > 1e-9, q - q / np.maximum(rho, 1e-9), -self._radii[:-1].min(axis=1))
+        return fields, np.minimum.reduceat(radial, self._starts, axis=1)
+
+    def attach(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray, *,
+               max_distance_m: float = 0.1) -> np.ndarray:
+        """Part index (N,) of each point by Eq. 3 (field nearest C); −1 for outliers, points more than
+        ``max_distance_m`` (metres, radial estimate, see module docstring) outside every part."""
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        g, a, x = self._check(global_pose, joint_angles, points)
+        rot, pos, _, _ = self._kinematics(g, a)
+        fields, dist = self._fields_and_distances(x, *self._prim_transforms(rot, pos))
+        part = np.argmin(np.abs(fields - self.level), axis=1)
+        return np.where(dist.min(axis=1, initial=np.inf) > max_distance_m, -1, part)
+
+    # ---------------------------------------------------------------- Eq. 4 and its Jacobian
+    def _attached_field(self, x, att, s, so, gradient: bool):
+        """f^b (n,) of each point in its own part, and ∇_X f^b (n, 3) if ``gradient``."""
+        idx = self._slots[att]  # (n, Pmax)
+        u = self._scaled_coordinates(x, s, so)
+        ug = u[np.arange(len(x))[:, None], idx]  # (n, Pmax, 3)
+        rho2 = np.einsum("npk,npk->np", ug, ug)
+        a = self._a[idx]
+        f = self._b[idx] * np.exp(-a * (rho2 - 1.0))
+        if not gradient:
+            return f.sum(axis=1), None
+        w = (-2.0 * a * f)[:, :, None] * ug
+        grad = np.einsum("npkm,npk->nm", s[idx], w)
+        return f.sum(axis=1), grad
+
+    def _weights(self, weights, att_mask, n):
+        if weights is None:
+            return None
+        w = np.asarray(weights, dtype=float)
+        if w.shape == (len(att_mask),):
+            return w[att_mask]
+        if w.shape == (n,):
+            return w
+        raise InputError(f"weights: expected shape ({len(att_mask)},) or ({n},), found {w.shape}")
+
+    def residuals(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                  attachment: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """r = w · (f^b(X) − C) (n,) over the attached points (attachment ≥ 0), in their order (Eq. 4).
+
+        weights: optional multipliers, (N,) aligned with ``points`` or (n,) aligned with the residuals.
+        """
+        g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
+        mask = att >= 0
+        x, att = x[mask], att[mask]
+        rot, pos, _, _ = self._kinematics(g, a)
+        f, _ = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=False)
+        r = f - self.level
+        w = self._weights(weights, mask, len(x))
+        return r if w is None else r * w
+
+    def residuals_and_jacobian(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                               attachment: np.ndarray, dofs: list[tuple[int, int]],
+                               weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Residuals r (n,) as :meth:`residuals`, J_global (n, 6) with respect to (tx, ty, tz, θx, θy, θz)
+        and J_dofs (n, K) with respect to ``joint_angles[j, slot]`` for each (j, slot) in ``dofs``
+        (analytic, through forward kinematics; the root's own angles get zero columns)."""
+        g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
+        d = np.asarray(dofs, dtype=int).reshape(-1, 2)
+        if len(d) and (d[:, 0].min() < 0 or d[:, 0].max() >= self.skeleton.n_joints
+                       or d[:, 1].min() < 0 or d[:, 1].max() > 2):
+            raise InputError(f"dofs: expected (joint in [0, {self.skeleton.n_joints}), slot in 0..2) pairs, "
+                             f"found {dofs!r}")
+        mask = att >= 0
+        x, att = x[mask], att[mask]
+        rot, pos, factors, partial = self._kinematics(g, a)
+        f, grad = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
+        r = f - self.level
+        twists = self._dof_twists(rot, pos, factors, partial, d)
+        jac = np.hstack([grad, _cross(x, grad)]) @ twists  # (n, 3 + K)
+        j_global = np.hstack([-grad, jac[:, :3]])
+        j_dofs = jac[:, 3:] * self._anc_part[d[:, 0]].T[att]
+        w = self._weights(weights, mask, len(x))
+        if w is not None:
+            r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
+        return r, j_global, j_dofs
+
+    def objective(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                  attachment: np.ndarray) -> float:
+        """F_t = Σ (f^b(X) − C)² over the attached points (Eq. 4), field units squared."""
+        r = self.residuals(global_pose, joint_angles, points, attachment)
+        return float(r @ r)
+
+    # ---------------------------------------------------------------- skin
+    def field_and_gradient(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                           part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f^b (N,) and ∇_X f^b (N, 3) (field units, per metre, world frame) of each point in part ``part``
+        (N,) (all ≥ 0)."""
+        g, a, x, att = self._check(global_pose, joint_angles, points, part)
+        if len(att) and att.min() < 0:
+            raise InputError("part: expected part indices ≥ 0, found −1")
+        rot, pos, _, _ = self._kinematics(g, a)
+        return self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
+
+    def bone_frames(self, global_pose: np.ndarray, joint_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotation (B, 3, 3) and position (B, 3) of each part's bone frame."""
+        g, a, _ = self._check(global_pose, joint_angles, np.zeros((0, 3)))
+        rot, pos, _, _ = self._kinematics(g, a)
+        return rot[self.part_joint], pos[self.part_joint]
+
+    def skin_mesh(self, global_pose: np.ndarray, joint_angles: np.ndarray, *, voxel_m: float = 0.01) -> SkinMesh:
+        """The skin ∪_b {f^b = C} as a triangle mesh (marching cubes, voxel ``voxel_m`` metres)."""
+        if not voxel_m > 0:
+            raise InputError(f"voxel_m: expected a positive size in metres, found {voxel_m!r}")
+        g, a, _ = self._check(global_pose, joint_angles, np.zeros((0, 3)))
+        rot, pos, _, _ = self._kinematics(g, a)
+        s, so = self._prim_transforms(rot, pos)
+        return marching_cubes_skin(self, g, a, rot, pos, s, so, voxel_m)
+
+    def sample_skin(self, global_pose: np.ndarray, joint_angles: np.ndarray, n: int,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """n points (n, 3) on the skin (area-uniform on the mesh, then projected onto f^b = C by Newton
+        steps) and the part (n,) each lies on."""
+        if n < 0:
+            raise InputError(f"n: expected a non-negative count, found {n!r}")
+        mesh = self.skin_mesh(global_pose, joint_angles, voxel_m=0.01)
+        return sample_mesh(self, global_pose, joint_angles, mesh, n, rng)
