@@ -111,9 +111,9 @@ def marching_cubes_skin(body: BodyModel, global_pose: np.ndarray, joint_angles: 
 
 
 def sample_mesh(body: BodyModel, global_pose: np.ndarray, joint_angles: np.ndarray, mesh: SkinMesh, n: int,
-                rng: np.random.Generator, newton_steps: int = 3) -> tuple[np.ndarray, np.ndarray]:
+                rng: np.random.Generator, newton_steps: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """n points (n, 3) area-uniform on ``mesh``, each pulled onto its part's level set f^b = C by Newton
-    steps along ∇f^b, and their parts (n,) (the part of the triangle's first vertex... refined by Eq. 3)."""
+    steps along ∇f^b, and their parts (n,) (chosen by Eq. 3 at the mesh sample)."""
     tri = mesh.vertices[mesh.triangles]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     pick = rng.choice(len(area), size=n, p=area / area.sum())
