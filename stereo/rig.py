@@ -112,17 +112,29 @@ def validate_rig(rig: Rig, where: str) -> None:
         validate_camera(cam, where)
 
 
-def _node_matrix(node: cv2.FileNode, key: str, shape: tuple[int, ...], where: str, name: str) -> np.ndarray:
+def node_values(node: cv2.FileNode, key: str, where: str, name: str) -> np.ndarray:
+    """The numbers of field ``key`` of a FileStorage map ``node`` (a matrix or a list), flattened.
+
+    Raises InputError naming ``where``, camera ``name`` and the field when it is missing or not numeric.
+    """
     sub = node.getNode(key)
     if sub.empty() or sub.isNone():
         raise InputError(f"{where}: camera {name}: missing field '{key}'")
     if sub.isSeq():
-        values = np.array([sub.at(i).real() for i in range(sub.size())], dtype=float)
-    else:
-        mat = sub.mat()
-        if mat is None:
-            raise InputError(f"{where}: camera {name}: field '{key}' is not a matrix")
-        values = np.asarray(mat, dtype=float)
+        items = [sub.at(i) for i in range(sub.size())]
+        if not all(item.isReal() or item.isInt() for item in items):
+            raise InputError(f"{where}: camera {name}: field '{key}' must hold numbers")
+        return np.array([item.real() for item in items], dtype=float)
+    if sub.isReal() or sub.isInt():
+        return np.array([sub.real()], dtype=float)
+    mat = sub.mat() if sub.isMap() else None
+    if mat is None:
+        raise InputError(f"{where}: camera {name}: field '{key}' is not a matrix")
+    return np.asarray(mat, dtype=float).ravel()
+
+
+def _node_matrix(node: cv2.FileNode, key: str, shape: tuple[int, ...], where: str, name: str) -> np.ndarray:
+    values = node_values(node, key, where, name)
     if values.size != int(np.prod(shape)):
         raise InputError(f"{where}: camera {name}: field '{key}' must have {int(np.prod(shape))} values, "
                          f"found {values.size}")

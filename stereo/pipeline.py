@@ -1,0 +1,221 @@
+"""The stereo stage's entry point: one image triple in, the person's cloud in the world frame out.
+
+Per frame (``StereoProcessor.process``), each step a function of its own module:
+
+1. rectify the pairs (cam0, cam1) and (cam0, cam2), undistortion included (:mod:`stereo.rectify`; the maps
+   are computed once, in the constructor);
+2. background-subtract camera 0 and carry the mask into both rectified grids; its bounding box is the ROI
+   SGBM runs on (:mod:`stereo.segment`);
+3. SGBM on both pairs, in two threads (OpenCV releases the GIL) (:mod:`stereo.disparity`);
+4. ranges from disparities, the second pair's resampled onto the first's grid, and the fusion rule
+   (:mod:`stereo.triangulate`);
+5. depth gating of the foreground, back-projection to world points, and the Open3D clean-up — voxel
+   grid, statistical outliers, largest DBSCAN cluster (:mod:`stereo.segment`).
+
+With two cameras the stage runs the one pair; with more than three it uses the first three.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from stereo.cloud import Cloud, write_cloud_ply
+from stereo.disparity import SGBMParams, compute_disparity, disparity_sigma, make_matcher, sgbm_params_for
+from stereo.frames import InputFolder, iter_frames, read_background, read_frame
+from stereo.rectify import RectifiedPair, grid_transfer_maps, rectify_pair, remap
+from stereo.rig import Rig
+from stereo.segment import (
+    CleanParams,
+    ForegroundParams,
+    clean_cloud,
+    depth_gate,
+    foreground_mask,
+    mask_roi,
+    median_background,
+    sample_indices,
+)
+from stereo.triangulate import FusionParams, fuse_ranges, points_from_range, range_from_disparity, ray_norms
+
+log = logging.getLogger(__name__)
+
+__all__ = ["STAGES", "Cloud", "StereoConfig", "StereoProcessor", "background_for_folder", "iter_clouds",
+           "write_cloud_ply"]
+
+STAGES = ("rectify", "mask", "sgbm_h", "sgbm_v", "sgbm", "fuse", "filter", "total")
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Options of the stereo stage (depths in metres, sizes in pixels); defaults for 640×480 people at 2–6 m.
+
+    min_depth_m/max_depth_m bound the SGBM search and the depth gate. mode: ``sgbm_3way`` (default),
+    ``sgbm``, ``hh`` or ``hh4``. use_roi: match only the foreground's bounding box. parallel: run the two
+    pairs in two threads. background_frames: frames sampled for the median background when the folder has
+    none. rectify_alpha: cv2.stereoRectify's scaling (0 = only valid pixels). refine_window: window of the
+    subpixel refinement (:func:`stereo.disparity.refine_disparity`), 0 to keep SGBM's own subpixel values.
+    """
+
+    min_depth_m: float = 1.5
+    max_depth_m: float = 8.0
+    block_size: int = 5
+    mode: str = "sgbm_3way"
+    uniqueness_ratio: int = 10
+    speckle_window_size: int = 100
+    speckle_range: int = 2
+    disp12_max_diff: int = 1
+    refine_window: int = 9
+    rectify_alpha: float = 0.0
+    use_roi: bool = True
+    parallel: bool = True
+    colors: bool = True
+    background_frames: int = 25
+    fusion: FusionParams = field(default_factory=FusionParams)
+    foreground: ForegroundParams = field(default_factory=ForegroundParams)
+    clean: CleanParams = field(default_factory=CleanParams)
+
+
+class StereoProcessor:
+    """Rectification maps, matchers and grids of one rig, computed once; ``process`` turns a triple into a Cloud.
+
+    rig: camera 0 is the reference, camera 1 beside it, camera 2 above or below it. background: camera name
+    → (H, W, 3) uint8 BGR empty scene (only camera 0's is used); without it the whole image is matched and
+    the largest cluster is kept.
+    """
+
+    def __init__(self, rig: Rig, config: StereoConfig = StereoConfig(),
+                 background: dict[str, np.ndarray] | None = None) -> None:
+        if len(rig.cameras) > 3:
+            log.warning("rig has %d cameras; the stereo stage uses the first three", len(rig.cameras))
+        self.rig, self.config = rig, config
+        ref = rig.cameras[0]
+        self.reference = ref.name
+        self.background = None if background is None else background.get(ref.name)
+        self.pairs: list[RectifiedPair] = [rectify_pair(ref, cam, alpha=config.rectify_alpha)
+                                           for cam in rig.cameras[1:3]]
+        self.params: list[SGBMParams] = [
+            sgbm_params_for(p.focal_px, p.baseline_m, min_depth_m=config.min_depth_m,
+                            max_depth_m=config.max_depth_m, block_size=config.block_size, mode=config.mode,
+                            uniqueness_ratio=config.uniqueness_ratio, speckle_window_size=config.speckle_window_size,
+                            speckle_range=config.speckle_range, disp12_max_diff=config.disp12_max_diff,
+                            refine_window=config.refine_window)
+            for p in self.pairs]
+        self.matchers = [make_matcher(p) for p in self.params]
+        self.norms = [ray_norms(p.K_rect, p.size) for p in self.pairs]
+        self.transfers = [grid_transfer_maps(p, self.pairs[0]) for p in self.pairs[1:]]
+        self._pool = ThreadPoolExecutor(max_workers=2) if config.parallel and len(self.pairs) > 1 else None
+
+    @classmethod
+    def for_folder(cls, folder: InputFolder, config: StereoConfig = StereoConfig()) -> StereoProcessor:
+        """A processor for an input folder, with its background (given, or the median of sampled frames)."""
+        return cls(folder.rig, config, background_for_folder(folder, config))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> StereoProcessor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------------- steps
+    def _match(self, k: int, left: np.ndarray, right: np.ndarray,
+               roi: tuple[int, int, int, int] | None) -> tuple[np.ndarray, np.ndarray, float]:
+        t0 = time.perf_counter()
+        disp = compute_disparity(self.matchers[k], self.params[k], left, right, roi)
+        sigma = disparity_sigma(disp)
+        return disp, sigma, (time.perf_counter() - t0) * 1e3
+
+    def process(self, images: dict[str, np.ndarray], frame: int = 0) -> Cloud:
+        """The person's cloud from one frame's images (camera name → (H, W, 3) uint8 BGR)."""
+        cfg, pairs, t = self.config, self.pairs, {}
+        clock = time.perf_counter()
+        t_start = clock
+
+        def lap(name: str) -> None:
+            nonlocal clock
+            now = time.perf_counter()
+            t[name] = (now - clock) * 1e3
+            clock = now
+
+        ref_img = images[self.reference]
+        grey = {name: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for name, img in images.items()}
+        rect = [(remap(grey[p.left], p.maps_left), remap(grey[p.right], p.maps_right)) for p in pairs]
+        colour = remap(ref_img, pairs[0].maps_left) if cfg.colors else None
+        lap("rectify")
+
+        if self.background is not None:
+            fg = foreground_mask(ref_img, self.background, cfg.foreground).astype(np.uint8)
+            fg_rect = [remap(fg, p.maps_left, interpolation=cv2.INTER_NEAREST).astype(bool) for p in pairs]
+        else:
+            fg_rect = [np.ones((p.size[1], p.size[0]), dtype=bool) for p in pairs]
+        # ROI: the foreground's bounding box (an empty mask gives an empty box, hence an empty cloud)
+        rois = [(mask_roi(m, margin_px=2 * cfg.block_size) or (0, 0, 0, 0)) if cfg.use_roi else None
+                for m in fg_rect]
+        lap("mask")
+
+        jobs = [(k, *rect[k], rois[k]) for k in range(len(pairs))]
+        if self._pool is not None:
+            results = list(self._pool.map(lambda job: self._match(*job), jobs))
+        else:
+            results = [self._match(*job) for job in jobs]
+        t["sgbm_h"] = results[0][2]
+        t["sgbm_v"] = results[1][2] if len(results) > 1 else 0.0
+        lap("sgbm")
+
+        ranges = [range_from_disparity(p, d, s, n) for p, (d, s, _), n in zip(pairs, results, self.norms, strict=True)]
+        fused, sigma = ranges[0]
+        d_sigma = results[0][1]
+        for k in range(1, len(pairs)):
+            moved = _transfer(np.dstack([*ranges[k], results[k][1]]), self.transfers[k - 1])
+            fused, _source = fuse_ranges(fused, sigma, d_sigma, moved[..., 0], moved[..., 1], moved[..., 2],
+                                         cfg.fusion)
+        keep = depth_gate(fused, fg_rect[0], min_m=cfg.min_depth_m, max_m=cfg.max_depth_m, gate_m=cfg.clean.gate_m)
+        points = points_from_range(pairs[0], fused, keep, self.norms[0])
+        colours = None
+        if colour is not None:
+            sel = keep & np.isfinite(fused)
+            colours = colour[sel][:, ::-1].astype(np.float32) * (1.0 / 255.0)
+        lap("fuse")
+
+        cleaned, cleaned_colours = clean_cloud(points, colours, cfg.clean)
+        lap("filter")
+        t["total"] = (time.perf_counter() - t_start) * 1e3
+        return Cloud(frame=frame, points=cleaned, colors=cleaned_colours, n_raw=len(points), timings_ms=t)
+
+
+def _transfer(stack: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Resample an (H, W, C) float32 map onto another grid, nearest neighbour, NaN outside."""
+    return cv2.remap(np.ascontiguousarray(stack, dtype=np.float32), maps[0], maps[1], cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=(np.nan,) * 4)
+
+
+def background_for_folder(folder: InputFolder, config: StereoConfig = StereoConfig()) -> dict[str, np.ndarray]:
+    """Camera 0's empty scene: ``DIR/background/`` when present, else a median of sampled frames.
+
+    Returns camera name → (H, W, 3) uint8 BGR. The median reads ``config.background_frames`` frames spread
+    over the sequence (one at a time, keeping only camera 0's image).
+    """
+    ref = folder.rig.cameras[0].name
+    given = read_background(folder)
+    if given is not None and ref in given:
+        return given
+    idx = sample_indices(folder.n_frames, config.background_frames)
+    log.info("no background image for %s: median of %d frames", ref, len(idx))
+    return {ref: median_background([read_frame(folder, int(i))[ref] for i in idx])}
+
+
+def iter_clouds(folder: InputFolder, config: StereoConfig = StereoConfig()) -> Iterator[Cloud]:
+    """Stream the person's cloud of every frame of an input folder (one frame in memory at a time)."""
+    with StereoProcessor.for_folder(folder, config) as proc:
+        for index, images in iter_frames(folder):
+            yield proc.process(images, frame=index)

@@ -1,0 +1,142 @@
+"""Person extraction: background subtraction, the person's image ROI, depth gating, and cloud clean-up.
+
+Image side (camera 0, before rectification): the person is where the frame differs from the background —
+``DIR/background/`` when the folder has it, else a per-pixel median over a bounded sample of the sequence
+(:func:`median_background`; right while the person covers any pixel in fewer than half of the sampled
+frames, i.e. while they move). Cloud side (Open3D): voxel down-sampling to the target spacing, statistical
+outlier removal, and the largest DBSCAN cluster — the person, not stray blobs of wrong matches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ForegroundParams:
+    """Background subtraction: grey-level threshold after a Gaussian blur of ``blur_px``, morphology sizes."""
+
+    threshold: float = 18.0
+    blur_px: int = 5
+    open_px: int = 3
+    close_px: int = 9
+    min_area_px: int = 400
+
+
+@dataclass(frozen=True)
+class CleanParams:
+    """Cloud clean-up (metres): voxel size, statistical outlier removal, DBSCAN, and the depth gate.
+
+    gate_m: points farther than this from the median range of the foreground are dropped (the person is
+    well under a metre deep). ``voxel_m = 0`` keeps every point. ``dbscan_eps_m = 0`` skips clustering.
+    """
+
+    voxel_m: float = 0.02
+    sor_neighbors: int = 12
+    sor_std_ratio: float = 2.0
+    dbscan_eps_m: float = 0.06
+    dbscan_min_points: int = 6
+    gate_m: float = 0.8
+
+
+def median_background(images: Sequence[np.ndarray]) -> np.ndarray:
+    """Per-pixel median of a few frames (K, H, W, 3) uint8 → (H, W, 3) uint8: the empty scene.
+
+    Memory is K·H·W·3 bytes (25 frames of 640×480: 23 MB); callers pass a bounded sample of frames.
+    """
+    if len(images) == 0:
+        raise ValueError("median_background needs at least one image")
+    stack = np.stack(images, axis=0)
+    return np.median(stack, axis=0).round().astype(np.uint8)
+
+
+def sample_indices(n_frames: int, max_frames: int) -> np.ndarray:
+    """At most ``max_frames`` frame indices spread evenly over ``0..n_frames−1`` (for the median background)."""
+    return np.unique(np.linspace(0, n_frames - 1, num=min(n_frames, max_frames)).round().astype(int))
+
+
+def foreground_mask(image: np.ndarray, background: np.ndarray,
+                    params: ForegroundParams = ForegroundParams()) -> np.ndarray:
+    """Pixels that differ from the background: (H, W) bool, for (H, W, 3) uint8 BGR frame and background.
+
+    The difference is the largest per-channel absolute difference of the blurred images (robust to sensor
+    noise and to colour-only changes); then an opening removes specks, a closing fills small holes, and
+    connected blobs smaller than ``min_area_px`` are dropped.
+    """
+    k = params.blur_px | 1
+    a = cv2.GaussianBlur(image, (k, k), 0)
+    b = cv2.GaussianBlur(background, (k, k), 0)
+    diff = cv2.absdiff(a, b)
+    diff = diff.max(axis=2) if diff.ndim == 3 else diff
+    mask = (diff > params.threshold).astype(np.uint8)
+    if params.open_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((params.open_px, params.open_px), np.uint8))
+    if params.close_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((params.close_px, params.close_px), np.uint8))
+    if params.min_area_px > 0:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        keep = np.zeros(n, dtype=bool)
+        keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= params.min_area_px
+        mask = keep[labels]
+    return mask.astype(bool)
+
+
+def mask_roi(mask: np.ndarray, margin_px: int = 8) -> tuple[int, int, int, int] | None:
+    """Bounding box ``(x0, y0, x1, y1)`` (half-open, pixels) of a (H, W) bool mask grown by a margin; None if empty."""
+    rows, cols = np.any(mask, axis=1), np.any(mask, axis=0)
+    if not rows.any():
+        return None
+    y0, y1 = np.argmax(rows), len(rows) - np.argmax(rows[::-1])
+    x0, x1 = np.argmax(cols), len(cols) - np.argmax(cols[::-1])
+    h, w = mask.shape
+    return (max(0, int(x0) - margin_px), max(0, int(y0) - margin_px), min(w, int(x1) + margin_px),
+            min(h, int(y1) + margin_px))
+
+
+def depth_gate(range_m: np.ndarray, mask: np.ndarray, *, min_m: float, max_m: float, gate_m: float) -> np.ndarray:
+    """Mask (H, W) bool of foreground pixels whose range lies in [min_m, max_m] and within ``gate_m`` of their median.
+
+    range_m: (H, W) metres (NaN = none); mask: (H, W) bool foreground.
+    """
+    with np.errstate(invalid="ignore"):
+        keep = mask & (range_m >= min_m) & (range_m <= max_m)
+    if not keep.any():
+        return keep
+    median = float(np.median(range_m[keep]))
+    with np.errstate(invalid="ignore"):
+        return keep & (np.abs(range_m - median) <= gate_m)
+
+
+def clean_cloud(points: np.ndarray, colors: np.ndarray | None,
+                params: CleanParams = CleanParams()) -> tuple[np.ndarray, np.ndarray | None]:
+    """Voxel down-sampling, statistical outlier removal and the largest DBSCAN cluster (Open3D).
+
+    points: (N, 3) float32 metres; colors: (N, 3) float32 in 0..1 or None. Returns the kept points (M, 3)
+    float32 and colours (M, 3) float32 or None. Voxel first: the later steps then work on ~2 000 points
+    instead of ~30 000, and averaging within a 2 cm voxel already damps the per-pixel matching noise.
+    """
+    import open3d as o3d
+
+    if len(points) == 0:
+        return points.reshape(0, 3).astype(np.float32), None if colors is None else colors.reshape(0, 3)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    if colors is not None:
+        pcd.colors = o3d.utility.Vector3dVector(colors.astype(np.float64))
+    if params.voxel_m > 0:
+        pcd = pcd.voxel_down_sample(params.voxel_m)
+    if params.sor_neighbors > 0 and len(pcd.points) > params.sor_neighbors:
+        pcd, _ = pcd.remove_statistical_outlier(nb_neighbors=params.sor_neighbors, std_ratio=params.sor_std_ratio)
+    if params.dbscan_eps_m > 0 and len(pcd.points) > 0:
+        labels = np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps_m, min_points=params.dbscan_min_points))
+        if labels.max(initial=-1) >= 0:
+            largest = np.bincount(labels[labels >= 0]).argmax()
+            pcd = pcd.select_by_index(np.nonzero(labels == largest)[0])
+        else:
+            pcd = o3d.geometry.PointCloud()
+    out = np.asarray(pcd.points, dtype=np.float32).reshape(-1, 3)
+    out_colors = np.asarray(pcd.colors, dtype=np.float32).reshape(-1, 3) if colors is not None else None
+    return out, out_colors
