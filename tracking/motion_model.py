@@ -31,8 +31,9 @@ channels because the BVH joint frames are world-aligned, so all three are kept),
 Spine1, Neck, Neck1, Head, LeftArm, LeftForeArm, RightArm, RightForeArm (shoulders and elbows).
 DOF names are ``"<CMU joint>.<world axis>"`` (``"LeftLeg.X"`` is mostly knee flexion).
 Left out: the root (its rotation is the global pose G, which the tracker estimates, §4); LHipJoint,
-RHipJoint, LeftShoulder, RightShoulder (channels zero throughout); the toes, hands, fingers and thumbs
-(noisy: jumps of 20–360° between frames, or constant).
+RHipJoint, LeftShoulder, RightShoulder (channels zero throughout); LeftHandIndex1, RightHandIndex1
+(constant); the toes, fingers and thumbs (noisy: jumps of 40–360° between frames); the hands (one live
+wrist channel, jumps of 15–30° between frames in some clips, and too small to be seen in the stereo).
 """
 
 from __future__ import annotations
