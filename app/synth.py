@@ -1,0 +1,312 @@
+"""``strider synth``: a synthetic trinocular sequence with ground truth, in the input-folder layout.
+
+A mocap clip poses the soft-object body (:mod:`tracking.body`); the motion is resampled to the camera
+rate, optionally blended into a second clip, and placed so that the person crosses in front of the rig
+(:mod:`app.synth_motion`); three cameras of a Digiclops-like rig render it in a textured room
+(:mod:`app.synth_scene`, :mod:`app.synth_texture`). Output folder (the input-folder contract)::
+
+    DIR/rig.yaml                    fps and cameras (stereo.rig.write_rig_yaml), camera 0 the reference
+    DIR/<camera>/000000.jpg …       one image per frame and camera (JPEG, quality ≥ 90, or PNG)
+    DIR/background/<camera>.png     the empty room (as the mean of many frames: a quarter of the noise)
+    DIR/truth/joints.csv, poses.bvh, body.json, meta.json   (see app.synth_truth)
+
+Everything is written into a hidden temporary folder beside DIR and renamed at the end, so an interrupted
+run leaves no half-written DIR. The same options give the same bytes: every random draw is seeded (sensor
+noise by (seed, frame, camera), textures by the texture seed) and no file holds a time stamp.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.progress import Progress
+from app.synth_motion import Clip, SynthMotion, load_clip, place_motion, synth_motion
+from app.synth_scene import (
+    CameraView,
+    Room,
+    body_scene,
+    cast_body,
+    digiclops_rig,
+    expose,
+    render_room,
+    room_for,
+    shade_body,
+    skin_albedo,
+)
+from app.synth_truth import joints_csv_text, write_json
+from stereo.errors import InputError
+from stereo.rig import Rig, read_rig_yaml, write_rig_yaml
+from tracking.body import BodyModel, BodyShape
+from tracking.bvh import read_bvh, write_bvh
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """Everything that defines a synthetic sequence (lengths in metres, angles in degrees)."""
+
+    clip: Path
+    output: Path
+    fps: float | None = None  # None: the rig file's, else 14
+    frames: int | None = None  # None: as many as the clip(s) allow
+    start_s: float = 0.0
+    distance_m: float = 3.5
+    heading_deg: float = -30.0
+    seed: int = 0
+    texture_seed: int | None = None  # None: the seed
+    height_m: float | None = None  # body height (skin, rest pose); None: the clip subject's
+    rig_yaml: Path | None = None
+    camera_height_m: float = 1.3
+    baseline_m: float = 0.10
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 60.0
+    blend: Path | None = None
+    blend_at: int | None = None
+    blend_frames: int = 6
+    exposure: float = 1.3
+    noise: float = 1.0
+    image_format: str = "jpg"
+    jpeg_quality: int = 92
+    voxel_m: float = 0.01
+    overwrite: bool = False
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    """What :func:`synthesize` made: the folder, its frame count and the mean render time per frame (s)."""
+
+    output: Path
+    frames: int
+    seconds_per_frame: float
+
+
+def _check(opts: SynthOptions) -> None:
+    """InputError naming the option for values that cannot work."""
+    checks = [
+        (opts.fps is None or (math.isfinite(opts.fps) and opts.fps > 0), "--fps", "a positive rate", opts.fps),
+        (opts.frames is None or opts.frames >= 1, "--frames", "at least 1", opts.frames),
+        (math.isfinite(opts.start_s) and opts.start_s >= 0, "--start", "seconds ≥ 0", opts.start_s),
+        (0.5 <= opts.distance_m <= 30, "--distance", "0.5 to 30 m", opts.distance_m),
+        (opts.height_m is None or 0.8 <= opts.height_m <= 2.5, "--height", "0.8 to 2.5 m", opts.height_m),
+        (0.2 <= opts.camera_height_m <= 5, "--camera-height", "0.2 to 5 m", opts.camera_height_m),
+        (0.01 <= opts.baseline_m <= 1.0, "--baseline", "0.01 to 1 m", opts.baseline_m),
+        (16 <= opts.width <= 8192 and 16 <= opts.height <= 8192, "--size", "16 to 8192 px", (opts.width, opts.height)),
+        (10 <= opts.hfov_deg <= 150, "--hfov", "10 to 150 degrees", opts.hfov_deg),
+        (0 < opts.exposure <= 4, "--exposure", "a factor in (0, 4]", opts.exposure),
+        (0 <= opts.noise <= 20, "--noise", "a factor in [0, 20]", opts.noise),
+        (opts.image_format in ("jpg", "png"), "--format", "jpg or png", opts.image_format),
+        (1 <= opts.jpeg_quality <= 100, "--jpeg-quality", "1 to 100", opts.jpeg_quality),
+        (0.004 <= opts.voxel_m <= 0.05, "--voxel", "0.004 to 0.05 m", opts.voxel_m),
+        (opts.blend is None or opts.blend_at is not None, "--blend-at", "a frame index with --blend", opts.blend_at),
+        (opts.blend is not None or opts.blend_at is None, "--blend-at", "only with --blend", opts.blend_at),
+        (opts.blend_frames >= 1, "--blend-frames", "at least 1", opts.blend_frames),
+    ]
+    for ok, name, expected, found in checks:
+        if not ok:
+            raise InputError(f"{name}: expected {expected}, found {found}")
+
+
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def _rig(opts: SynthOptions) -> Rig:
+    if opts.rig_yaml is not None:
+        rig = read_rig_yaml(opts.rig_yaml)
+        return Rig(rig.cameras, float(opts.fps or rig.fps))
+    return digiclops_rig(fps=float(opts.fps or 14.0), width=opts.width, height=opts.height, hfov_deg=opts.hfov_deg,
+                         baseline_m=opts.baseline_m, camera_height_m=opts.camera_height_m,
+                         look_distance_m=opts.distance_m)
+
+
+def rest_skin_height(skeleton, shape: BodyShape) -> float:
+    """Height (m) of the skin in the rest pose, soles to crown."""
+    model = BodyModel(skeleton, shape)
+    skin = model.skin_mesh(np.zeros(6), np.zeros((skeleton.n_joints, 3)), voxel_m=0.01)
+    return float(np.ptp(skin.vertices[:, 2]))
+
+
+def _load_clips(opts: SynthOptions, shape: BodyShape) -> tuple[Clip, Clip | None, float]:
+    """The clip(s), scaled to the body height asked for, and the scale factor."""
+    scale = 1.0
+    if opts.height_m is not None:
+        natural = rest_skin_height(read_bvh(opts.clip).skeleton, shape)
+        scale = opts.height_m / natural
+    a = load_clip(opts.clip, scale=scale)
+    b = load_clip(opts.blend, scale=scale) if opts.blend is not None else None
+    return a, b, scale
+
+
+def _prepare_output(opts: SynthOptions) -> Path:
+    out = Path(opts.output)
+    if out.exists() and not opts.overwrite:
+        raise InputError(f"{out}: already exists (use --overwrite to replace it)")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result should look like any folder
+    return tmp
+
+
+def _commit_output(tmp: Path, out: Path) -> None:
+    """Rename the finished temporary folder to ``out`` (replacing an old one only now)."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _encode(image_rgb: np.ndarray, fmt: str, quality: int) -> bytes:
+    bgr = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR)
+    if fmt == "jpg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    else:
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    if not ok:  # pragma: no cover - OpenCV refuses only on bugs
+        raise RuntimeError(f"cv2.imencode failed for {fmt}")
+    return buf.tobytes()
+
+
+def render_frame(views: list[CameraView], room: Room, skin, albedo: np.ndarray, reference_m: float
+                 ) -> list[np.ndarray]:
+    """Linear radiance (H, W, 3) float32 of each camera for one posed skin (before the sensor)."""
+    scene = body_scene(skin.vertices, skin.triangles)
+    images = []
+    for view in views:
+        hits = cast_body(view.camera, view.rays, scene, skin.vertices, skin.triangles, skin.vertex_part,
+                         view.room_depth_m)
+        img = view.room_radiance.copy()
+        if hits.rows.size:
+            rad = shade_body(hits, view.camera, view.rays, skin.triangles, skin.normals, albedo, room, reference_m)
+            img[hits.rows, hits.cols] = (rad * view.vignette[hits.rows, hits.cols, None]).astype(np.float32)
+        images.append(img)
+    return images
+
+
+def synthesize(opts: SynthOptions) -> SynthResult:
+    """Render the sequence described by ``opts`` into ``opts.output`` (module docstring)."""
+    _check(opts)
+    for path, name in ((opts.clip, "CLIP"), (opts.blend, "--blend")):
+        if path is not None and not Path(path).is_file():
+            raise InputError(f"{path}: no such BVH file ({name})")
+    if Path(opts.output).exists() and not opts.overwrite:
+        raise InputError(f"{opts.output}: already exists (use --overwrite to replace it)")
+    texture_seed = opts.seed if opts.texture_seed is None else opts.texture_seed
+    shape = BodyShape.default()
+    rig = _rig(opts)
+    a, b, scale = _load_clips(opts, shape)
+    seq = synth_motion(a, fps=rig.fps, frames=opts.frames, start_s=opts.start_s, other=b, blend_at=opts.blend_at,
+                       blend_frames=opts.blend_frames)
+    placed, placement = place_motion(seq.motion, rig.cameras[0], distance_m=opts.distance_m,
+                                     heading_deg=opts.heading_deg)
+    tmp = _prepare_output(opts)
+    try:
+        seconds = _write_sequence(opts, tmp, rig, seq, placed, placement, shape, scale, texture_seed, a, b)
+        _commit_output(tmp, Path(opts.output))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return SynthResult(Path(opts.output), placed.n_frames, seconds)
+
+
+def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placement, shape: BodyShape, scale: float,
+                    texture_seed: int, a: Clip, b: Clip | None) -> float:
+    """Write every file of the sequence into ``tmp``; returns the mean seconds per rendered frame."""
+    truth = tmp / "truth"
+    truth.mkdir()
+    write_bvh(truth / "poses.bvh", placed)
+    motion = read_bvh(truth / "poses.bvh")  # render exactly what the truth file says (rounded to its digits)
+    write_rig_yaml(tmp / "rig.yaml", rig)
+    model = BodyModel(motion.skeleton, shape)
+    room = room_for(rig.cameras[0], placement.target_m, seed=texture_seed)
+    reference_m = opts.distance_m
+    views = [render_room(cam, room, reference_m) for cam in rig.cameras]
+    (tmp / "background").mkdir()
+    for k, view in enumerate(views):
+        (tmp / view.camera.name).mkdir()
+        rng = np.random.default_rng([opts.seed, 0, k])
+        bg = expose(view.room_radiance, rng, exposure=opts.exposure, noise=opts.noise / 4)
+        (tmp / "background" / f"{view.camera.name}.png").write_bytes(_encode(bg, "png", 0))
+    poses = motion.global_poses()
+    heights = []
+    start = time.perf_counter()
+    with Progress("synth", total=motion.n_frames, quiet=opts.quiet) as progress:
+        for f in range(motion.n_frames):
+            skin = model.skin_mesh(poses[f], motion.rotations[f], voxel_m=opts.voxel_m)
+            heights.append(float(skin.vertices[:, 2].max()))
+            albedo = skin_albedo(skin, model.part_names, texture_seed)
+            radiances = render_frame(views, room, skin, albedo, reference_m)
+            for k, (view, radiance) in enumerate(zip(views, radiances, strict=True)):
+                rng = np.random.default_rng([opts.seed, 1, f, k])
+                image = expose(radiance, rng, exposure=opts.exposure, noise=opts.noise)
+                name = f"{f:06d}.{opts.image_format}"
+                (tmp / view.camera.name / name).write_bytes(_encode(image, opts.image_format, opts.jpeg_quality))
+            progress.step()
+    seconds = (time.perf_counter() - start) / max(motion.n_frames, 1)
+    (truth / "joints.csv").write_text(joints_csv_text(motion), encoding="utf-8")
+    height_m = rest_skin_height(motion.skeleton, shape)
+    write_json(truth / "body.json", {
+        "model": "tracking.body.BodyModel", "skeleton": "poses.bvh", "shape": shape.to_dict(),
+        "voxel_m": opts.voxel_m, "height_m": round(height_m, 4), "skeleton_scale": round(scale, 6),
+        "texture_seed": texture_seed,
+    })
+    write_json(truth / "meta.json", _meta(opts, rig, seq, placement, texture_seed, height_m, scale, a, b, room))
+    return seconds
+
+
+def _clip_info(clip: Clip) -> dict:
+    return {"path": Path(clip.path).as_posix(), "sha256_16": _file_digest(Path(clip.path)), "activity": clip.activity,
+            "skipped_frames": clip.skipped, "duration_s": round(clip.duration_s, 4)}
+
+
+def _r(x: float, nd: int = 6) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+
+
+def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_seed: int, height_m: float,
+          scale: float, a: Clip, b: Clip | None, room: Room) -> dict:
+    n = seq.motion.n_frames
+    return {
+        "format": "strider-synth", "version": FORMAT_VERSION,
+        "clip": _clip_info(a),
+        "blend": None if b is None else {**_clip_info(b), "at_frame": opts.blend_at, "frames": opts.blend_frames},
+        "seed": opts.seed, "texture_seed": texture_seed,
+        "fps": rig.fps, "frames": n, "start_s": opts.start_s,
+        "distance_m": opts.distance_m, "heading_deg": opts.heading_deg,
+        "body_height_m": round(height_m, 4), "skeleton_scale": round(scale, 6),
+        "placement": {"yaw_deg": _r(math.degrees(placement.yaw_rad), 4),
+                      "shift_m": [_r(v) for v in placement.shift_m], "target_m": [_r(v) for v in placement.target_m]},
+        "rig": "rig.yaml" if opts.rig_yaml is None else Path(opts.rig_yaml).as_posix(),
+        "cameras": list(rig.names),
+        "room": {"wall_point_m": [_r(v) for v in room.wall_point_m], "wall_normal": [_r(v) for v in room.wall_normal],
+                 "light_m": [_r(v) for v in room.light_m], "floor_z_m": 0.0},
+        "render": {"image_format": opts.image_format, "jpeg_quality": opts.jpeg_quality, "exposure": opts.exposure,
+                   "noise": opts.noise, "voxel_m": opts.voxel_m},
+        "time_s": [_r(i / rig.fps) for i in range(n)],
+        "activity": list(seq.activity),
+        "blend_weight": [_r(w, 4) for w in seq.weights],
+        "phase": [_r(p, 4) for p in seq.phase],
+        "clip_time_s": [[_r(t, 4) for t in row] for row in seq.clip_times_s],
+    }
