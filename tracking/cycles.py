@@ -17,7 +17,8 @@ Pipeline (:func:`clip_cycles`)
    must lie in the upper half of the signal's range, drop by a third of the range on at least one side
    within 0.4 s (one side, so that strikes near the clip's ends count), lie at least 0.4 s from the
    next, and have the foot in the lower half of its height range; it is refined to a fraction of a
-   frame by a parabola.
+   frame by a parabola. In walking the peak comes a few frames (≈0.03–0.06 s) before the foot comes to
+   rest on the floor; the offset is consistent from cycle to cycle, which is what the model needs.
 3. Cycles: each pair of consecutive heel strikes of one foot is a cycle if it holds exactly one heel
    strike of the other foot, between 30 % and 70 % of the way through, and lasts between 0.4 s and 2 s.
    The part-cycles before the first and after the last heel strike are reported as partial and not used.
