@@ -66,6 +66,22 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+_SINGLE_THREAD_MNK = 2**18
+
+
+def _thin_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a (n, k) @ b (k, m) in row blocks small enough (n·k·m ≤ 2¹⁸) that OpenBLAS runs each block on one
+    thread: for these thin products its threads cost more than they save, and on a shared 2-core machine
+    a threaded GEMM that waits for a busy core can be ten times slower."""
+    rows = max(64, _SINGLE_THREAD_MNK // max(1, a.shape[1] * b.shape[1]))
+    if len(a) <= rows:
+        return a @ b
+    out = np.empty((len(a), b.shape[1]))
+    for i in range(0, len(a), rows):
+        np.matmul(a[i:i + rows], b, out=out[i:i + rows])
+    return out
+
+
 def robust_weights(residuals: np.ndarray, scale: float, kind: str = "geman_mcclure") -> np.ndarray:
     """Multipliers w (n,) for the residuals (pass as ``weights``) so that Σ (w r)² is, at the current
     residuals, an iteratively reweighted form of a robust cost (IRLS).
@@ -203,7 +219,7 @@ class BodyModel:
     def _scaled_coordinates(points: np.ndarray, s: np.ndarray, so: np.ndarray) -> np.ndarray:
         """u (N, P+1, 3) of every point in every primitive: one (N, 3) @ (3, 3P) product."""
         t = s.transpose(2, 0, 1).reshape(3, -1)
-        return (points @ t - so.reshape(-1)).reshape(len(points), len(s), 3)
+        return (_thin_matmul(points, t) - so.reshape(-1)).reshape(len(points), len(s), 3)
 
     # ---------------------------------------------------------------- validation
     def _check(self, global_pose, joint_angles, points, attachment=None):
@@ -257,17 +273,20 @@ class BodyModel:
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _attached_field(self, x, att, s, so, gradient: bool):
-        """f^b (n,) of each point in its own part, and ∇_X f^b (n, 3) if ``gradient``."""
-        idx = self._slots[att]  # (n, Pmax)
-        u = self._scaled_coordinates(x, s, so)
-        ug = u[np.arange(len(x))[:, None], idx]  # (n, Pmax, 3)
+        """f^b (n,) of each point in its own part, and ∇_X f^b (n, 3) if ``gradient``.
+
+        Only the primitives of the point's part are evaluated (``_slots``, padded with the dummy).
+        """
+        idx = np.take(self._slots, att, axis=0)  # (n, Pmax)
+        sg = np.take(s, idx, axis=0)  # (n, Pmax, 3, 3)
+        ug = np.einsum("npkm,nm->npk", sg, x) - np.take(so, idx, axis=0)  # u_i = S_i X − S_i o_i
         rho2 = np.einsum("npk,npk->np", ug, ug)
-        a = self._a[idx]
-        f = self._b[idx] * np.exp(-a * (rho2 - 1.0))
+        a = np.take(self._a, idx)
+        f = np.take(self._b, idx) * np.exp(-a * (rho2 - 1.0))
         if not gradient:
             return f.sum(axis=1), None
-        w = (-2.0 * a * f)[:, :, None] * ug
-        grad = np.einsum("npkm,npk->nm", s[idx], w)
+        w = (-2.0 * a * f)[:, :, None] * ug  # ∂f_i/∂u_i
+        grad = np.einsum("npkm,npk->nm", sg, w)  # Σ_i S_iᵀ ∂f_i/∂u_i
         return f.sum(axis=1), grad
 
     def _weights(self, weights, att_mask, n):
@@ -313,9 +332,10 @@ class BodyModel:
         f, grad = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
         r = f - self.level
         twists = self._dof_twists(rot, pos, factors, partial, d)
-        jac = np.hstack([grad, _cross(x, grad)]) @ twists  # (n, 3 + K)
-        j_global = np.hstack([-grad, jac[:, :3]])
-        j_dofs = jac[:, 3:] * self._anc_part[d[:, 0]].T[att]
+        screw = np.hstack([grad, _cross(x, grad)])  # (n, 6): [g, X × g]
+        j_global = np.hstack([-grad, _thin_matmul(screw, twists[:, :3])])
+        j_dofs = _thin_matmul(screw, twists[:, 3:])  # (n, K), zeroed where DOF k does not move the part
+        np.multiply(j_dofs, np.take(self._anc_part[d[:, 0]].T, att, axis=0), out=j_dofs)
         w = self._weights(weights, mask, len(x))
         if w is not None:
             r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
