@@ -64,8 +64,8 @@ class BodyShape:
     a_i (see :mod:`tracking.body`).
     """
 
-    pelvis_width: float = 1.80
-    pelvis_depth: float = 0.66
+    pelvis_width: float = 1.70
+    pelvis_depth: float = 0.64
     pelvis_height: float = 0.80
     waist_width: float = 0.78
     waist_depth: float = 0.60
@@ -81,8 +81,8 @@ class BodyShape:
     forearm_radius: float = 0.22
     wrist_radius: float = 0.15
     hand_length: float = 0.95
-    hand_width: float = 0.26
-    hand_thickness: float = 0.13
+    hand_width: float = 0.30
+    hand_thickness: float = 0.16
     thigh_radius: float = 0.21
     knee_radius: float = 0.125
     calf_radius: float = 0.128
@@ -186,12 +186,12 @@ def build_primitives(skeleton: Skeleton, shape: BodyShape) -> Primitives:
 
     # Trunk: long axis up the spine, second axis lateral (x).
     trunk = _frame(up, x)
-    pelvis_c = hips + 0.35 * (hip_mid - hips) + 0.02 * spine * y
+    pelvis_c = hips + 0.6 * np.dot(hip_mid - hips, up) * up + 0.03 * spine * y
     add("pelvis", pelvis_c, trunk, [0.5 * s.pelvis_height * spine, 0.5 * s.pelvis_width * hip_sep,
                                     0.5 * s.pelvis_depth * spine])
-    spine_p, spine1_p = pos["Spine"], pos["Spine1"]
-    add("abdomen", 0.5 * (spine_p + spine1_p) - 0.25 * (spine1_p - spine_p) + 0.03 * spine * y, trunk,
-        [0.36 * spine, 0.5 * s.waist_width * sh_sep, 0.5 * s.waist_depth * spine])
+    spine1_p = pos["Spine1"]
+    add("abdomen", hips + 0.3 * spine * up + 0.02 * spine * y, trunk,
+        [0.46 * spine, 0.5 * s.waist_width * sh_sep, 0.5 * s.waist_depth * spine])
     chest_c = spine1_p + 0.05 * spine * up + 0.02 * spine * y
     add("chest", chest_c, trunk, [0.34 * spine, 0.5 * s.chest_width * sh_sep, 0.5 * s.chest_depth * spine])
     add("chest", sh_mid + 0.02 * spine * up + 0.04 * spine * y, _frame(x, up),
