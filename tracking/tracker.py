@@ -9,7 +9,9 @@ Steps (:func:`track_sequence`):
    by hand and interpolated μ linearly between hand-set ends).
 2. **Recursive global pose** (§4): G_t fitted by Levenberg–Marquardt with Θ(μ_t) held, started from
    G_{t−1} moved by the cloud's displacement.
-3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8), then, for ``style="variable"``,
+3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8); then the person's segment
+   lengths are fitted with the poses held (:mod:`tracking.proportions`) and the steady fit repeated;
+   then, for ``style="variable"``,
    one α per window of frames (Eq. 10) started from the steady solution. Both refine G_t and μ_t; points
    are re-attached (Eq. 3) after every accepted step. Long sequences are fitted in overlapping chunks,
    so memory and time grow linearly with length.
@@ -34,6 +36,7 @@ from tracking.problem import (
     PriorWeights,
     SequenceProblem,
 )
+from tracking.proportions import fit_proportions
 from tracking.skeleton import Skeleton, forward_kinematics, generic_skeleton
 from tracking.solver import levenberg_marquardt
 
@@ -55,6 +58,8 @@ class TrackerOptions:
     heading: float | None = None           # heading override (radians, 0 = walking towards −Y)
     height_m: float | None = None          # stature override
     skeleton: Skeleton | None = None       # a known subject's skeleton instead of the scaled generic one
+    fit_proportions: bool = True           # fit segment lengths to the sequence (tracking.proportions)
+    refine_stiffness: float = 0.5          # final per-frame refinement of all angles about Θ(μ_t, α_t); 0 = off
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
     chunk_overlap: int = 8
     divergence_rms: float = 0.25           # RMS field residual above which a frame is flagged
@@ -185,34 +190,45 @@ def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options
     g[:, :2] = centres
     g[:, 2] = root_z
     g[:, 5] = heading
-    leg = _leg_length(skeleton)
-    activities = [a for a in model.activities] or ["walk"]
-    search_frames = np.flatnonzero(~lost)[:24]
-    best = (np.inf, 0.0, 0.0, activities[0])
-    frames_t = np.arange(t_count)
-    for activity in activities:
-        alpha = _activity_mean(model, activity)
-        f0 = _frequency_prior(model, activity, speed, leg)
-        phases_1 = [options.init_phase] if options.init_phase is not None else np.linspace(0, 1, 20, endpoint=False)
-        for f in f0 * np.array([0.85, 1.0, 1.15]):
-            for mu1 in phases_1:
-                mu = mu1 + f * frames_t / fps
-                theta = model.theta(mu[search_frames], alpha)
-                angles = model.joint_angles(theta, skeleton)
-                cost = 0.0
-                for k, t in enumerate(search_frames):
-                    att = body.attach(g[t], angles[k], clouds[t], max_distance_m=2 * options.max_distance_m)
-                    r = body.residuals(g[t], angles[k], clouds[t], att)
-                    outliers = len(clouds[t]) - len(r)
-                    cost += (float(r @ r) + outliers * _outlier_cost(body)) / max(len(clouds[t]), 1)
-                if cost < best[0]:
-                    best = (cost, float(mu1), float(f), activity)
-    _, mu1, f, activity = best
+    mu1, f, activity = _search_phase(body, model, clouds, g, lost, fps, speed, options)
     log.info("initial phase %.2f, frequency %.2f Hz, activity %s, heading %.2f rad, stature %.2f m",
              mu1, f, activity, heading, height)
-    return Initialisation(skeleton=skeleton, height_m=height, global_poses=g, phases=mu1 + f * frames_t / fps,
+    return Initialisation(skeleton=skeleton, height_m=height, global_poses=g,
+                          phases=mu1 + f * np.arange(t_count) / fps,
                           coefficients=_activity_mean(model, activity), activity=activity, frequency_hz=f,
                           lost=lost)
+
+
+def _search_phase(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, lost: np.ndarray,
+                  fps: float, speed: float, options: TrackerOptions) -> tuple[float, float, str]:
+    """Grid search of (μ_1, gait frequency, activity) minimising Σ_t F_t(G_t, Θ(μ_1 + f·t/fps, ᾱ_activity)).
+
+    ᾱ_activity is the mean style of the activity's training cycles and f is searched around the frequency
+    of training cycles of similar leg-normalised speed. Evaluated on at most 12 frames of 400 points each
+    (a seeded subset), which is enough to tell which leg is forward.
+    """
+    search_frames = np.flatnonzero(~lost)[:12]
+    small = subsample([clouds[t] for t in search_frames], 400, options.seed + 1)
+    leg = _leg_length(body.skeleton)
+    best = (np.inf, 0.0, 0.0, model.activities[0] if model.activities else "walk")
+    phases_1 = ([options.init_phase] if options.init_phase is not None
+                else np.linspace(0.0, 1.0, 16, endpoint=False))
+    for activity in (model.activities or ("walk",)):
+        alpha = _activity_mean(model, activity)
+        f0 = _frequency_prior(model, activity, speed, leg)
+        for f in f0 * np.array([0.85, 1.0, 1.15]):
+            for mu1 in phases_1:
+                theta = model.theta(mu1 + f * search_frames / fps, alpha)
+                angles = model.joint_angles(theta, body.skeleton)
+                cost = 0.0
+                for k, t in enumerate(search_frames):
+                    att = body.attach(g[t], angles[k], small[k], max_distance_m=2 * options.max_distance_m)
+                    r = body.residuals(g[t], angles[k], small[k], att)
+                    outliers = len(small[k]) - len(r)
+                    cost += (float(r @ r) + outliers * _outlier_cost(body)) / max(len(small[k]), 1)
+                if cost < best[0]:
+                    best = (cost, float(mu1), float(f), activity)
+    return best[1], best[2], best[3]
 
 
 def _outlier_cost(body: BodyModel) -> float:
@@ -330,21 +346,73 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
     mu = init.phases.copy()
     alpha = np.tile(init.coefficients, (t_count, 1))
     iterations = {"recursive": it_recursive, "steady": 0, "variable": 0}
-    styles = ["steady"] if options.style == "steady" else ["steady", "variable"]
-    for style in styles:
-        for start, stop, keep_from, keep_to in _chunks(t_count, options.chunk_frames, options.chunk_overlap):
-            sl = slice(start, stop)
-            start_alpha = alpha[sl].mean(axis=0) if style == "steady" else alpha[sl]
-            g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], start_alpha, style, options)
-            keep = slice(keep_from - start, keep_to - start)
-            g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
-            # keep phases continuous across chunks: shift the chunk by whole cycles to match
-            shift = 0.0 if keep_from == 0 else np.round(mu[keep_from] - mu_c[keep_from - start])
-            mu[keep_from:keep_to] = mu_c[keep] + shift
-            iterations[style] = max(iterations[style], its)
+    g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
+    if options.fit_proportions and options.skeleton is None:
+        clock_p = time.perf_counter()
+        angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
+        skeleton, log_scales, dz = fit_proportions(body.skeleton, body.shape, clouds, g, angles,
+                                                   max_distance_m=options.max_distance_m)
+        body = BodyModel(skeleton, body.shape)
+        g = g.copy()
+        g[:, 2] += dz[0]
+        timings["proportions"] = time.perf_counter() - clock_p
+        log.info("segment scales %s", np.round(np.exp(log_scales), 3))
+        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
+    if options.style == "variable":
+        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations)
     timings["batch"] = time.perf_counter() - clock
-    return _make_track(body, model, clouds, g, mu, alpha, init.lost, "deterministic-" + options.style, iterations,
-                       timings, options, fps)
+    theta = model.theta(mu, alpha)
+    if options.refine_stiffness > 0:
+        clock = time.perf_counter()
+        g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options)
+        timings["refine"] = time.perf_counter() - clock
+    angles = model.joint_angles(theta, body.skeleton)
+    activity = tuple(str(a) for a in model.classify(alpha))
+    return assemble_track(body, clouds, g, mu, alpha, activity, angles, init.lost, "deterministic-" + options.style,
+                          iterations, timings, options, fps)
+
+
+def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
+                alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m)."""
+    g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
+    for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
+        sl = slice(start, stop)
+        start_alpha = alpha[sl].mean(axis=0) if style == "steady" else alpha[sl]
+        g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], start_alpha, style, options)
+        keep = slice(keep_from - start, keep_to - start)
+        g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
+        # keep phases continuous across chunks: shift the chunk by whole cycles to match
+        shift = 0.0 if keep_from == 0 else np.round(mu[keep_from] - mu_c[keep_from - start])
+        mu[keep_from:keep_to] = mu_c[keep] + shift
+        iterations[style] = max(iterations[style], its)
+    return g, mu, alpha
+
+
+def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
+                  lost: np.ndarray, options: TrackerOptions) -> tuple[np.ndarray, np.ndarray, int]:
+    """Step 4 (beyond the paper): each frame's G_t and every model DOF refined about the motion model's pose.
+
+    Minimises F_t + κ‖θ − Θ(μ_t, α_t)‖² per frame (κ = ``refine_stiffness``², per radian²) started from the
+    batch solution, so the PCA space no longer caps the accuracy (e.g. ankle flexion, style details) while
+    the motion model still holds the legs where the data is ambiguous. Returns G (T, 6), θ (T, ndof), the
+    largest iteration count.
+    """
+    g, theta = g.copy(), theta.copy()
+    most = 0
+    for t in range(len(clouds)):
+        if lost[t]:
+            continue
+        problem = FramePoseProblem(body, model, clouds[t], theta[t], max_distance_m=options.max_distance_m,
+                                   stiffness=options.refine_stiffness)
+        x = np.concatenate([g[t], theta[t]])
+        problem.reattach(x)
+        result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, x,
+                                     max_iterations=options.max_iterations, on_accept=problem.reattach)
+        g[t], theta[t] = result.x[:6], result.x[6:]
+        most = max(most, result.iterations)
+    return g, theta, most
 
 
 def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel,
@@ -377,20 +445,14 @@ def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel
         g[t], thetas[t] = x[:6], x[6:]
     timings["per_frame_fit"] = time.perf_counter() - clock
     angles = model.joint_angles(thetas, body.skeleton)
-    return _assemble(body, clouds, g, np.full(t_count, np.nan), np.full((t_count, model.n_components), np.nan),
+    return assemble_track(body, clouds, g, np.full(t_count, np.nan), np.full((t_count, model.n_components), np.nan),
                      ("unknown",) * t_count, angles, init.lost, "no-motion-model",
                      {"per_frame": total_iterations}, timings, options, fps)
 
 
-def _make_track(body, model, clouds, g, mu, alpha, lost, method, iterations, timings, options, fps) -> Track:
-    theta = model.theta(mu, alpha)
-    angles = model.joint_angles(theta, body.skeleton)
-    activity = tuple(str(a) for a in model.classify(alpha))
-    return _assemble(body, clouds, g, mu, alpha, activity, angles, lost, method, iterations, timings, options, fps)
-
-
-def _assemble(body, clouds, g, mu, alpha, activity, angles, lost, method, iterations, timings, options,
-              fps) -> Track:
+def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, iterations, timings, options,
+                   fps) -> Track:
+    """A :class:`Track` from per-frame estimates, with residuals, attached points and flags measured."""
     t_count = len(clouds)
     _, positions = forward_kinematics(body.skeleton, g, angles)
     rms = np.full(t_count, np.nan)
