@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tracking.motion_model import MotionModel, load_motion_model
 
 from app.progress import Progress
 from stereo.errors import InputError
+from tracking.motion_model import MotionModel, load_motion_model
 from tracking.tracker import Track, TrackerOptions, track_sequence
 
 log = logging.getLogger(__name__)
@@ -74,9 +74,8 @@ class OutputFolder:
 def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None
                    ) -> tuple[list[np.ndarray], float, dict]:
     """Stereo for every frame of ``input_dir`` → (clouds (T × (N_t, 3) float32, world m), fps, summary)."""
-    from stereo.pipeline import StereoProcessor, write_cloud_ply
-
     from stereo.frames import iter_frames, open_input_folder
+    from stereo.pipeline import StereoProcessor, write_cloud_ply
 
     folder = open_input_folder(input_dir)
     processor = StereoProcessor.for_folder(folder)
