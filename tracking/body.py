@@ -57,15 +57,6 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (n, 3) arrays (cheaper than np.cross for small n)."""
-    out = np.empty_like(b)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
-
-
 _SINGLE_THREAD_MNK = 2**18
 
 
@@ -124,10 +115,8 @@ class BodyModel:
         # per-primitive constants, with a dummy primitive at index n_prim (b = 0: no field)
         self._a = np.append(0.5 * self.shape.field_sharpness_per_m * rbar, 0.0)
         self._b = np.append(np.full(n_prim, self.level), 0.0)
-        self._radii = np.vstack([radii, np.ones(3)])
         self._scaled_axes = prims.axes.transpose(0, 2, 1) / radii[:, :, None]  # diag(1/r) Aᵀ
         counts = np.bincount(prims.part, minlength=n_parts)
-        self._starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         slots = np.full((n_parts, counts.max()), n_prim)
         for b in range(n_parts):
             slots[b, : counts[b]] = np.flatnonzero(prims.part == b)
@@ -215,12 +204,6 @@ class BodyModel:
         so[:-1] = (s[:-1] @ origin[:, :, None])[:, :, 0]
         return s, so
 
-    @staticmethod
-    def _scaled_coordinates(points: np.ndarray, s: np.ndarray, so: np.ndarray) -> np.ndarray:
-        """u (N, P+1, 3) of every point in every primitive: one (N, 3) @ (3, 3P) product."""
-        t = s.transpose(2, 0, 1).reshape(3, -1)
-        return (_thin_matmul(points, t) - so.reshape(-1)).reshape(len(points), len(s), 3)
-
     # ---------------------------------------------------------------- validation
     def _check(self, global_pose, joint_angles, points, attachment=None):
         g = np.asarray(global_pose, dtype=float)
@@ -247,17 +230,34 @@ class BodyModel:
         """f^b(X) of every part at every point (Eq. 2): (N, B), field units (C on the skin)."""
         g, a, x = self._check(global_pose, joint_angles, points)
         rot, pos, _, _ = self._kinematics(g, a)
-        return self._fields_and_distances(x, *self._prim_transforms(rot, pos))[0]
+        return self._fields_and_distances(x, rot, pos)[0]
 
-    def _fields_and_distances(self, x, s, so):
-        u = self._scaled_coordinates(x, s, so)[:, :-1]
-        rho2 = np.einsum("npk,npk->np", u, u)
-        f = self._b[:-1] * np.exp(-self._a[:-1] * (rho2 - 1.0))
-        fields = f @ self._part_of_prim
-        q = np.sqrt(np.einsum("npk,npk->np", u * self._radii[:-1], u * self._radii[:-1]))
-        rho = np.sqrt(rho2)
-        radial = np.where(rho > 1e-9, q - q / np.maximum(rho, 1e-9), -self._radii[:-1].min(axis=1))
-        return fields, np.minimum.reduceat(radial, self._starts, axis=1)
+    def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
+                              chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+        """Every part's field (N, B) and the radial distance (N,) to the nearest primitive (metres,
+        negative inside), in blocks of ``chunk`` points so the temporaries stay in cache."""
+        pj = self.primitives.joint
+        world = rot[pj] @ self.primitives.axes  # (P, 3, 3) primitive → world
+        origin = pos[pj] + (rot[pj] @ self.primitives.centres[:, :, None])[:, :, 0]
+        t = world.transpose(1, 2, 0).reshape(3, -1)  # columns (k, i): q_ik = world_i[:, k] · (X − o_i)
+        offset = np.einsum("pmk,pm->kp", world, origin).reshape(-1)
+        inv_r2 = (1.0 / self.primitives.radii**2).T  # (3, P)
+        a = self._a[:-1]
+        weights = self._b[:-1, None] * self._part_of_prim  # (P, B)
+        r_min = self.primitives.radii.min(axis=1)
+        n_prim = self._n_prim
+        fields = np.empty((len(x), len(self.part_names)))
+        dist = np.empty(len(x))
+        for i in range(0, len(x), chunk):
+            q = (x[i:i + chunk] @ t - offset).reshape(-1, 3, n_prim)  # metres, (n, 3, P)
+            q0, q1, q2 = q[:, 0] * q[:, 0], q[:, 1] * q[:, 1], q[:, 2] * q[:, 2]
+            rho2 = q0 * inv_r2[0] + q1 * inv_r2[1] + q2 * inv_r2[2]
+            fields[i:i + chunk] = np.exp(-a * (rho2 - 1.0)) @ weights
+            rho = np.sqrt(rho2)
+            norm = np.sqrt(q0 + q1 + q2)
+            radial = np.where(rho > 1e-9, norm - norm / np.maximum(rho, 1e-9), -r_min)
+            dist[i:i + chunk] = radial.min(axis=1)
+        return fields, dist
 
     def attach(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray, *,
                max_distance_m: float = 0.1) -> np.ndarray:
@@ -267,27 +267,30 @@ class BodyModel:
             raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
         g, a, x = self._check(global_pose, joint_angles, points)
         rot, pos, _, _ = self._kinematics(g, a)
-        fields, dist = self._fields_and_distances(x, *self._prim_transforms(rot, pos))
+        fields, dist = self._fields_and_distances(x, rot, pos)
         part = np.argmin(np.abs(fields - self.level), axis=1)
-        return np.where(dist.min(axis=1, initial=np.inf) > max_distance_m, -1, part)
+        return np.where(dist > max_distance_m, -1, part)
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _attached_field(self, x, att, s, so, gradient: bool):
-        """f^b (n,) of each point in its own part, and ∇_X f^b (n, 3) if ``gradient``.
+        """f^b (n,) of each point in its own part, and ∇_X f^b as (3, n) if ``gradient``.
 
-        Only the primitives of the point's part are evaluated (``_slots``, padded with the dummy).
+        Only the primitives of the point's part are evaluated (``_slots``, padded with the dummy). Arrays
+        are component-major, (3, Pmax, n), so every step is an elementwise pass over contiguous rows.
         """
-        idx = np.take(self._slots, att, axis=0)  # (n, Pmax)
-        sg = np.take(s, idx, axis=0)  # (n, Pmax, 3, 3)
-        ug = np.einsum("npkm,nm->npk", sg, x) - np.take(so, idx, axis=0)  # u_i = S_i X − S_i o_i
-        rho2 = np.einsum("npk,npk->np", ug, ug)
+        idx = np.take(self._slots, att, axis=0).T  # (Pmax, n)
+        xt = np.ascontiguousarray(x.T)
+        sg = np.take(s.transpose(1, 2, 0), idx, axis=2)  # (3 k, 3 m, Pmax, n): S_i[k, m]
+        u = sg[:, 0] * xt[0] + sg[:, 1] * xt[1] + sg[:, 2] * xt[2]
+        u -= np.take(so.T, idx, axis=1)  # u_i = S_i X − S_i o_i, (3, Pmax, n)
+        rho2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
         a = np.take(self._a, idx)
-        f = np.take(self._b, idx) * np.exp(-a * (rho2 - 1.0))
+        f = np.take(self._b, idx) * np.exp(-a * (rho2 - 1.0))  # (Pmax, n)
         if not gradient:
-            return f.sum(axis=1), None
-        w = (-2.0 * a * f)[:, :, None] * ug  # ∂f_i/∂u_i
-        grad = np.einsum("npkm,npk->nm", sg, w)  # Σ_i S_iᵀ ∂f_i/∂u_i
-        return f.sum(axis=1), grad
+            return f.sum(axis=0), None
+        w = (-2.0 * a * f) * u  # ∂f_i/∂u_i, (3, Pmax, n)
+        grad = (sg * w[:, None]).sum(axis=(0, 2))  # Σ_i S_iᵀ ∂f_i/∂u_i, (3, n)
+        return f.sum(axis=0), grad
 
     def _weights(self, weights, att_mask, n):
         if weights is None:
@@ -332,9 +335,16 @@ class BodyModel:
         f, grad = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
         r = f - self.level
         twists = self._dof_twists(rot, pos, factors, partial, d)
-        screw = np.hstack([grad, _cross(x, grad)])  # (n, 6): [g, X × g]
-        j_global = np.hstack([-grad, _thin_matmul(screw, twists[:, :3])])
-        j_dofs = _thin_matmul(screw, twists[:, 3:])  # (n, K), zeroed where DOF k does not move the part
+        xt = np.ascontiguousarray(x.T)
+        screw = np.empty((6, len(x)))  # [g; X × g], component-major
+        screw[:3] = grad
+        screw[3] = xt[1] * grad[2] - xt[2] * grad[1]
+        screw[4] = xt[2] * grad[0] - xt[0] * grad[2]
+        screw[5] = xt[0] * grad[1] - xt[1] * grad[0]
+        j_global = np.empty((len(x), 6))
+        j_global[:, :3] = -grad.T
+        j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
+        j_dofs = _thin_matmul(screw.T, twists[:, 3:])  # (n, K), zeroed where DOF k does not move the part
         np.multiply(j_dofs, np.take(self._anc_part[d[:, 0]].T, att, axis=0), out=j_dofs)
         w = self._weights(weights, mask, len(x))
         if w is not None:
@@ -356,7 +366,8 @@ class BodyModel:
         if len(att) and att.min() < 0:
             raise InputError("part: expected part indices ≥ 0, found −1")
         rot, pos, _, _ = self._kinematics(g, a)
-        return self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
+        f, grad = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
+        return f, grad.T
 
     def bone_frames(self, global_pose: np.ndarray, joint_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World rotation (B, 3, 3) and position (B, 3) of each part's bone frame."""
