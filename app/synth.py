@@ -49,6 +49,7 @@ from stereo.errors import InputError
 from stereo.rig import Rig, read_rig_yaml, write_rig_yaml
 from tracking.body import BodyModel, BodyShape
 from tracking.bvh import read_bvh, write_bvh
+from tracking.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
 
@@ -240,7 +241,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
     motion = read_bvh(truth / "poses.bvh")  # render exactly what the truth file says (rounded to its digits)
     write_rig_yaml(tmp / "rig.yaml", rig)
     model = BodyModel(motion.skeleton, shape)
-    room = room_for(rig.cameras[0], placement.target_m, seed=texture_seed)
+    room = room_for(rig.cameras[0], motion.root_positions, seed=texture_seed)
     reference_m = opts.distance_m
     views = [render_room(cam, room, reference_m) for cam in rig.cameras]
     (tmp / "background").mkdir()
@@ -250,12 +251,14 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
         bg = expose(view.room_radiance, rng, exposure=opts.exposure, noise=opts.noise / 4)
         (tmp / "background" / f"{view.camera.name}.png").write_bytes(_encode(bg, "png", 0))
     poses = motion.global_poses()
-    heights = []
+    in_view = joints_in_view(motion, rig)
+    if np.any(in_view < 1.0):
+        log.warning("the person is partly out of view of %s in %d of %d frames (see truth/meta.json in_view)",
+                    rig.cameras[0].name, int(np.sum(in_view < 1.0)), motion.n_frames)
     start = time.perf_counter()
     with Progress("synth", total=motion.n_frames, quiet=opts.quiet) as progress:
         for f in range(motion.n_frames):
             skin = model.skin_mesh(poses[f], motion.rotations[f], voxel_m=opts.voxel_m)
-            heights.append(float(skin.vertices[:, 2].max()))
             albedo = skin_albedo(skin, model.part_names, texture_seed)
             radiances = render_frame(views, room, skin, albedo, reference_m)
             for k, (view, radiance) in enumerate(zip(views, radiances, strict=True)):
@@ -272,8 +275,21 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
         "voxel_m": opts.voxel_m, "height_m": round(height_m, 4), "skeleton_scale": round(scale, 6),
         "texture_seed": texture_seed,
     })
-    write_json(truth / "meta.json", _meta(opts, rig, seq, placement, texture_seed, height_m, scale, a, b, room))
+    write_json(truth / "meta.json", _meta(opts, rig, seq, placement, texture_seed, height_m, scale, a, b, room,
+                                          in_view))
     return seconds
+
+
+def joints_in_view(motion, rig: Rig, margin_px: float = 2.0) -> np.ndarray:
+    """(F,) fraction of the skeleton's joints that camera 0 sees inside its image (``margin_px`` from the edge)."""
+    _, positions = forward_kinematics(motion.skeleton, motion.global_poses(), motion.rotations)
+    cam = rig.cameras[0]
+    pts = positions.reshape(-1, 3)
+    px = cam.project(pts)
+    ahead = cam.world_to_camera(pts)[:, 2] > 0.1
+    inside = ahead & (px[:, 0] >= margin_px) & (px[:, 0] <= cam.width - 1 - margin_px) & \
+        (px[:, 1] >= margin_px) & (px[:, 1] <= cam.height - 1 - margin_px)
+    return inside.reshape(positions.shape[:2]).mean(axis=1)
 
 
 def _clip_info(clip: Clip) -> dict:
@@ -286,7 +302,7 @@ def _r(x: float, nd: int = 6) -> float | None:
 
 
 def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_seed: int, height_m: float,
-          scale: float, a: Clip, b: Clip | None, room: Room) -> dict:
+          scale: float, a: Clip, b: Clip | None, room: Room, in_view: np.ndarray) -> dict:
     n = seq.motion.n_frames
     return {
         "format": "strider-synth", "version": FORMAT_VERSION,
@@ -309,4 +325,5 @@ def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_see
         "blend_weight": [_r(w, 4) for w in seq.weights],
         "phase": [_r(p, 4) for p in seq.phase],
         "clip_time_s": [[_r(t, 4) for t in row] for row in seq.clip_times_s],
+        "in_view": [_r(v, 3) for v in in_view],
     }

@@ -11,8 +11,8 @@ differences, as a calibrated real rig would; they are fixed numbers, not random.
 
 Room (:class:`Room`)
 --------------------
-The floor z = 0 and a back wall, a vertical plane facing camera 0, ``wall_gap_m`` behind the point the
-walk is centred on; both are infinite planes with procedural textures (:mod:`app.synth_texture`).
+The floor z = 0 and a back wall, a vertical plane facing camera 0, ``wall_gap_m`` (2 m) behind the
+walk's farthest point; both are infinite planes with procedural textures (:mod:`app.synth_texture`).
 
 Rendering
 ---------
@@ -97,14 +97,18 @@ class Room:
     seed: int
 
 
-def room_for(camera: Camera, target_m: np.ndarray, *, wall_gap_m: float = 2.0, seed: int = 0) -> Room:
-    """The room around a walk centred on ``target_m`` (3,) seen by ``camera`` (camera 0)."""
+def room_for(camera: Camera, track_m: np.ndarray, *, wall_gap_m: float = 2.0, seed: int = 0) -> Room:
+    """The room around a walk (root track ``track_m`` (F, 3), world m) seen by ``camera`` (camera 0): the
+    back wall stands ``wall_gap_m`` behind the track's farthest point along the camera's viewing direction."""
     forward = camera.R[2].copy()
     forward[2] = 0.0
     forward /= np.linalg.norm(forward)
     centre = camera.center_world
-    light = centre - 0.6 * forward + np.array([0.3, 0.0, 0.0]) + np.array([0.0, 0.0, 1.4])
-    wall_point = np.asarray(target_m, dtype=float) + wall_gap_m * forward
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    light = centre - 0.6 * forward + 0.3 * right + np.array([0.0, 0.0, 1.4])
+    far = float(np.max((np.atleast_2d(track_m) - centre) @ forward))
+    wall_point = centre + (far + wall_gap_m) * forward
+    wall_point[2] = 0.0
     return Room(wall_point_m=wall_point, wall_normal=-forward, light_m=light, seed=int(seed))
 
 

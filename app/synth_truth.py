@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from app.atomic import write_text_atomic
+from app.synth_scene import BodyLabels, Room, body_labels, camera_rays, room_depth
 from stereo.errors import InputError
+from stereo.rig import Camera
 from tracking.body import BodyModel, BodyShape, SkinMesh
 from tracking.bvh import Motion, read_bvh
 from tracking.skeleton import forward_kinematics
@@ -84,6 +86,24 @@ class Truth:
             raise InputError(f"frame: expected 0..{self.motion.n_frames - 1}, found {frame}")
         g = self.motion.global_poses()[frame]
         return self.model.skin_mesh(g, self.motion.rotations[frame], voxel_m=self.voxel_m)
+
+
+    def room(self) -> Room | None:
+        """The room the sequence was rendered in (from meta.json), or None if the metadata lacks it."""
+        room = self.meta.get("room")
+        if not room:
+            return None
+        return Room(wall_point_m=np.array(room["wall_point_m"], dtype=float),
+                    wall_normal=np.array(room["wall_normal"], dtype=float),
+                    light_m=np.array(room["light_m"], dtype=float), seed=int(self.meta.get("texture_seed", 0)))
+
+    def labels(self, frame: int, camera: Camera) -> BodyLabels:
+        """Per-pixel body mask, part ids and depth of ``frame`` seen by ``camera`` (hidden by the floor as in
+        the images) — the true segmentation and depth for evaluating stereo."""
+        rays = camera_rays(camera)
+        room = self.room()
+        depth = room_depth(camera, room, rays) if room is not None else None
+        return body_labels(camera, self.skin(frame), rays=rays, room_depth_m=depth)
 
 
 def load_truth(folder: str | os.PathLike[str]) -> Truth:

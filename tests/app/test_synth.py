@@ -202,7 +202,7 @@ def test_truth_joints_land_on_body_pixels(full_walk):
     image = cv2.imread(str(full_walk / "cam0" / "000001.jpg")).astype(float)
     background = cv2.imread(str(full_walk / "background" / "cam0.png")).astype(float)
     for f in range(2):
-        labels = body_labels(cam, truth.skin(f))
+        labels = truth.labels(f, cam)
         px = np.rint(cam.project(joints[f])).astype(int)
         inside = (px[:, 0] >= 0) & (px[:, 0] < 640) & (px[:, 1] >= 0) & (px[:, 1] < 480)
         assert inside.all()
@@ -257,6 +257,24 @@ def test_transition_truth(small_blend):
     assert meta["activity"][:3] == ["walk"] * 3 and meta["activity"][-3:] == ["run"] * 3
     assert meta["blend_weight"][0] == 0 and meta["blend_weight"][-1] == 1
     assert len(list((small_blend / "cam2").iterdir())) == 8
+
+
+def test_render_through_a_given_rig_and_body_height(tmp_path):
+    rig = digiclops_rig(fps=10.0, width=120, height=90, baseline_m=0.2, camera_height_m=1.6)
+    write_rig_yaml(tmp_path / "mine.yaml", rig)
+    out = tmp_path / "seq"
+    synthesize(SynthOptions(clip=WALK, output=out, frames=2, rig_yaml=tmp_path / "mine.yaml", height_m=1.85,
+                            voxel_m=0.02, quiet=True))
+    back = read_rig_yaml(out / "rig.yaml")
+    assert back.fps == 10.0 and back.names == rig.names
+    for a, b in zip(rig.cameras, back.cameras, strict=True):
+        np.testing.assert_allclose(b.K, a.K)
+        np.testing.assert_allclose(b.t, a.t)
+    assert cv2.imread(str(out / "cam2" / "000001.jpg")).shape == (90, 120, 3)
+    body = json.loads((out / "truth" / "body.json").read_text())
+    assert body["height_m"] == pytest.approx(1.85, abs=0.02)
+    meta = json.loads((out / "truth" / "meta.json").read_text())
+    assert meta["fps"] == 10.0 and meta["time_s"] == [0.0, 0.1]
 
 
 # ----------------------------------------------------------------------------------------------- command line
