@@ -218,6 +218,8 @@ class BodyModel:
         if attachment is None:
             return g, a, x
         att = np.asarray(attachment)
+        if att.dtype.kind not in "iu":
+            raise InputError(f"attachment: expected integer part indices, found dtype {att.dtype}")
         if att.shape != (len(x),):
             raise InputError(f"attachment: expected shape ({len(x)},), found {att.shape}")
         if len(att) and (att.min() < -1 or att.max() >= len(PART_NAMES)):

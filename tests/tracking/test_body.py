@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from stereo.errors import InputError
-from tracking.body import PART_NAMES, BodyModel, BodyShape, robust_weights
+from tracking.body import PART_NAMES, BodyModel, BodyShape, _thin_matmul, robust_weights
 from tracking.bvh import read_bvh
 from tracking.model_files import MOCAP_DIR
 from tracking.rotations import euler_to_matrix, matrix_to_euler
@@ -212,7 +212,24 @@ def test_input_errors():
         body.attach(g, a, np.zeros((4, 2)))
     with pytest.raises(InputError, match="attachment"):
         body.residuals(g, a, np.zeros((3, 3)), np.array([0, 99, 1]))
+    with pytest.raises(InputError, match="integer"):
+        body.residuals(g, a, np.zeros((3, 3)), np.array([0.0, 1.0, 1.0]))
     with pytest.raises(InputError, match="dofs"):
         body.residuals_and_jacobian(g, a, np.zeros((1, 3)), np.array([0]), [(1, 5)])
     with pytest.raises(InputError, match="max_distance_m"):
         body.attach(g, a, np.zeros((1, 3)), max_distance_m=0.0)
+
+
+def test_blocked_products_and_empty_inputs():
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(5000, 6)), rng.normal(size=(6, 70))
+    np.testing.assert_allclose(_thin_matmul(a, b), a @ b, atol=1e-12)
+    body = BodyModel(generic_skeleton())
+    g, angles = np.zeros(6), np.zeros((body.skeleton.n_joints, 3))
+    none = np.zeros((0, 3))
+    assert body.attach(g, angles, none).shape == (0,)
+    r, jg, jd = body.residuals_and_jacobian(g, angles, none, np.zeros(0, dtype=int), body.relevant_dofs())
+    assert r.shape == (0,) and jg.shape == (0, 6) and jd.shape == (0, len(body.relevant_dofs()))
+    far = np.full((4, 3), 10.0, dtype=np.float32)
+    att = body.attach(g, angles, far)
+    assert np.all(att == -1) and body.objective(g, angles, far, att) == 0.0
