@@ -1,6 +1,6 @@
 """Render the dressed body (skin mesh) in a walking pose of CMU clip 07_01 to docs/img/body.png.
 
-Run: .venv/bin/python benchmarks/body_figure.py [--frame F] [--out PATH]
+Run: .venv/bin/python docs/body_figure.py [--frame F] [--out PATH]
 Off-screen Open3D (legacy Visualizer, hidden window; EGL/Mesa when headless). Three views side by side:
 front, side, three-quarter; each part its own colour.
 """
