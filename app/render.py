@@ -133,15 +133,20 @@ class SceneRenderer:
         self.cloud = o3d.geometry.PointCloud()
         self.skin = o3d.geometry.TriangleMesh()
         self.bones = o3d.geometry.TriangleMesh()
-        self._added: dict[int, list[int]] = {id(self.scene): [], id(self.overlay): []}
+        self._added: dict[int, list] = {id(self.scene): [], id(self.overlay): []}  # geometries held per window
+        # Each window's first geometry fixes its bounding box, which the viewer's camera maths divides by:
+        # start both with the grid's corners (points, no lines: nothing drawn) so it is never degenerate.
+        corners = np.array([[grid_x[0], grid_y[0], 0.0], [grid_x[1], grid_y[1], 2.0]])
+        for vis in (self.scene, self.overlay):
+            self._put(vis, o3d.geometry.LineSet(v3(corners), o3d.utility.Vector2iVector(np.zeros((0, 2), int))))
 
     def _put(self, vis, geometry) -> None:
         added = self._added[id(vis)]
-        if id(geometry) in added:
+        if any(g is geometry for g in added):
             vis.update_geometry(geometry)
         else:
             vis.add_geometry(geometry, reset_bounding_box=not added)
-            added.append(id(geometry))
+            added.append(geometry)
 
     @staticmethod
     def _fill(target, mesh: Mesh | None, o3d) -> None:

@@ -22,7 +22,7 @@ CLOUD_COLOUR = (0.16, 0.45, 0.86)
 # Lit colours (Open3D's legacy lights brighten a lit surface by up to ~1.3× and add a specular highlight).
 SKIN_COLOURS = {"left": (0.74, 0.40, 0.20), "right": (0.68, 0.54, 0.34), "centre": (0.72, 0.48, 0.32)}
 BONE_COLOURS = {"left": (0.72, 0.06, 0.06), "right": (0.06, 0.48, 0.12), "centre": (0.18, 0.18, 0.2)}
-JOINT_COLOUR = (0.08, 0.08, 0.1)
+JOINT_COLOUR = (0.75, 0.66, 0.08)   # yellow: visible on light backdrops and dark images alike
 
 
 

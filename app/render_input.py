@@ -194,12 +194,10 @@ def resized_camera(camera: Camera, width: int, height: int) -> Camera:
 
 
 class Backdrop:
-    """Camera 0's images, undistorted and resized to ``width`` × ``height``: (H, W, 3) uint8 RGB per frame.
+    """Camera 0's images, undistorted and resized to ``width`` × ``height``: (H, W, 3) uint8 RGB per frame
+    (a plain dark grey when there are no images). :attr:`camera` is the matching distortion-free camera."""
 
-    :attr:`camera` is the matching distortion-free camera (K scaled to the new size).
-    """
-
-    def __init__(self, camera: Camera, images: tuple[Path, ...], width: int, height: int) -> None:
+    def __init__(self, camera: Camera, images: tuple[Path, ...] | None, width: int, height: int) -> None:
         self.images = images
         self.size = (int(width), int(height))
         K = np.asarray(camera.K, dtype=np.float64)
@@ -211,6 +209,9 @@ class Backdrop:
         self.camera = resized_camera(camera, width, height)
 
     def image(self, t: int) -> np.ndarray:
+        """Frame t's image, (H, W, 3) uint8 RGB. InputError naming the file if unreadable or mis-sized."""
+        if self.images is None:
+            return np.full((self.size[1], self.size[0], 3), 64, np.uint8)
         path = self.images[t]
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if bgr is None:
