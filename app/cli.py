@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "app.cmd_model",
     "app.cmd_rig",
     "app.cmd_render",
+    "app.cmd_plot",
 )
 
 
