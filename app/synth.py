@@ -298,7 +298,7 @@ def _clip_info(clip: Clip) -> dict:
 
 
 def _r(x: float, nd: int = 6) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+    return None if x is None or not math.isfinite(x) else round(float(x), nd) + 0.0  # + 0.0: no "-0.0"
 
 
 def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_seed: int, height_m: float,
