@@ -43,6 +43,7 @@ from tracking.cycles import heel_strikes
 from tracking.model_files import shipped_clips
 from tracking.rotations import (
     axis_rotation,
+    euler_to_matrix,
     euler_to_quaternion,
     quaternion_multiply,
     quaternion_to_euler,
@@ -196,8 +197,7 @@ def load_clip(path: str | Path, *, scale: float = 1.0, activity: str | None = No
     if np.linalg.norm(travel) > 0.3:
         yaw = -math.atan2(travel[1], travel[0])
     else:  # standing or on a treadmill: use the facing direction (CMU skeletons face −Y at rest)
-        facing = euler_to_quaternion(motion.rotations[0, 0], motion.skeleton.orders[0])
-        f = _rotate(facing, np.array([0.0, -1.0, 0.0]))
+        f = euler_to_matrix(motion.rotations[0, 0], motion.skeleton.orders[0]) @ np.array([0.0, -1.0, 0.0])
         yaw = -math.atan2(f[1], f[0])
     quats = joint_quaternions(motion)
     quats[:, 0] = quaternion_multiply(_yaw_quaternion(yaw), quats[:, 0])
@@ -221,12 +221,6 @@ def load_clip(path: str | Path, *, scale: float = 1.0, activity: str | None = No
         path=str(path), motion=motion, quaternions=quats, events_s=np.array(times), events_phase=np.array(phases),
         activity=activity or _activity_of(path), skipped=first,
     )
-
-
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    from tracking.rotations import quaternion_to_matrix
-
-    return quaternion_to_matrix(q) @ v
 
 
 def blend_weights(n_frames: int, blend_at: int | None, blend_frames: int) -> np.ndarray:
