@@ -5,7 +5,8 @@ renders straight after tracking, without re-reading its files) or from an output
 (:func:`read_output_folder`, for `strider render OUT`): ``poses.bvh`` (skeleton and poses, required),
 ``track.json`` (fps, captions and the input folder, optional) and ``clouds/*.ply`` (optional).
 
-Camera 0 comes from the input folder (``DIR/rig.yaml`` and ``DIR/<camera 0>/`` images, sorted by name).
+Camera 0 comes from the input folder (``DIR/rig.yaml`` and ``DIR/<camera 0>/`` images, sorted by name),
+read through :mod:`stereo.frames`, the one reader of that layout.
 Its images are undistorted (so the renderer's pinhole camera fits them) and resized to the view:
 :class:`Backdrop`. Clouds and images are read one frame at a time, so memory stays flat with length.
 """
@@ -22,12 +23,10 @@ import cv2
 import numpy as np
 
 from stereo.errors import InputError
-from stereo.rig import Camera, read_rig_yaml
+from stereo.rig import Camera
 from tracking.skeleton import Skeleton, forward_kinematics
 
 log = logging.getLogger(__name__)
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
 @dataclass(frozen=True)
@@ -157,18 +156,16 @@ def read_output_folder(out_dir: str | os.PathLike[str], *,
 
 
 def camera0_images(input_dir: str | os.PathLike[str], n_frames: int) -> tuple[Camera, tuple[Path, ...]]:
-    """Camera 0 of ``DIR/rig.yaml`` and the first ``n_frames`` of its images (sorted by file name)."""
-    root = Path(input_dir)
-    if not root.is_dir():
-        raise InputError(f"{root}: no such input folder")
-    camera = read_rig_yaml(root / "rig.yaml").cameras[0]
-    folder = root / camera.name
-    if not folder.is_dir():
-        raise InputError(f"{folder}: missing the image folder of camera '{camera.name}'")
-    images = tuple(sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
-                          key=lambda p: p.name))
+    """Camera 0 of an input folder (checked by :func:`stereo.frames.open_input_folder`) and its first
+    ``n_frames`` images; InputError when the folder is bad or holds fewer images than the track frames."""
+    from stereo.frames import open_input_folder
+
+    folder = open_input_folder(input_dir)
+    camera = folder.rig.cameras[0]
+    images = folder.image_paths[camera.name]
     if len(images) < n_frames:
-        raise InputError(f"{folder}: {len(images)} images, but the track has {n_frames} frames")
+        raise InputError(f"{Path(input_dir) / camera.name}: {len(images)} images, but the track has {n_frames} "
+                         "frames")
     return camera, images[:n_frames]
 
 
@@ -212,13 +209,9 @@ class Backdrop:
         """Frame t's image, (H, W, 3) uint8 RGB. InputError naming the file if unreadable or mis-sized."""
         if self.images is None:
             return np.full((self.size[1], self.size[0], 3), 64, np.uint8)
-        path = self.images[t]
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise InputError(f"{path}: not a readable image")
-        if bgr.shape[:2] != (self.source.height, self.source.width):
-            raise InputError(f"{path}: image is {bgr.shape[1]}×{bgr.shape[0]}, the rig says "
-                             f"{self.source.width}×{self.source.height}")
+        from stereo.frames import read_image
+
+        bgr = read_image(self.images[t], self.source)
         if self._maps is not None:
             bgr = cv2.remap(bgr, *self._maps, cv2.INTER_LINEAR)
         if bgr.shape[1::-1] != self.size:

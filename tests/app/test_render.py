@@ -241,12 +241,14 @@ def test_render_video_from_an_output_folder(clip, renderer_works, tmp_path):
     out.mkdir()
     write_bvh(out / "poses.bvh", clip)
     inp = tmp_path / "input"
-    (inp / "cam0").mkdir(parents=True)
+    inp.mkdir()
     cam = front_camera0(clip)
     other = Camera("cam1", cam.width, cam.height, cam.K, cam.dist, cam.R, cam.t + [0.3, 0, 0])
     write_rig_yaml(inp / "rig.yaml", Rig((cam, other), fps=30.0))
-    for k in range(clip.n_frames):
-        cv2.imwrite(str(inp / "cam0" / f"{k:04d}.png"), np.full((240, 320, 3), 90, np.uint8))
+    for name in ("cam0", "cam1"):
+        (inp / name).mkdir()
+        for k in range(clip.n_frames):
+            cv2.imwrite(str(inp / name / f"{k:04d}.png"), np.full((240, 320, 3), 90, np.uint8))
     (out / "track.json").write_text(json.dumps({"fps": 30.0, "input": str(inp)}))
     n = render_video(out, out / "video.mp4", view="grid", quiet=True, size=(320, 240), png_dir=tmp_path / "png")
     frames, meta = read_video(out / "video.mp4")
