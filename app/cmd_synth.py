@@ -46,6 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--height", type=float, default=None, metavar="M",
                    help="body height in metres (rest pose, soles to crown); the skeleton and its track are "
                    "scaled (default: the clip subject's own size)")
+    g.add_argument("--body-shape", type=Path, default=None, metavar="JSON",
+                   help="girths of the body: a JSON object of BodyShape parameters (or another sequence's "
+                   "truth/body.json); missing parameters take the defaults")
     g.add_argument("--blend", type=Path, default=None, metavar="OTHER.bvh",
                    help="move into this second clip (e.g. walk → run), phase-matched at the heel strikes")
     g.add_argument("--blend-at", type=int, default=None, metavar="S", help="output frame where the blend starts")
@@ -79,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     opts = SynthOptions(
         clip=args.clip, output=args.output, fps=args.fps, frames=args.frames, start_s=args.start,
         distance_m=args.distance, heading_deg=args.heading, seed=args.seed, texture_seed=args.texture_seed,
-        height_m=args.height, rig_yaml=args.rig_yaml, camera_height_m=args.camera_height, baseline_m=args.baseline,
+        height_m=args.height, body_shape=args.body_shape, rig_yaml=args.rig_yaml,
+        camera_height_m=args.camera_height, baseline_m=args.baseline,
         width=args.size[0], height=args.size[1], hfov_deg=args.hfov, blend=args.blend, blend_at=args.blend_at,
         blend_frames=args.blend_frames, exposure=args.exposure, noise=args.noise, image_format=args.format,
         jpeg_quality=args.jpeg_quality, voxel_m=args.voxel, overwrite=args.overwrite, quiet=args.quiet,

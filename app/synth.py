@@ -18,6 +18,7 @@ noise by (seed, frame, camera), textures by the texture seed) and no file holds 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import math
 import os
@@ -70,6 +71,7 @@ class SynthOptions:
     seed: int = 0
     texture_seed: int | None = None  # None: the seed
     height_m: float | None = None  # body height (skin, rest pose); None: the clip subject's
+    body_shape: Path | None = None  # JSON file of BodyShape parameters (missing ones take the defaults)
     rig_yaml: Path | None = None
     camera_height_m: float = 1.3
     baseline_m: float = 0.10
@@ -121,6 +123,24 @@ def _check(opts: SynthOptions) -> None:
     for ok, name, expected, found in checks:
         if not ok:
             raise InputError(f"{name}: expected {expected}, found {found}")
+
+
+def _body_shape(path: Path | None) -> BodyShape:
+    """The body's girths: the defaults, or those of a JSON file of ``BodyShape`` parameters."""
+    if path is None:
+        return BodyShape.default()
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError as e:
+        raise InputError(f"{path}: no such body-shape file (--body-shape)") from e
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{path}: not a readable JSON file of body-shape parameters ({e})") from e
+    if isinstance(data, dict) and "shape" in data and isinstance(data["shape"], dict):
+        data = data["shape"]  # a truth/body.json of another sequence
+    try:
+        return BodyShape.from_dict(data)
+    except InputError as e:
+        raise InputError(f"{path}: {e}") from e
 
 
 def _file_digest(path: Path) -> str:
@@ -215,7 +235,7 @@ def synthesize(opts: SynthOptions) -> SynthResult:
     if Path(opts.output).exists() and not opts.overwrite:
         raise InputError(f"{opts.output}: already exists (use --overwrite to replace it)")
     texture_seed = opts.seed if opts.texture_seed is None else opts.texture_seed
-    shape = BodyShape.default()
+    shape = _body_shape(opts.body_shape)
     rig = _rig(opts)
     a, b, scale = _load_clips(opts, shape)
     seq = synth_motion(a, fps=rig.fps, frames=opts.frames, start_s=opts.start_s, other=b, blend_at=opts.blend_at,

@@ -259,12 +259,13 @@ def test_transition_truth(small_blend):
     assert len(list((small_blend / "cam2").iterdir())) == 8
 
 
-def test_render_through_a_given_rig_and_body_height(tmp_path):
+def test_render_through_a_given_rig_and_body(tmp_path):
     rig = digiclops_rig(fps=10.0, width=120, height=90, baseline_m=0.2, camera_height_m=1.6)
     write_rig_yaml(tmp_path / "mine.yaml", rig)
+    (tmp_path / "shape.json").write_text(json.dumps({"thigh_radius": 0.25, "chest_depth": 0.75}))
     out = tmp_path / "seq"
     synthesize(SynthOptions(clip=WALK, output=out, frames=2, rig_yaml=tmp_path / "mine.yaml", height_m=1.85,
-                            voxel_m=0.02, quiet=True))
+                            body_shape=tmp_path / "shape.json", voxel_m=0.02, quiet=True))
     back = read_rig_yaml(out / "rig.yaml")
     assert back.fps == 10.0 and back.names == rig.names
     for a, b in zip(rig.cameras, back.cameras, strict=True):
@@ -273,6 +274,11 @@ def test_render_through_a_given_rig_and_body_height(tmp_path):
     assert cv2.imread(str(out / "cam2" / "000001.jpg")).shape == (90, 120, 3)
     body = json.loads((out / "truth" / "body.json").read_text())
     assert body["height_m"] == pytest.approx(1.85, abs=0.02)
+    assert body["shape"]["thigh_radius"] == 0.25 and body["shape"]["chest_depth"] == 0.75
+    assert load_truth(out).model.shape.thigh_radius == 0.25
+    (tmp_path / "bad.json").write_text(json.dumps({"thigh_girth": 1.0}))
+    with pytest.raises(InputError, match="bad.json"):
+        synthesize(SynthOptions(clip=WALK, output=tmp_path / "bad", frames=1, body_shape=tmp_path / "bad.json"))
     meta = json.loads((out / "truth" / "meta.json").read_text())
     assert meta["fps"] == 10.0 and meta["time_s"] == [0.0, 0.1]
 
