@@ -74,8 +74,9 @@ class OutputFolder:
 def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None
                    ) -> tuple[list[np.ndarray], float, dict]:
     """Stereo for every frame of ``input_dir`` → (clouds (T × (N_t, 3) float32, world m), fps, summary)."""
+    from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
-    from stereo.pipeline import StereoProcessor, write_cloud_ply
+    from stereo.pipeline import StereoProcessor
 
     folder = open_input_folder(input_dir)
     processor = StereoProcessor.for_folder(folder)

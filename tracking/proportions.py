@@ -9,7 +9,7 @@ per iteration, cheap next to the pose fit; the pose Jacobians stay analytic). A 
 log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions.
 
 Groups (left and right alike): pelvis width (hip joints), thigh (hip → knee), shank (knee → ankle),
-trunk (spine, neck, head), upper arm and forearm.
+trunk (spine, neck, head), upper arm and forearm, and the whole body's size.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import replace
 import numpy as np
 
 from tracking.body import BodyModel
-from tracking.skeleton import Skeleton
+from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
 
 SEGMENT_GROUPS: dict[str, tuple[str, ...]] = {
@@ -29,27 +29,53 @@ SEGMENT_GROUPS: dict[str, tuple[str, ...]] = {
     "trunk": ("Spine", "Spine1", "Neck1", "Head"),
     "upper_arm": ("LeftForeArm", "RightForeArm"),
     "forearm": ("LeftHand", "RightHand"),
+    "overall": (),
 }
 
 
 def rescale(skeleton: Skeleton, log_scales: np.ndarray) -> Skeleton:
     """The skeleton with each group's bone offsets (the offsets of the listed child joints) scaled."""
     offsets = skeleton.offsets.copy()
-    for (_, joints), s in zip(SEGMENT_GROUPS.items(), log_scales, strict=True):
+    end_sites = skeleton.end_sites.copy()
+    for (group, joints), s in zip(SEGMENT_GROUPS.items(), log_scales, strict=True):
+        if group == "overall":
+            offsets *= np.exp(s)
+            end_sites *= np.exp(s)
         for name in joints:
             if name in skeleton.names:
                 offsets[skeleton.index(name)] *= np.exp(s)
-    return replace(skeleton, offsets=offsets)
+    return replace(skeleton, offsets=offsets, end_sites=end_sites)
+
+
+FOOT_PARTS = ("left_foot", "right_foot")
+
+
+def sole_heights(body: BodyModel, global_poses: np.ndarray, joint_angles: np.ndarray) -> np.ndarray:
+    """(T,) height (m) of the lowest point of either foot's ellipsoids in each frame.
+
+    The lowest point of an ellipsoid with centre c and semi-axes M = R·A·diag(r) is c_z − ‖Mᵀ e_z‖.
+    """
+    prims = body.primitives
+    feet = [body.part_names.index(n) for n in FOOT_PARTS if n in body.part_names]
+    sel = np.flatnonzero(np.isin(prims.part, feet))
+    rotations, positions = forward_kinematics(body.skeleton, global_poses, joint_angles)
+    r = rotations[:, prims.joint[sel]]                                   # (T, P, 3, 3)
+    centre_z = positions[:, prims.joint[sel], 2] + np.einsum("tpk,pk->tp", r[:, :, 2, :], prims.centres[sel])
+    axes_z = np.einsum("tpk,pkl->tpl", r[:, :, 2, :], prims.axes[sel]) * prims.radii[sel][None]   # (T, P, 3)
+    return np.min(centre_z - np.linalg.norm(axes_z, axis=2), axis=1)
 
 
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
-                    max_iterations: int = 6, frames: int = 12) -> tuple[Skeleton, np.ndarray, np.ndarray]:
+                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0
+                    ) -> tuple[Skeleton, np.ndarray, np.ndarray]:
     """Fit segment log-scales and a root height offset with the poses held.
 
     clouds: T × (N_t, 3); global_poses (T, 6); joint_angles (T, J, 3).
     Returns (skeleton, log-scales (groups,), vertical offset (m)). Uses at most ``frames`` evenly spread
-    frames that have points.
+    frames that have points. The ground is z = 0: ``floor_weight`` (per metre) pulls the lowest soles of
+    the third of the frames where they are lowest (the stance frames, also when running) onto it, which
+    fixes the leg length that a cloud seen from above the hips cannot.
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
     if not usable:
@@ -73,6 +99,9 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
         parts = [body.residuals(g[k], joint_angles[t], clouds[t], attachments[k]) / np.sqrt(
             max(len(attachments[k][attachments[k] >= 0]), 1)) for k, t in enumerate(pick)]
         parts.append(x[:n_groups] / prior_sigma * 0.1)
+        # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
+        soles = np.sort(sole_heights(body, g, joint_angles[pick]))[: max(1, len(pick) // 3)]
+        parts.append(floor_weight * soles)
         return np.concatenate(parts)
 
     def residuals_and_jacobian(x):

@@ -58,6 +58,7 @@ class TrackerOptions:
     heading: float | None = None           # heading override (radians, 0 = walking towards −Y)
     height_m: float | None = None          # stature override
     skeleton: Skeleton | None = None       # a known subject's skeleton instead of the scaled generic one
+    viewpoint: tuple[float, float, float] | None = None  # the sensor's position (world m), if known
     fit_proportions: bool = True           # fit segment lengths to the sequence (tracking.proportions)
     refine_stiffness: float = 0.5          # final per-frame refinement of all angles about Θ(μ_t, α_t); 0 = off
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
@@ -191,6 +192,9 @@ def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options
     g[:, 2] = root_z
     g[:, 5] = heading
     mu1, f, activity = _search_phase(body, model, clouds, g, lost, fps, speed, options)
+    if options.viewpoint is not None:
+        g = _search_depth(body, model, clouds, g, lost, mu1 + f * np.arange(t_count) / fps,
+                          _activity_mean(model, activity), np.asarray(options.viewpoint, dtype=float), height, options)
     log.info("initial phase %.2f, frequency %.2f Hz, activity %s, heading %.2f rad, stature %.2f m",
              mu1, f, activity, heading, height)
     return Initialisation(skeleton=skeleton, height_m=height, global_poses=g,
@@ -229,6 +233,36 @@ def _search_phase(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
                 if cost < best[0]:
                     best = (cost, float(mu1), float(f), activity)
     return best[1], best[2], best[3]
+
+
+def _search_depth(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, lost: np.ndarray,
+                  phases: np.ndarray, alpha: np.ndarray, viewpoint: np.ndarray, height: float,
+                  options: TrackerOptions) -> np.ndarray:
+    """Push the root away from the sensor by the depth that fits best.
+
+    A stereo cloud only holds the surface facing the cameras, so its median lies in front of the root by
+    about half the body's depth. The offset is chosen among 0 … 0.2·stature along each frame's horizontal
+    line of sight, by Σ_t F_t over a few frames with the initial pose.
+    """
+    sight = g[:, :2] - viewpoint[:2]
+    sight /= np.maximum(np.linalg.norm(sight, axis=1, keepdims=True), 1e-9)
+    frames = np.flatnonzero(~lost)[:12]
+    small = subsample([clouds[t] for t in frames], 400, options.seed + 2)
+    angles = model.joint_angles(model.theta(phases[frames], alpha), body.skeleton)
+    best = (np.inf, 0.0)
+    for offset in np.linspace(0.0, 0.2, 9) * height:
+        cost = 0.0
+        for k, t in enumerate(frames):
+            gt = g[t].copy()
+            gt[:2] += offset * sight[t]
+            att = body.attach(gt, angles[k], small[k], max_distance_m=2 * options.max_distance_m)
+            r = body.residuals(gt, angles[k], small[k], att)
+            cost += (float(r @ r) + (len(small[k]) - len(r)) * _outlier_cost(body)) / max(len(small[k]), 1)
+        if cost < best[0]:
+            best = (cost, float(offset))
+    out = g.copy()
+    out[:, :2] += best[1] * sight
+    return out
 
 
 def _outlier_cost(body: BodyModel) -> float:
