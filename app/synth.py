@@ -104,6 +104,8 @@ def _check(opts: SynthOptions) -> None:
     checks = [
         (opts.fps is None or (math.isfinite(opts.fps) and opts.fps > 0), "--fps", "a positive rate", opts.fps),
         (opts.frames is None or opts.frames >= 1, "--frames", "at least 1", opts.frames),
+        (opts.seed >= 0, "--seed", "an integer ≥ 0", opts.seed),
+        (opts.texture_seed is None or opts.texture_seed >= 0, "--texture-seed", "an integer ≥ 0", opts.texture_seed),
         (math.isfinite(opts.start_s) and opts.start_s >= 0, "--start", "seconds ≥ 0", opts.start_s),
         (0.5 <= opts.distance_m <= 30, "--distance", "0.5 to 30 m", opts.distance_m),
         (opts.height_m is None or 0.8 <= opts.height_m <= 2.5, "--height", "0.8 to 2.5 m", opts.height_m),

@@ -292,6 +292,8 @@ def test_cli_refuses_an_existing_folder_and_bad_options(tmp_path, capsys):
     assert len(err) == 1 and "already exists" in err[0] and "--overwrite" in err[0]
     assert main(["synth", str(WALK), "-o", str(tmp_path / "x"), "--distance", "-1"]) == 2
     assert "--distance" in capsys.readouterr().err
+    assert main(["synth", str(WALK), "-o", str(tmp_path / "x"), "--seed", "-1"]) == 2
+    assert "--seed" in capsys.readouterr().err
     assert main(["synth", str(tmp_path / "none.bvh"), "-o", str(tmp_path / "y")]) == 2
     assert "no such BVH file" in capsys.readouterr().err
     assert main(["synth", str(WALK), "-o", str(tmp_path / "z"), "--blend-at", "3"]) == 2
