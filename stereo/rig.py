@@ -112,25 +112,37 @@ def validate_rig(rig: Rig, where: str) -> None:
         validate_camera(cam, where)
 
 
-def node_values(node: cv2.FileNode, key: str, where: str, name: str) -> np.ndarray:
-    """The numbers of field ``key`` of a FileStorage map ``node`` (a matrix or a list), flattened.
+def _numbers(seq: cv2.FileNode, where: str, name: str, key: str) -> np.ndarray:
+    items = [seq.at(i) for i in range(seq.size())]
+    if not all(item.isReal() or item.isInt() for item in items):
+        raise InputError(f"{where}: camera {name}: field '{key}' must hold numbers")
+    return np.array([item.real() for item in items], dtype=float)
 
-    Raises InputError naming ``where``, camera ``name`` and the field when it is missing or not numeric.
+
+def node_values(node: cv2.FileNode, key: str, where: str, name: str) -> np.ndarray:
+    """The numbers of field ``key`` of a FileStorage map ``node`` (an opencv-matrix, a list or a number), flat.
+
+    Raises InputError naming ``where``, camera ``name`` and the field when it is missing or malformed. An
+    ``!!opencv-matrix`` is read from its ``rows``, ``cols`` and ``data`` entries here rather than with
+    ``FileNode.mat()``, which corrupts memory on inconsistent matrices (found by fuzzing).
     """
     sub = node.getNode(key)
     if sub.empty() or sub.isNone():
         raise InputError(f"{where}: camera {name}: missing field '{key}'")
     if sub.isSeq():
-        items = [sub.at(i) for i in range(sub.size())]
-        if not all(item.isReal() or item.isInt() for item in items):
-            raise InputError(f"{where}: camera {name}: field '{key}' must hold numbers")
-        return np.array([item.real() for item in items], dtype=float)
+        return _numbers(sub, where, name, key)
     if sub.isReal() or sub.isInt():
         return np.array([sub.real()], dtype=float)
-    mat = sub.mat() if sub.isMap() else None
-    if mat is None:
+    if not sub.isMap():
         raise InputError(f"{where}: camera {name}: field '{key}' is not a matrix")
-    return np.asarray(mat, dtype=float).ravel()
+    rows, cols, data = sub.getNode("rows"), sub.getNode("cols"), sub.getNode("data")
+    if not (rows.isInt() and cols.isInt() and data.isSeq()):
+        raise InputError(f"{where}: camera {name}: field '{key}' is not a matrix (rows, cols, data)")
+    values = _numbers(data, where, name, key)
+    if values.size != int(rows.real()) * int(cols.real()):
+        raise InputError(f"{where}: camera {name}: field '{key}' says {int(rows.real())}×{int(cols.real())} but "
+                         f"holds {values.size} values")
+    return values
 
 
 def _node_matrix(node: cv2.FileNode, key: str, shape: tuple[int, ...], where: str, name: str) -> np.ndarray:
@@ -141,50 +153,81 @@ def _node_matrix(node: cv2.FileNode, key: str, shape: tuple[int, ...], where: st
     return values.reshape(shape)
 
 
+def _cv_message(e: BaseException) -> str:
+    """The last line of an OpenCV error (a SystemError from the bindings carries it as its cause)."""
+    inner = e.__cause__ or e.__context__ or e
+    text = str(inner).strip() or type(inner).__name__
+    return text.splitlines()[-1]
+
+
+def open_storage(path: str | os.PathLike[str]) -> cv2.FileStorage:
+    """Open an OpenCV YAML/XML file for reading; InputError naming the file if it cannot be parsed."""
+    where = str(path)
+    if not Path(path).is_file():
+        raise InputError(f"{where}: no such file")
+    try:
+        fs = cv2.FileStorage(where, cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as e:
+        raise InputError(f"{where}: not a readable OpenCV YAML file ({_cv_message(e)})") from e
+    if not fs.isOpened():
+        raise InputError(f"{where}: not a readable OpenCV YAML file")
+    return fs
+
+
 def read_rig_yaml(path: str | os.PathLike[str]) -> Rig:
     """Read and validate a ``rig.yaml`` (see module docstring). Errors name the file and the field."""
     where = str(path)
     if not Path(path).is_file():
         raise InputError(f"{where}: no such rig file")
+    fs = open_storage(path)
     try:
-        fs = cv2.FileStorage(where, cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        raise InputError(f"{where}: not a readable OpenCV YAML file ({str(e).strip().splitlines()[-1]})") from e
-    if not fs.isOpened():
-        raise InputError(f"{where}: not a readable OpenCV YAML file")
-    try:
-        fps_node = fs.getNode("fps")
-        if fps_node.empty() or fps_node.isNone():
-            raise InputError(f"{where}: missing field 'fps'")
-        fps = float(fps_node.real())
-        cams_node = fs.getNode("cameras")
-        if cams_node.empty() or cams_node.isNone() or not cams_node.isSeq():
-            raise InputError(f"{where}: missing field 'cameras' (a sequence of camera maps)")
-        cameras = []
-        for i in range(cams_node.size()):
-            node = cams_node.at(i)
-            name_node = node.getNode("name")
-            if name_node.empty() or name_node.isNone():
-                raise InputError(f"{where}: camera {i}: missing field 'name'")
-            name = name_node.string() or str(int(name_node.real()))
-            size = []
-            for key in ("width", "height"):
-                sub = node.getNode(key)
-                if sub.empty() or sub.isNone():
-                    raise InputError(f"{where}: camera {name}: missing field '{key}'")
-                size.append(int(round(sub.real())))
-            cameras.append(Camera(
-                name=name, width=size[0], height=size[1],
-                K=_node_matrix(node, "K", (3, 3), where, name),
-                dist=_node_matrix(node, "dist", (5,), where, name),
-                R=_node_matrix(node, "R", (3, 3), where, name),
-                t=_node_matrix(node, "t", (3,), where, name),
-            ))
+        cameras, fps = _parse_rig(fs, where)
+    except (cv2.error, SystemError, UnicodeDecodeError) as e:
+        raise InputError(f"{where}: not a readable rig file ({_cv_message(e)})") from e
     finally:
         fs.release()
     rig = Rig(tuple(cameras), fps, source=where)
     validate_rig(rig, where)
     return rig
+
+
+def _parse_rig(fs: cv2.FileStorage, where: str) -> tuple[list[Camera], float]:
+    fps_node = fs.getNode("fps")
+    if fps_node.empty() or fps_node.isNone():
+        raise InputError(f"{where}: missing field 'fps'")
+    if not (fps_node.isReal() or fps_node.isInt()):
+        raise InputError(f"{where}: field 'fps' must be a number")
+    fps = float(fps_node.real())
+    cams_node = fs.getNode("cameras")
+    if cams_node.empty() or cams_node.isNone() or not cams_node.isSeq():
+        raise InputError(f"{where}: missing field 'cameras' (a sequence of camera maps)")
+    cameras = []
+    for i in range(cams_node.size()):
+        node = cams_node.at(i)
+        if not node.isMap():
+            raise InputError(f"{where}: camera {i}: expected a map of camera fields")
+        name_node = node.getNode("name")
+        if name_node.empty() or name_node.isNone():
+            raise InputError(f"{where}: camera {i}: missing field 'name'")
+        name = name_node.string() if name_node.isString() else str(int(name_node.real()))
+        if not name:
+            raise InputError(f"{where}: camera {i}: field 'name' is empty")
+        size = []
+        for key in ("width", "height"):
+            sub = node.getNode(key)
+            if sub.empty() or sub.isNone():
+                raise InputError(f"{where}: camera {name}: missing field '{key}'")
+            if not (sub.isInt() or sub.isReal()) or not np.isfinite(sub.real()):
+                raise InputError(f"{where}: camera {name}: field '{key}' must be a number")
+            size.append(int(round(sub.real())))
+        cameras.append(Camera(
+            name=name, width=size[0], height=size[1],
+            K=_node_matrix(node, "K", (3, 3), where, name),
+            dist=_node_matrix(node, "dist", (5,), where, name),
+            R=_node_matrix(node, "R", (3, 3), where, name),
+            t=_node_matrix(node, "t", (3,), where, name),
+        ))
+    return cameras, fps
 
 
 def write_rig_yaml(path: str | os.PathLike[str], rig: Rig) -> None:

@@ -38,7 +38,17 @@ import cv2
 import numpy as np
 
 from stereo.errors import InputError
-from stereo.rig import Camera, Rig, _node_matrix, node_values, read_rig_yaml, validate_rig, write_rig_yaml
+from stereo.rig import (
+    Camera,
+    Rig,
+    _cv_message,
+    _node_matrix,
+    node_values,
+    open_storage,
+    read_rig_yaml,
+    validate_rig,
+    write_rig_yaml,
+)
 
 log = logging.getLogger(__name__)
 
@@ -153,16 +163,6 @@ def _easymocap_paths(path: Path) -> tuple[Path, Path]:
     return intri, extri
 
 
-def _open_storage(path: Path) -> cv2.FileStorage:
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        raise InputError(f"{path}: not a readable OpenCV YAML file ({str(e).strip().splitlines()[-1]})") from e
-    if not fs.isOpened():
-        raise InputError(f"{path}: not a readable OpenCV YAML file")
-    return fs
-
-
 def _names(fs: cv2.FileStorage, where: Path) -> list[str]:
     node = fs.getNode("names")
     if node.empty() or node.isNone() or not node.isSeq():
@@ -189,46 +189,55 @@ def read_easymocap(path: str | os.PathLike[str], *, fps: float | None = None,
     image size (width, height) when the files lack them; ``fps`` overrides a stored one.
     """
     intri_path, extri_path = _easymocap_paths(Path(path))
-    intri, extri = _open_storage(intri_path), _open_storage(extri_path)
+    intri, extri = open_storage(intri_path), open_storage(extri_path)
     try:
-        names = _names(intri, intri_path)
-        extri_names = set(_names(extri, extri_path))
-        stored_fps = intri.getNode("fps")
-        if fps is None:
-            if stored_fps.empty() or stored_fps.isNone():
-                raise InputError(f"{intri_path}: missing field 'fps' (EasyMocap stores no frame rate; pass --fps)")
-            fps = float(stored_fps.real())
-        cameras = []
-        for name in names:
-            if name not in extri_names:
-                raise InputError(f"{extri_path}: names: camera {name} of intri.yml is missing")
-            root_i, root_e = intri.root(), extri.root()
-            K = _node_matrix(root_i, f"K_{name}", (3, 3), str(intri_path), name)
-            dist = node_values(root_i, f"dist_{name}", str(intri_path), name)
-            if dist.size not in (4, 5):
-                raise InputError(f"{intri_path}: camera {name}: field 'dist_{name}' must have 4 or 5 values, "
-                                 f"found {dist.size}")
-            dist = np.concatenate([dist, [0.0]]) if dist.size == 4 else dist
-            rot = extri.getNode(f"Rot_{name}")
-            if not rot.empty() and not rot.isNone():
-                R = _node_matrix(root_e, f"Rot_{name}", (3, 3), str(extri_path), name)
-            else:
-                rvec = _node_matrix(root_e, f"R_{name}", (3,), str(extri_path), name)
-                R = cv2.Rodrigues(rvec.reshape(3, 1))[0]
-            t = _node_matrix(root_e, f"T_{name}", (3,), str(extri_path), name)
-            w, h = _optional_int(intri, f"W_{name}"), _optional_int(intri, f"H_{name}")
-            if w is None or h is None:
-                if size is None:
-                    raise InputError(f"{intri_path}: camera {name}: missing field 'W_{name}'/'H_{name}' "
-                                     "(EasyMocap stores no image size; pass --size WxH)")
-                w, h = size
-            cameras.append(Camera(name=name, width=int(w), height=int(h), K=K, dist=dist, R=R, t=t))
+        cameras, fps = _parse_easymocap(intri, extri, intri_path, extri_path, fps, size)
+    except (cv2.error, SystemError, UnicodeDecodeError) as e:
+        raise InputError(f"{intri_path.parent}: not readable EasyMocap files ({_cv_message(e)})") from e
     finally:
         intri.release()
         extri.release()
     rig = Rig(tuple(cameras), float(fps), source=str(intri_path.parent))
     validate_rig(rig, str(intri_path.parent))
     return rig
+
+
+def _parse_easymocap(intri: cv2.FileStorage, extri: cv2.FileStorage, intri_path: Path, extri_path: Path,
+                     fps: float | None, size: tuple[int, int] | None) -> tuple[list[Camera], float]:
+    """Parse the two opened EasyMocap files into cameras (see :func:`read_easymocap`)."""
+    names = _names(intri, intri_path)
+    extri_names = set(_names(extri, extri_path))
+    stored_fps = intri.getNode("fps")
+    if fps is None:
+        if stored_fps.empty() or stored_fps.isNone():
+            raise InputError(f"{intri_path}: missing field 'fps' (EasyMocap stores no frame rate; pass --fps)")
+        fps = float(stored_fps.real())
+    cameras = []
+    for name in names:
+        if name not in extri_names:
+            raise InputError(f"{extri_path}: names: camera {name} of intri.yml is missing")
+        root_i, root_e = intri.root(), extri.root()
+        K = _node_matrix(root_i, f"K_{name}", (3, 3), str(intri_path), name)
+        dist = node_values(root_i, f"dist_{name}", str(intri_path), name)
+        if dist.size not in (4, 5):
+            raise InputError(f"{intri_path}: camera {name}: field 'dist_{name}' must have 4 or 5 values, "
+                             f"found {dist.size}")
+        dist = np.concatenate([dist, [0.0]]) if dist.size == 4 else dist
+        rot = extri.getNode(f"Rot_{name}")
+        if not rot.empty() and not rot.isNone():
+            R = _node_matrix(root_e, f"Rot_{name}", (3, 3), str(extri_path), name)
+        else:
+            rvec = _node_matrix(root_e, f"R_{name}", (3,), str(extri_path), name)
+            R = cv2.Rodrigues(rvec.reshape(3, 1))[0]
+        t = _node_matrix(root_e, f"T_{name}", (3,), str(extri_path), name)
+        w, h = _optional_int(intri, f"W_{name}"), _optional_int(intri, f"H_{name}")
+        if w is None or h is None:
+            if size is None:
+                raise InputError(f"{intri_path}: camera {name}: missing field 'W_{name}'/'H_{name}' "
+                                 "(EasyMocap stores no image size; pass --size WxH)")
+            w, h = size
+        cameras.append(Camera(name=name, width=int(w), height=int(h), K=K, dist=dist, R=R, t=t))
+    return cameras, float(fps)
 
 
 def _check_names(rig: Rig, where: Path) -> None:
@@ -363,7 +372,11 @@ def read_colmap(folder: str | os.PathLike[str], *, fps: float | None = None) -> 
         image = chosen[cam_id]
         K, dist = _colmap_intrinsics(cam.model.name, np.asarray(cam.params, dtype=float), where, cam_id)
         pose = image.cam_from_world()
-        name = image.name.split("/")[0] if "/" in image.name else f"cam{i}"
+        try:
+            image_name = image.name
+        except UnicodeDecodeError as e:
+            raise InputError(f"{folder / 'images.txt'}: image {image.image_id}: name is not UTF-8") from e
+        name = image_name.split("/")[0] if "/" in image_name else f"cam{i}"
         cameras.append(Camera(name=name, width=int(cam.width), height=int(cam.height), K=K, dist=dist,
                               R=np.asarray(pose.rotation.matrix(), dtype=float),
                               t=np.asarray(pose.translation, dtype=float)))
