@@ -108,6 +108,8 @@ def plot_parameters(path: str | os.PathLike[str], times_s: np.ndarray, phases: n
     ax_phase.plot(times_s, phases, color="#2c3e50", lw=1.6, label="μ (unwrapped)")
     ax_phase.plot(times_s, np.mod(phases, 1.0), ".", color="#7f8c8d", ms=3, label="μ mod 1")
     ax_phase.set_ylabel("phase μ (cycles)")
+    if flagged is not None and np.any(flagged):
+        ax_phase.fill_between([], [], color="#e74c3c", alpha=0.15, label="flagged frames")
     ax_phase.legend(loc="upper left", fontsize=8)
     for k in range(coefficients.shape[1]):
         ax_coef.plot(times_s, coefficients[:, k], lw=1.2, label=f"α{k + 1}" if k < 8 else None)

@@ -35,8 +35,11 @@ import numpy as np
 
 from app.render_geometry import (
     BACKGROUND,
+    BONE_COLOURS,
     CLOUD_COLOUR,
     GRID_COLOUR,
+    JOINT_COLOUR,
+    SKIN_COLOURS,
     Mesh,
     SkinSource,
     bones_of,
@@ -135,10 +138,10 @@ class SceneRenderer:
         self.bones = o3d.geometry.TriangleMesh()
         self._added: dict[int, list] = {id(self.scene): [], id(self.overlay): []}  # geometries held per window
         # Each window's first geometry fixes its bounding box, which the viewer's camera maths divides by:
-        # start both with the grid's corners (points, no lines: nothing drawn) so it is never degenerate.
+        # start both with the grid's corners (zero-length lines: nothing drawn) so it is never degenerate.
         corners = np.array([[grid_x[0], grid_y[0], 0.0], [grid_x[1], grid_y[1], 2.0]])
         for vis in (self.scene, self.overlay):
-            self._put(vis, o3d.geometry.LineSet(v3(corners), o3d.utility.Vector2iVector(np.zeros((0, 2), int))))
+            self._put(vis, o3d.geometry.LineSet(v3(corners), o3d.utility.Vector2iVector([[0, 0], [1, 1]])))
 
     def _put(self, vis, geometry) -> None:
         added = self._added[id(vis)]
@@ -358,12 +361,24 @@ class VideoFrames:
             panels.append(label(image, [camera.name]) if self.view == "grid" else image)
         if self.view != "grid":
             return panels[0]
+        return np.vstack([np.hstack(panels[:2]), np.hstack([panels[2], self.info_panel(t)])])
+
+    def info_panel(self, t: int) -> np.ndarray:
+        """The grid's fourth cell: frame t's captions, a colour legend and a progress bar."""
         w, h = self.cell
         info = np.full((h, w, 3), 250, np.uint8)
-        label(info, list(seq.captions[t]), scale=0.5, origin=(10, 24))
-        bar = int(round((w - 20) * (t + 1) / seq.n_frames))
+        label(info, list(self.seq.captions[t]), scale=0.5, origin=(10, 24))
+        legend = [("cloud", CLOUD_COLOUR), ("skin L", SKIN_COLOURS["left"]), ("skin R", SKIN_COLOURS["right"]),
+                  ("bones L", BONE_COLOURS["left"]), ("bones R", BONE_COLOURS["right"]), ("joints", JOINT_COLOUR)]
+        y0 = h - 30 - 18 * ((len(legend) + 1) // 2)
+        for k, (name, colour) in enumerate(legend):
+            x, y = 10 + (k % 2) * (w // 2), y0 + 18 * (k // 2)
+            rgb = tuple(int(min(255, 300 * c)) for c in colour)
+            cv2.rectangle(info, (x, y - 9), (x + 14, y + 3), rgb, -1)
+            cv2.putText(info, name, (x + 20, y + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 40), 1, cv2.LINE_AA)
+        bar = int(round((w - 20) * (t + 1) / self.seq.n_frames))
         cv2.rectangle(info, (10, h - 18), (10 + bar, h - 10), (90, 90, 90), -1)
-        return np.vstack([np.hstack(panels[:2]), np.hstack([panels[2], info])])
+        return info
 
     def close(self) -> None:
         self.renderer.close()
