@@ -120,7 +120,10 @@ class SceneRenderer:
         self.scene = o3d.visualization.Visualizer()
         self.overlay = o3d.visualization.Visualizer()
         for vis in (self.scene, self.overlay):
-            if not vis.create_window(window_name="strider", width=self.width, height=self.height, visible=False):
+            with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # no EGL/GLFW chatter
+                created = vis.create_window(window_name="strider", width=self.width, height=self.height,
+                                            visible=False)
+            if not created:
                 self.close()
                 raise RendererUnavailable(
                     "Open3D could not create an off-screen OpenGL window (EGL/Mesa): install libegl1 libgl1 "

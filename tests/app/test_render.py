@@ -272,3 +272,19 @@ def test_render_video_from_a_track_and_the_cli(clip, renderer_works, tmp_path):
     frames, meta = read_video(tmp_path / "b.mp4")
     assert len(frames) == clip.n_frames and meta["fps"] == pytest.approx(10.0)
     assert main(["render", str(tmp_path), "--view", "cam0", "--quiet"]) == 2  # no input folder: one-line error
+
+
+def test_no_opengl_context_is_a_clear_error(monkeypatch):
+    import open3d as o3d
+
+    class NoWindow:
+        def create_window(self, **_):
+            return False
+
+        def destroy_window(self):
+            pass
+
+    monkeypatch.setattr(o3d.visualization, "Visualizer", NoWindow)
+    with pytest.raises(RendererUnavailable, match="libegl1"):
+        SceneRenderer(32, 32, grid_x=(0, 1), grid_y=(0, 1))
+    assert issubclass(RendererUnavailable, InputError)  # the CLI prints it as one line, exit 2
