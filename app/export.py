@@ -7,7 +7,8 @@ Formats (world frame Z up, metres; degrees only here, in human-facing files):
   Euler angles (dof ``rotX``/``rotY``/``rotZ``, world-axis Euler order of the skeleton), the root's
   global orientation, and the clinical angles ``flexion`` of hips and knees (see tracking.metrics).
 - ``track.json``: per frame global pose, phase, coefficients, activity, residual, points used and
-  attached, flags; plus the run's method, settings, iterations and timings.
+  attached, flags (residual_rms is the RMS point-to-skin distance in metres); plus the run's method,
+  settings, iterations and timings.
 - ``poses.bvh``: a Y-up BVH (CMU hierarchy and channel order) that Blender imports and plays.
 
 Every writer writes to a temporary name and renames (app.atomic).
@@ -88,7 +89,7 @@ def write_track_json(path: Path, track: Track, extra: dict | None = None) -> Non
             "phase": _json_float(track.phases[t]),
             "coefficients": [_json_float(v) for v in track.coefficients[t]],
             "activity": track.activity[t],
-            "residual_rms": _json_float(track.residual_rms[t]),
+            "residual_rms": _json_float(track.residual_rms[t]),  # metres (point-to-skin)
             "points_used": int(track.points_used[t]),
             "points_attached": int(track.points_attached[t]),
             "flags": list(track.flags[t]),

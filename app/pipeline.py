@@ -12,13 +12,14 @@ import logging
 import os
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from app.progress import Progress
 from stereo.errors import InputError
+from stereo.rig import Rig
 from tracking.motion_model import MotionModel, load_motion_model
 from tracking.tracker import Track, TrackerOptions, track_sequence
 
@@ -72,8 +73,8 @@ class OutputFolder:
 
 
 def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None
-                   ) -> tuple[list[np.ndarray], float, dict]:
-    """Stereo for every frame of ``input_dir`` → (clouds (T × (N_t, 3) float32, world m), fps, summary)."""
+                   ) -> tuple[list[np.ndarray], Rig, dict]:
+    """Stereo for every frame of ``input_dir`` → (clouds (T × (N_t, 3) float32, world m), rig, summary)."""
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
     from stereo.pipeline import StereoProcessor
@@ -93,7 +94,8 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
             progress.step(note=f"{len(cloud.points)} points")
     summary = {"points_per_frame": [len(c) for c in clouds],
                "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
-    return clouds, folder.rig.fps, summary
+    processor.close()
+    return clouds, folder.rig, summary
 
 
 def track_clouds(clouds: list[np.ndarray], fps: float, model: MotionModel, job: TrackJob) -> Track:
@@ -130,9 +132,12 @@ def run_track(job: TrackJob) -> Track:
         clouds_dir = out.tmp / "clouds" if job.save_clouds else None
         if clouds_dir is not None:
             clouds_dir.mkdir()
-        clouds, fps, stereo_summary = compute_clouds(job.input_dir, quiet=job.quiet, clouds_dir=clouds_dir)
+        clouds, rig, stereo_summary = compute_clouds(job.input_dir, quiet=job.quiet, clouds_dir=clouds_dir)
+        fps = rig.fps
         stereo_s = time.perf_counter() - clock
         clock = time.perf_counter()
+        if job.options.viewpoint is None:
+            job = replace(job, options=replace(job.options, viewpoint=tuple(rig.cameras[0].center_world)))
         track = track_clouds(clouds, fps, model, job)
         tracking_s = time.perf_counter() - clock
         extra = {"input": str(job.input_dir), "model": job.model, "fps": fps,

@@ -25,7 +25,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -50,6 +50,7 @@ from stereo.errors import InputError
 from stereo.rig import Rig, read_rig_yaml, write_rig_yaml
 from tracking.body import BodyModel, BodyShape
 from tracking.bvh import read_bvh, write_bvh
+from tracking.proportions import sole_heights
 from tracking.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -228,6 +229,21 @@ def render_frame(views: list[CameraView], room: Room, skin, albedo: np.ndarray, 
     return images
 
 
+def stand_on_floor(motion, shape: BodyShape):
+    """The motion raised or lowered so the body's soles touch the floor z = 0 in stance.
+
+    Mocap heights are those of the markers' skeleton, whose ankle height differs from the soft body's feet,
+    so a body posed "as captured" floats or sinks by centimetres. The shift is minus the mean sole height
+    (lowest point of the foot ellipsoids, :func:`tracking.proportions.sole_heights`) over the third of the
+    frames where it is lowest — the stance frames, in walking and running alike.
+    """
+    soles = sole_heights(BodyModel(motion.skeleton, shape), motion.global_poses(), motion.rotations)
+    lowest = np.sort(soles)[: max(1, len(soles) // 3)]
+    root = motion.root_positions.copy()
+    root[:, 2] -= float(np.mean(lowest))
+    return replace(motion, root_positions=root)
+
+
 def synthesize(opts: SynthOptions) -> SynthResult:
     """Render the sequence described by ``opts`` into ``opts.output`` (module docstring)."""
     _check(opts)
@@ -244,6 +260,7 @@ def synthesize(opts: SynthOptions) -> SynthResult:
                        blend_frames=opts.blend_frames)
     placed, placement = place_motion(seq.motion, rig.cameras[0], distance_m=opts.distance_m,
                                      heading_deg=opts.heading_deg)
+    placed = stand_on_floor(placed, shape)
     tmp = _prepare_output(opts)
     try:
         seconds = _write_sequence(opts, tmp, rig, seq, placed, placement, shape, scale, texture_seed, a, b)

@@ -63,7 +63,7 @@ class TrackerOptions:
     refine_stiffness: float = 0.5          # final per-frame refinement of all angles about Θ(μ_t, α_t); 0 = off
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
     chunk_overlap: int = 8
-    divergence_rms: float = 0.25           # RMS field residual above which a frame is flagged
+    divergence_m: float = 0.03             # RMS point-to-skin distance above which a frame is flagged
     min_inlier_ratio: float = 0.5          # attached/used below which a frame is flagged
     seed: int = 0
     priors: PriorWeights = field(default_factory=PriorWeights)
@@ -75,7 +75,8 @@ class Track:
 
     times_s (T,); global_poses (T, 6) (tx, ty, tz m; θx, θy, θz rad); phases (T,) μ_t (unwrapped, cycles);
     coefficients (T, m) α per frame; activity (T,) "walk"/"run"; joint_angles (T, J, 3) rad;
-    joint_positions (T, J, 3) world metres; residual_rms (T,) RMS of f − C over attached points;
+    joint_positions (T, J, 3) world metres; residual_rms (T,) RMS point-to-skin distance (m, from f − C) over
+    attached points;
     points_used (T,), points_attached (T,); flags: per frame a tuple of flag words ("lost", "diverged").
     """
 
@@ -208,11 +209,12 @@ def _search_phase(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     """Grid search of (μ_1, gait frequency, activity) minimising Σ_t F_t(G_t, Θ(μ_1 + f·t/fps, ᾱ_activity)).
 
     ᾱ_activity is the mean style of the activity's training cycles and f is searched around the frequency
-    of training cycles of similar leg-normalised speed. Evaluated on at most 12 frames of 400 points each
-    (a seeded subset), which is enough to tell which leg is forward.
+    of training cycles of similar leg-normalised speed (−20 % … +25 %). Evaluated on at most 16 frames spread
+    over the sequence (so a wrong frequency shows), 300 points each (a seeded subset).
     """
-    search_frames = np.flatnonzero(~lost)[:12]
-    small = subsample([clouds[t] for t in search_frames], 400, options.seed + 1)
+    valid = np.flatnonzero(~lost)
+    search_frames = valid[np.unique(np.linspace(0, len(valid) - 1, min(len(valid), 16)).astype(int))]
+    small = subsample([clouds[t] for t in search_frames], 300, options.seed + 1)
     leg = _leg_length(body.skeleton)
     best = (np.inf, 0.0, 0.0, model.activities[0] if model.activities else "walk")
     phases_1 = ([options.init_phase] if options.init_phase is not None
@@ -220,7 +222,7 @@ def _search_phase(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     for activity in (model.activities or ("walk",)):
         alpha = _activity_mean(model, activity)
         f0 = _frequency_prior(model, activity, speed, leg)
-        for f in f0 * np.array([0.85, 1.0, 1.15]):
+        for f in f0 * np.array([0.8, 0.87, 0.93, 1.0, 1.07, 1.15, 1.25]):
             for mu1 in phases_1:
                 theta = model.theta(mu1 + f * search_frames / fps, alpha)
                 angles = model.joint_angles(theta, body.skeleton)
@@ -500,8 +502,10 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
             att = body.attach(g[t], angles[t], clouds[t], max_distance_m=options.max_distance_m)
             r = body.residuals(g[t], angles[t], clouds[t], att)
             attached[t] = len(r)
-            rms[t] = float(np.sqrt(np.mean(r**2))) if len(r) else np.nan
-            if not (rms[t] <= options.divergence_rms) or attached[t] < options.min_inlier_ratio * len(clouds[t]):
+            # near the skin (f − C)/(C·sharpness) is the distance in metres (tracking.body)
+            to_m = 1.0 / (body.level * body.shape.field_sharpness_per_m)
+            rms[t] = float(np.sqrt(np.mean(r**2))) * to_m if len(r) else np.nan
+            if not (rms[t] <= options.divergence_m) or attached[t] < options.min_inlier_ratio * len(clouds[t]):
                 f.append("diverged")
         flags.append(tuple(f))
     settings = {k: v for k, v in options.__dict__.items() if k not in ("priors", "skeleton")}

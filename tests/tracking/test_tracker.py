@@ -1,0 +1,78 @@
+"""The deterministic tracker on clouds sampled from a posed body (no stereo): accuracy against truth.
+
+The truth is a CMU clip resampled to 14 Hz (paper §4.1's frame rate) and dressed in the soft-object body
+with the subject's own skeleton; the tracker starts from the generic skeleton and knows nothing else.
+Points are sampled on the half of the skin that faces a sensor, with 1 cm noise, like a stereo cloud.
+"""
+
+import numpy as np
+import pytest
+
+from app.synth_motion import load_clip, synth_motion
+from tracking.body import BodyModel
+from tracking.metrics import evaluate
+from tracking.model_files import MOCAP_DIR
+from tracking.motion_model import load_motion_model
+from tracking.skeleton import forward_kinematics
+from tracking.tracker import TrackerOptions, track_sequence
+
+VIEWPOINT = np.array([2.0, -3.5, 1.3])
+
+
+def visible_cloud(body, g, angles, rng, n=2500, noise_m=0.01):
+    """Skin points whose outward normal faces VIEWPOINT (a crude visibility test), with noise."""
+    pts, part = body.sample_skin(g, angles, 2 * n, rng)
+    _, grad = body.field_and_gradient(g, angles, pts, part)
+    normals = -grad / np.linalg.norm(grad, axis=1, keepdims=True)
+    facing = np.sum(normals * (VIEWPOINT - pts), axis=1) > 0
+    pts = pts[facing][:n]
+    return pts + rng.normal(scale=noise_m, size=pts.shape)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    clip = load_clip(MOCAP_DIR / "07" / "07_03.bvh")
+    seq = synth_motion(clip, fps=14.0, frames=16, start_s=0.4)
+    m = seq.motion
+    g, angles = m.global_poses(), m.rotations
+    g[:, :2] += [0.0, 1.5]
+    body = BodyModel(m.skeleton)
+    rng = np.random.default_rng(11)
+    clouds = [visible_cloud(body, g[t], angles[t], rng) for t in range(m.n_frames)]
+    _, truth = forward_kinematics(m.skeleton, g, angles)
+    return clouds, truth, m.skeleton.names, seq.phase
+
+
+def test_tracks_a_walk_within_tolerance(walk):
+    clouds, truth, names, phase = walk
+    track = track_sequence(clouds, 14.0, load_motion_model("multi"),
+                           TrackerOptions(style="variable", viewpoint=tuple(VIEWPOINT)))
+    ev = evaluate(track.joint_positions, track.skeleton.names, truth, names)
+    assert ev.mpjpe_lower < 0.035, ev.summary_line()
+    assert ev.swaps == 0
+    assert np.rad2deg(ev.knee_rmse) < 7.0, ev.summary_line()
+    # the phase is recovered (modulo whole cycles) to within 0.05 cycles
+    d = np.angle(np.exp(2j * np.pi * (np.mod(track.phases, 1) - phase))) / (2 * np.pi)
+    assert np.max(np.abs(d)) < 0.05
+    assert all(a == "walk" for a in track.activity)
+    assert max(track.iterations.values()) <= 15
+
+
+def test_no_model_baseline_is_worse(walk):
+    clouds, truth, names, _ = walk
+    model = load_motion_model("multi")
+    options = TrackerOptions(viewpoint=tuple(VIEWPOINT))
+    base = track_sequence(clouds, 14.0, model, TrackerOptions(use_motion_model=False, viewpoint=tuple(VIEWPOINT)))
+    ev_base = evaluate(base.joint_positions, base.skeleton.names, truth, names)
+    full = track_sequence(clouds, 14.0, model, options)
+    ev_full = evaluate(full.joint_positions, full.skeleton.names, truth, names)
+    assert ev_base.mpjpe_lower > 1.3 * ev_full.mpjpe_lower, (ev_base.summary_line(), ev_full.summary_line())
+
+
+def test_lost_frames_are_flagged_and_bridged(walk):
+    clouds, truth, names, _ = walk
+    holed = [c if not 6 <= t < 9 else c[:0] for t, c in enumerate(clouds)]
+    track = track_sequence(holed, 14.0, load_motion_model("multi"), TrackerOptions(viewpoint=tuple(VIEWPOINT)))
+    assert [t for t, f in enumerate(track.flags) if "lost" in f] == [6, 7, 8]
+    ev_after = evaluate(track.joint_positions, track.skeleton.names, truth, names, frames=np.arange(10, 16))
+    assert ev_after.mpjpe_lower < 0.05, ev_after.summary_line()
