@@ -1,15 +1,20 @@
 """Off-screen rendering of a track: cloud, skin mesh, skeleton and floor grid, seen from camera 0, the side,
-the top, or all three in a 2×2 grid; written as an H.264 MP4 (app.video).
+the top, or all three in a 2×2 grid, and :func:`render_video`, which writes them as an H.264 MP4.
+
+Modules: this one holds the Open3D renderer, the view cameras, the frame layout and the entry point;
+:mod:`app.render_geometry` builds the meshes (pure arrays), :mod:`app.render_input` gathers what is shown
+(from a Track or an output folder, plus camera 0's images), :mod:`app.video` encodes.
 
 Renderer choice
 ---------------
 Open3D's legacy :class:`open3d.visualization.Visualizer`, created once with ``create_window(visible=False)``
 and fed new geometry every frame (``update_geometry``), read back with ``capture_screen_float_buffer``.
 On a headless CPU-only Linux machine it renders through EGL and Mesa's llvmpipe with no X server, in a few
-milliseconds a frame (benchmarks/README.md). The Filament ``OffscreenRenderer`` was rejected: it needs
-Vulkan (``libvulkan1 mesa-vulkan-drivers``), takes 0.1–20 s a frame on the CPU for lit scenes, and aborts
-the whole process — uncatchably — when libvulkan is installed without a driver. Creating a window costs
-tens of milliseconds and leaks GL state if repeated, hence one window per video, not per frame.
+milliseconds a frame (benchmarks/README.md, "Rendering"). The Filament ``OffscreenRenderer`` was rejected:
+it needs Vulkan (``libvulkan1 mesa-vulkan-drivers``), takes 0.1–20 s a frame on the CPU for lit scenes, and
+aborts the whole process — uncatchably — when libvulkan is installed without a driver. A window is created
+once per video, not per frame: creating one (an EGL context, shaders compiled on first draw) costs 10–50 ms,
+more than drawing a frame, and every geometry would be uploaded afresh.
 
 Two limits of the legacy viewer are worked around here:
 
