@@ -132,15 +132,23 @@ def disparity_sigma(disparity: np.ndarray, *, window: int = 5, floor_px: float =
     return sigma
 
 
+# five-point central derivative (f(x−2) − 8f(x−1) + 8f(x+1) − f(x+2))/12: exact to 4th order
+_DERIVATIVE_5 = np.array([[1.0, -8.0, 0.0, 8.0, -1.0]], dtype=np.float32) / 12.0
+
+
 def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, *, window: int = 7,
-                     iterations: int = 2, max_step_px: float = 1.0) -> np.ndarray:
+                     iterations: int = 1, max_step_px: float = 1.0) -> np.ndarray:
     """Gradient-based subpixel refinement of a disparity map, removing SGBM's "pixel-locking" bias.
 
     SGBM's parabola fit on its matching cost pulls disparities towards integers (errors up to ±0.3 px, i.e.
     several centimetres at 3 m with a 10 cm baseline). Here each valid pixel's right-image sample
     ``R(u − d, v)`` is linearised in d and, over a ``window``×``window`` neighbourhood, the correction δ
     and an intensity offset b minimise ``Σ (L − R(u − d) + G·δ − b)²`` with ``G = ∂R/∂x`` (a 1-D
-    Lucas–Kanade step; the offset absorbs exposure differences between cameras). Steps larger than
+    Lucas–Kanade step; the offset absorbs exposure differences between cameras). The warp is bicubic and
+    the derivative a five-point stencil: with bilinear warps and 3-point derivatives the correction itself
+    is biased by a few hundredths of a pixel. One iteration is the default: later ones only correct the
+    window mean again while keeping each pixel's SGBM noise, and measured worse on rendered planes. Steps
+    larger than
     ``max_step_px`` and ill-conditioned windows leave the pixel invalid (NaN).
 
     left, right: (H, W) uint8 rectified grey images; disparity: (H, W) float32 pixels, NaN invalid.
@@ -149,9 +157,9 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     valid = np.isfinite(disparity)
     if not valid.any():
         return disparity
-    L = cv2.GaussianBlur(left, (3, 3), 0).astype(np.float32)
-    Rimg = cv2.GaussianBlur(right, (3, 3), 0).astype(np.float32)
-    grad = cv2.Sobel(Rimg, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)
+    L = left.astype(np.float32)
+    Rimg = right.astype(np.float32)
+    grad = cv2.filter2D(Rimg, cv2.CV_32F, _DERIVATIVE_5)
     h, w = disparity.shape
     xs = np.arange(w, dtype=np.float32)[None, :]
     ys = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
@@ -161,8 +169,8 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     n = cv2.boxFilter(wts, -1, box, normalize=False)
     for _ in range(iterations):
         map_x = xs - d
-        Rw = cv2.remap(Rimg, map_x, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        G = cv2.remap(grad, map_x, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) * wts
+        Rw = cv2.remap(Rimg, map_x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        G = cv2.remap(grad, map_x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE) * wts
         e = (L - Rw) * wts
         sgg = cv2.boxFilter(G * G, -1, box, normalize=False)
         sg = cv2.boxFilter(G, -1, box, normalize=False)

@@ -17,8 +17,13 @@ from stereo.rig import Camera, Rig, look_at
 
 def trinocular_rig(*, f: float = 500.0, size: tuple[int, int] = (640, 480), baseline: float = 0.1,
                    centre=(0.0, -3.0, 1.2), target=(0.0, 0.0, 1.0), dist=(0.0, 0.0, 0.0, 0.0, 0.0),
-                   fps: float = 14.0, names=("cam0", "cam1", "cam2")) -> Rig:
-    """cam0 at ``centre`` looking at ``target``; cam1 ``baseline`` to its right; cam2 ``baseline`` above it."""
+                   fps: float = 14.0, names=("cam0", "cam1", "cam2"), jitter: float = 0.0, seed: int = 0) -> Rig:
+    """cam0 at ``centre`` looking at ``target``; cam1 ``baseline`` to its right; cam2 ``baseline`` above it.
+
+    jitter > 0 gives each camera its own small rotation (``jitter`` rad), focal (×(1 ± jitter)) and
+    principal point (± 100·jitter px), like a real, imperfectly aligned rig.
+    """
+    rng = np.random.default_rng(seed)
     w, h = size
     K = np.array([[f, 0.0, (w - 1) / 2 + 3.0], [0.0, f * 1.001, (h - 1) / 2 - 2.0], [0.0, 0.0, 1.0]])
     R0, _ = look_at(np.asarray(centre, float), np.asarray(target, float))
@@ -26,8 +31,13 @@ def trinocular_rig(*, f: float = 500.0, size: tuple[int, int] = (640, 480), base
     centres = [c0, c0 + baseline * R0[0], c0 - baseline * R0[1]]  # right = +x_cam, up = −y_cam
     cams = []
     for name, c in zip(names, centres, strict=True):
-        cams.append(Camera(name=name, width=w, height=h, K=K.copy(), dist=np.asarray(dist, float), R=R0.copy(),
-                           t=-R0 @ c))
+        Kc, Rc = K.copy(), R0.copy()
+        if jitter > 0:
+            Rc = cv2.Rodrigues(rng.normal(scale=jitter, size=3))[0] @ R0
+            Kc[0, 0] *= 1 + rng.uniform(-jitter, jitter)
+            Kc[1, 1] *= 1 + rng.uniform(-jitter, jitter)
+            Kc[:2, 2] += rng.uniform(-100 * jitter, 100 * jitter, size=2)
+        cams.append(Camera(name=name, width=w, height=h, K=Kc, dist=np.asarray(dist, float), R=Rc, t=-Rc @ c))
     return Rig(tuple(cams), fps)
 
 
@@ -46,9 +56,12 @@ def texture(points: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.clip(128 + 45 * v, 0, 255).astype(np.uint8)
 
 
-def render(rig: Rig, meshes: list[o3d.geometry.TriangleMesh], *, seed: int = 0,
+def render(rig: Rig, meshes: list[o3d.geometry.TriangleMesh], *, seed: int = 0, texture_seed: int = 0,
            noise_std: float = 0.0, background_value: int | None = None) -> tuple[dict, dict]:
-    """Render every camera: (images camera → (H, W, 3) uint8 BGR, ranges camera → (H, W) metres, inf = none)."""
+    """Render every camera: (images camera → (H, W, 3) uint8 BGR, ranges camera → (H, W) metres, inf = none).
+
+    seed: the sensor noise (``noise_std`` grey levels); texture_seed: the surface pattern.
+    """
     scene = o3d.t.geometry.RaycastingScene()
     for m in meshes:
         scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
@@ -68,7 +81,7 @@ def render(rig: Rig, meshes: list[o3d.geometry.TriangleMesh], *, seed: int = 0,
         t = hit["t_hit"].numpy().astype(np.float64)
         ok = np.isfinite(t)
         pts = origin + d_world * np.where(ok, t, 0)[:, None]
-        img = texture(pts, seed)
+        img = texture(pts, texture_seed)
         if background_value is not None:
             img[~ok] = background_value
         img = img.astype(np.float64)

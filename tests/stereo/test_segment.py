@@ -1,0 +1,99 @@
+"""Background, foreground mask, ROI, depth gate and the Open3D clean-up of the person's cloud."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from stereo.segment import (
+    CleanParams,
+    ForegroundParams,
+    clean_cloud,
+    depth_gate,
+    foreground_mask,
+    mask_roi,
+    median_background,
+    sample_indices,
+)
+
+
+def scene(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+
+
+def test_median_background_removes_a_moving_object() -> None:
+    bg = scene()
+    frames = []
+    for k in range(7):
+        img = bg.copy()
+        img[40:80, 10 + 20 * k: 30 + 20 * k] = 255  # a square walking across
+        frames.append(img)
+    np.testing.assert_array_equal(median_background(frames), bg)
+    with pytest.raises(ValueError):
+        median_background([])
+
+
+def test_sample_indices() -> None:
+    assert sample_indices(10, 25).tolist() == list(range(10))
+    idx = sample_indices(1000, 25)
+    assert len(idx) == 25 and idx[0] == 0 and idx[-1] == 999
+
+
+def test_foreground_mask_finds_the_person_and_ignores_noise() -> None:
+    rng = np.random.default_rng(1)
+    bg = np.full((120, 160, 3), 90, np.uint8)
+    img = np.clip(bg + rng.normal(scale=4, size=bg.shape), 0, 255).astype(np.uint8)
+    img[30:100, 60:90] = 160  # the person
+    img[5:7, 5:7] = 250  # a speck
+    mask = foreground_mask(img, bg, ForegroundParams())
+    assert mask[35:95, 65:85].all()
+    assert not mask[:20].any() and not mask[:, :40].any()
+    assert abs(int(mask.sum()) - 70 * 30) < 0.1 * 70 * 30
+
+
+def test_mask_roi() -> None:
+    m = np.zeros((100, 200), bool)
+    assert mask_roi(m) is None
+    m[20:40, 50:60] = True
+    assert mask_roi(m, margin_px=0) == (50, 20, 60, 40)
+    assert mask_roi(m, margin_px=30) == (20, 0, 90, 70)
+
+
+def test_depth_gate() -> None:
+    r = np.array([[3.0, 3.1, 2.9, 6.0, np.nan, 1.0]], np.float32)
+    mask = np.ones_like(r, bool)
+    keep = depth_gate(r, mask, min_m=1.5, max_m=8.0, gate_m=0.5)
+    assert keep.tolist() == [[True, True, True, False, False, False]]
+    assert not depth_gate(r, np.zeros_like(mask), min_m=1.5, max_m=8.0, gate_m=0.5).any()
+
+
+def test_clean_cloud_keeps_the_person() -> None:
+    rng = np.random.default_rng(2)
+    # a 0.4 × 1.6 m sheet, densely sampled (5 mm), the "person"
+    u, v = np.meshgrid(np.arange(0, 0.4, 0.005), np.arange(0, 1.6, 0.005))
+    person = np.stack([u.ravel(), np.full(u.size, 3.0), v.ravel()], 1) + rng.normal(scale=0.003, size=(u.size, 3))
+    blob = rng.normal(scale=0.02, size=(300, 3)) + [1.5, 3.0, 0.5]  # a smaller separate cluster
+    stray = rng.uniform([-1, 2, 0], [2, 4, 2], size=(60, 3))  # isolated wrong matches
+    pts = np.concatenate([person, blob, stray]).astype(np.float32)
+    colors = np.tile(np.float32([0.2, 0.4, 0.6]), (len(pts), 1))
+    out, out_colors = clean_cloud(pts, colors, CleanParams(voxel_m=0.02))
+    assert out.dtype == np.float32 and out_colors is not None and out_colors.shape == out.shape
+    np.testing.assert_allclose(out_colors, 0.2 * np.array([1, 2, 3]) * np.ones_like(out), atol=1e-6)
+    # the blob is gone, nearly all survivors are on the sheet (a stray point right beside it may stay),
+    # and the sheet is still covered
+    on_sheet = (out[:, 0] > -0.03) & (out[:, 0] < 0.43) & (np.abs(out[:, 1] - 3.0) < 0.03)
+    assert (~on_sheet).sum() <= 5 and not np.any(out[:, 0] > 1.0)
+    assert len(out) > 0.8 * (0.4 / 0.02) * (1.6 / 0.02)
+    # voxel spacing ~2 cm
+    nn = cKDTree(out).query(out, k=2)[0][:, 1]
+    assert 0.012 < np.median(nn) < 0.025
+
+
+def test_clean_cloud_empty_and_no_cluster() -> None:
+    out, colors = clean_cloud(np.zeros((0, 3), np.float32), None)
+    assert out.shape == (0, 3) and colors is None
+    sparse = np.random.default_rng(3).uniform(0, 10, size=(20, 3)).astype(np.float32)
+    out, _ = clean_cloud(sparse, None, CleanParams(voxel_m=0.0, sor_neighbors=0))
+    assert len(out) == 0

@@ -1,0 +1,136 @@
+"""The whole stereo stage on rendered scenes with known geometry: a plane at 3 m, a box before a wall."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+from scipy.spatial import cKDTree
+from stereo_scenes import box, plane, render, trinocular_rig
+
+from stereo.cloud import read_cloud_ply, write_cloud_ply
+from stereo.frames import open_input_folder
+from stereo.pipeline import STAGES, StereoConfig, StereoProcessor, background_for_folder, iter_clouds
+from stereo.rig import Rig, write_rig_yaml
+from stereo.segment import CleanParams
+
+DIST = (-0.05, 0.01, 0.0005, -0.0003, 0.0)
+RAW = CleanParams(voxel_m=0.0, sor_neighbors=0, dbscan_eps_m=0.0, gate_m=100.0)
+
+
+def room():
+    return [plane((0, 2.0, 1.5), (0, -1, 0), size=8), plane((0, 0, 0), (0, 0, 1), size=8)]
+
+
+@pytest.fixture(scope="module")
+def rig() -> Rig:
+    return trinocular_rig(dist=DIST, jitter=0.005, seed=7)
+
+
+@pytest.fixture(scope="module")
+def box_scene(rig):
+    bx = box((0.2, 0.0, 0.9), (0.4, 0.3, 1.2), yaw=0.5)
+    images, ranges = render(rig, room() + [bx], noise_std=2.0, seed=0)
+    background, _ = render(rig, room(), noise_std=2.0, seed=5)
+    return bx, images, ranges, background
+
+
+def distance_to(mesh: o3d.geometry.TriangleMesh, points: np.ndarray) -> np.ndarray:
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy()
+
+
+def test_fronto_parallel_plane_at_3m(rig) -> None:
+    images, _ = render(rig, [plane((0, 0, 1.0), (0, -1, 0))], noise_std=2.0, seed=1)
+    with StereoProcessor(rig, StereoConfig(clean=RAW)) as proc:
+        cloud = proc.process(images)
+    err = np.abs(cloud.points[:, 1])  # the plane is y = 0, 3 m from the cameras
+    assert len(cloud.points) > 0.85 * 640 * 480
+    assert np.median(err) < 0.012 and np.percentile(err, 90) < 0.035
+    assert abs(float(np.mean(cloud.points[:, 1]))) < 0.005  # no depth bias
+
+
+def test_box_cloud_lies_on_the_faces_and_covers_them(rig, box_scene) -> None:
+    bx, images, ranges, background = box_scene
+    with StereoProcessor(rig, StereoConfig(), background) as proc:
+        cloud = proc.process(images, frame=4)
+    assert cloud.frame == 4 and cloud.points.dtype == np.float32 and cloud.points.shape[1] == 3
+    assert set(cloud.timings_ms) == set(STAGES) and all(v >= 0 for v in cloud.timings_ms.values())
+    assert cloud.colors is not None and cloud.colors.shape == cloud.points.shape
+    assert cloud.colors.min() >= 0 and cloud.colors.max() <= 1
+    d = distance_to(bx, cloud.points)
+    assert np.median(d) < 0.012 and (d < 0.03).mean() > 0.9
+    # the box surface seen by camera 0, from the renderer's exact ranges
+    cam = rig.cameras[0]
+    v, u = np.nonzero(np.isfinite(ranges[cam.name]))
+    px = np.stack([u, v], 1).astype(np.float64).reshape(-1, 1, 2)
+    rays = cv2.undistortPoints(px, cam.K, cam.dist).reshape(-1, 2)
+    dirs = np.concatenate([rays, np.ones((len(rays), 1))], 1)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    surface = cam.center_world + (dirs @ cam.R) * ranges[cam.name][v, u][:, None]
+    on_box = distance_to(bx, surface) < 1e-4
+    visible = surface[on_box][::7]
+    nearest = cKDTree(cloud.points).query(visible)[0]
+    assert (nearest < 0.03).mean() > 0.85
+
+
+def test_frame_without_person_gives_an_empty_cloud(rig, box_scene) -> None:
+    *_, background = box_scene
+    with StereoProcessor(rig, StereoConfig(), background) as proc:
+        cloud = proc.process(background)
+    assert cloud.points.shape == (0, 3)
+
+
+def test_parallel_and_sequential_agree(rig, box_scene) -> None:
+    _, images, _, background = box_scene
+    with StereoProcessor(rig, StereoConfig(parallel=True), background) as a, \
+            StereoProcessor(rig, StereoConfig(parallel=False), background) as b:
+        np.testing.assert_array_equal(a.process(images).points, b.process(images).points)
+
+
+def test_two_camera_rig(rig, box_scene) -> None:
+    bx, images, _, background = box_scene
+    rig2 = Rig(rig.cameras[:2], rig.fps)
+    with StereoProcessor(rig2, StereoConfig(), background) as proc:
+        cloud = proc.process({k: images[k] for k in rig2.names})
+    assert cloud.timings_ms["sgbm_v"] == 0.0
+    d = distance_to(bx, cloud.points)
+    assert len(d) > 500 and np.median(d) < 0.02
+
+
+def test_full_frame_and_roi_agree_on_the_person(rig, box_scene) -> None:
+    bx, images, _, background = box_scene
+    with StereoProcessor(rig, StereoConfig(use_roi=False), background) as full, \
+            StereoProcessor(rig, StereoConfig(use_roi=True), background) as roi:
+        a, b = full.process(images), roi.process(images)
+    assert abs(len(a.points) - len(b.points)) < 0.05 * len(a.points)
+    assert np.median(distance_to(bx, a.points)) < 0.012
+
+
+def test_folder_with_learnt_background_and_ply_round_trip(tmp_path: Path) -> None:
+    """No DIR/background: the median of the frames is the room, and the moving box is found in each frame."""
+    small = trinocular_rig(f=250.0, size=(320, 240), dist=DIST)
+    write_rig_yaml(tmp_path / "rig.yaml", small)
+    boxes = [box((-0.9 + 0.45 * k, 0.0, 0.9), (0.4, 0.3, 1.2), yaw=0.3) for k in range(5)]
+    for k, bx in enumerate(boxes):
+        images, _ = render(small, room() + [bx], noise_std=1.0, seed=k)
+        for name, img in images.items():
+            (tmp_path / name).mkdir(exist_ok=True)
+            cv2.imwrite(str(tmp_path / name / f"{k:06d}.png"), img)
+    folder = open_input_folder(tmp_path)
+    bg = background_for_folder(folder)
+    assert list(bg) == ["cam0"] and bg["cam0"].shape == (240, 320, 3)
+    clouds = list(iter_clouds(folder))
+    assert [c.frame for c in clouds] == list(range(5))
+    for cloud, bx in zip(clouds, boxes, strict=True):
+        d = distance_to(bx, cloud.points)
+        assert len(d) > 100 and np.median(d) < 0.03, cloud.frame
+    write_cloud_ply(tmp_path / "c.ply", clouds[2])
+    back = read_cloud_ply(tmp_path / "c.ply", frame=2)
+    np.testing.assert_allclose(back.points, clouds[2].points, atol=1e-6)
+    assert back.colors is not None and back.colors.shape == back.points.shape
+    assert not list(tmp_path.glob(".*partial*"))
