@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -145,16 +146,42 @@ def run_track(job: TrackJob) -> Track:
                  "stereo": stereo_summary}
         write_outputs(out.tmp, track, model, extra)
         if job.video:
-            from app.render import render_video
+            from app.render import RendererUnavailable, render_video
 
-            render_video(out.tmp, out.tmp / "video.mp4", input_dir=job.input_dir, view=job.video_view,
-                         quiet=job.quiet, track=track, clouds=clouds)
+            try:
+                render_video(out.tmp, out.tmp / "video.mp4", input_dir=job.input_dir, view=job.video_view,
+                             quiet=job.quiet, track=track, clouds=clouds, fps=fps)
+            except RendererUnavailable as e:
+                # a finished track is worth keeping: warn and go on as with --no-video
+                log.warning("no video: %s", e)
+                print(f"strider: warning: no video ({e})", file=sys.stderr)
         out.commit()
     except BaseException:
         out.abort()
         raise
     if not job.quiet:
-        flagged = sum(1 for f in track.flags if f)
-        print(f"tracked {track.n_frames} frames ({flagged} flagged) in {stereo_s + tracking_s:.1f} s "
-              f"→ {job.output_dir}")
+        print(run_summary(track, stereo_s + tracking_s, job.output_dir))
     return track
+
+
+def run_summary(track: Track, seconds: float, output_dir: Path) -> str:
+    """The closing lines of `strider track`: frames, flagged frames by kind, time, where the files are."""
+    lost = [t for t, f in enumerate(track.flags) if "lost" in f]
+    diverged = [t for t, f in enumerate(track.flags) if "diverged" in f]
+    lines = [f"tracked {track.n_frames} frames in {seconds:.1f} s → {output_dir}"]
+    if lost:
+        lines.append(f"  {len(lost)} frames lost (person not found): {_ranges(lost)}")
+    if diverged:
+        lines.append(f"  {len(diverged)} frames with a poor fit (residual or inliers beyond threshold): "
+                     f"{_ranges(diverged)}")
+    return "\n".join(lines)
+
+
+def _ranges(frames: list[int]) -> str:
+    """[3, 4, 5, 9] → "3–5, 9"."""
+    out, start = [], frames[0]
+    for a, b in zip(frames, frames[1:] + [None], strict=True):
+        if b != a + 1:
+            out.append(f"{start}" if start == a else f"{start}–{a}")
+            start = b
+    return ", ".join(out)

@@ -60,7 +60,7 @@ class TrackerOptions:
     skeleton: Skeleton | None = None       # a known subject's skeleton instead of the scaled generic one
     viewpoint: tuple[float, float, float] | None = None  # the sensor's position (world m), if known
     fit_proportions: bool = True           # fit segment lengths to the sequence (tracking.proportions)
-    refine_stiffness: float = 0.5          # final per-frame refinement of all angles about Θ(μ_t, α_t); 0 = off
+    refine_stiffness: float = 0.2          # final per-frame refinement of all angles about Θ(μ_t, α_t); 0 = off
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
     chunk_overlap: int = 8
     divergence_m: float = 0.03             # RMS point-to-skin distance above which a frame is flagged
@@ -296,7 +296,7 @@ def _fill_missing(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], init: Initialisation,
                           options: TrackerOptions) -> tuple[np.ndarray, int]:
-    """Step 2: G_t frame by frame with Θ(μ_t, α) held, started from G_{t−1} (§4). Returns (T, 6), iterations."""
+    """Step 2: G_t frame by frame with Θ(μ_t, α) held, started from G_{t−1} (§4). Returns (T, 6) and the most iterations of a frame."""
     theta = model.theta(init.phases, init.coefficients)
     angles = model.joint_angles(theta, body.skeleton)
     g = init.global_poses.copy()
@@ -316,7 +316,7 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
                                      max_iterations=options.max_iterations, on_accept=problem.reattach)
         g[t] = result.x
         previous = result.x
-        iterations += result.iterations
+        iterations = max(iterations, result.iterations)
     return g, iterations
 
 

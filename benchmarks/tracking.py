@@ -1,0 +1,118 @@
+"""Tracking accuracy and speed: steady, variable and no-model side by side on synthetic stereo sequences.
+
+    .venv/bin/python benchmarks/tracking.py [--quick] [--no-readme]
+
+Sequences: sample_data/walk, run, walk_to_run, and two more rendered here with `strider synth` from other
+shipped clips, another texture seed, heading and distance (cached under benchmarks/.cache/). Stereo
+runs once per sequence; each method then tracks the same clouds. Prints one line per (sequence, method):
+lower-body MPJPE (mm), knee-flexion RMSE (deg), leg swaps, the largest LM iteration count of any stage,
+tracking ms per frame (amortised over the sequence, stereo excluded), and for transitions the frame
+where the activity switches against the truth's. Writes the table into benchmarks/README.md between the
+markers ``<!-- tracking-table -->``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from app.export import read_joints_csv  # noqa: E402
+from app.pipeline import compute_clouds  # noqa: E402
+from tracking.metrics import evaluate  # noqa: E402
+from tracking.motion_model import load_motion_model  # noqa: E402
+from tracking.tracker import TrackerOptions, track_sequence  # noqa: E402
+
+CACHE = ROOT / "benchmarks" / ".cache"
+EXTRA = {
+    "synth-08_02-walk": ["tracking/data/mocap/08/08_02.bvh", "--frames", "24", "--seed", "21", "--heading", "20",
+                         "--distance", "3.2", "--texture-seed", "5"],
+    "synth-09_05-run": ["tracking/data/mocap/09/09_05.bvh", "--seed", "22", "--heading", "-50", "--distance", "4",
+                        "--texture-seed", "6", "--camera-height", "1.2"],
+}
+METHODS = {
+    "steady": TrackerOptions(style="steady"),
+    "variable": TrackerOptions(style="variable"),
+    "no-model": TrackerOptions(use_motion_model=False),
+}
+
+
+def sequences(quick: bool) -> dict[str, Path]:
+    out = {"walk": ROOT / "sample_data/walk", "run": ROOT / "sample_data/run",
+           "walk_to_run": ROOT / "sample_data/walk_to_run"}
+    if quick:
+        return {"walk": out["walk"]}
+    CACHE.mkdir(parents=True, exist_ok=True)
+    for name, args in EXTRA.items():
+        target = CACHE / name
+        if not (target / "rig.yaml").exists():
+            subprocess.run([str(ROOT / ".venv/bin/strider"), "synth", *args, "-o", str(target), "--overwrite",
+                            "--quiet"], check=True, cwd=ROOT)
+        out[name] = target
+    return out
+
+
+def switch_frame(labels) -> int | None:
+    """First frame labelled run after a walk (None if the labels never switch)."""
+    for t in range(1, len(labels)):
+        if labels[t] == "run" and labels[t - 1] == "walk":
+            return t
+    return None
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="only the sample walk")
+    parser.add_argument("--no-readme", action="store_true", help="do not rewrite benchmarks/README.md")
+    args = parser.parse_args()
+    model = load_motion_model("multi")
+    rows = []
+    for name, folder in sequences(args.quick).items():
+        clouds, rig, _ = compute_clouds(folder, quiet=True)
+        truth_names, _, truth = read_joints_csv(folder / "truth/joints.csv")
+        meta = json.loads((folder / "truth/meta.json").read_text())
+        true_switch = switch_frame(meta.get("activity", []))
+        viewpoint = tuple(rig.cameras[0].center_world)
+        for method, options in METHODS.items():
+            clock = time.perf_counter()
+            track = track_sequence(clouds, rig.fps, model, replace(options, viewpoint=viewpoint))
+            ms = (time.perf_counter() - clock) * 1000 / len(clouds)
+            ev = evaluate(track.joint_positions, track.skeleton.names, truth, truth_names)
+            found = switch_frame(track.activity)
+            switch = "" if true_switch is None else f"{found} (truth {true_switch})"
+            row = (name, method, ev.mpjpe_lower * 1000, np.rad2deg(ev.knee_rmse), ev.swaps,
+                   max(track.iterations.values()), ms, switch)
+            rows.append(row)
+            print(f"{name:18s} {method:9s} MPJPE-lower {row[2]:6.1f} mm  knee-RMSE {row[3]:5.2f} deg  "
+                  f"swaps {row[4]:2d}  iterations {row[5]:3d}  {row[6]:7.1f} ms/frame  {switch}", flush=True)
+    table = ["| sequence | method | MPJPE-lower (mm) | knee RMSE (°) | swaps | LM iterations (max) | ms/frame | "
+             "walk→run switch |", "|---|---|---:|---:|---:|---:|---:|---|"]
+    table += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.2f} | {r[4]} | {r[5]} | {r[6]:.0f} | {r[7]} |" for r in rows]
+    text = "\n".join(table)
+    print(text)
+    if not args.no_readme and not args.quick:
+        readme = ROOT / "benchmarks/README.md"
+        body = readme.read_text() if readme.exists() else ""
+        marker = "<!-- tracking-table -->"
+        block = f"{marker}\n{text}\n{marker}"
+        if body.count(marker) >= 2:
+            start = body.index(marker)
+            end = body.index(marker, start + len(marker)) + len(marker)
+            body = body[:start] + block + body[end:]
+        else:
+            body += f"\n## Tracking\n\n`.venv/bin/python benchmarks/tracking.py`\n\n{block}\n"
+        readme.write_text(body)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
