@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
         from tracking.bvh import read_bvh
 
         skeleton = read_bvh(args.skeleton).skeleton
+        check_skeleton(skeleton, args.skeleton, args.model)
     options = TrackerOptions(
         style=args.style, use_motion_model=not args.no_motion_model, window_frames=args.window,
         max_iterations=args.iterations, max_points=args.max_points, init_phase=args.init_phase,
@@ -74,3 +75,21 @@ def run(args: argparse.Namespace) -> int:
                    video_view=args.view, save_clouds=args.save_clouds, overwrite=args.overwrite, quiet=args.quiet)
     run_track(job)
     return 0
+
+
+def check_skeleton(skeleton, path: Path, model_name: str) -> None:
+    """InputError naming ``path`` unless the skeleton has the CMU joints the body and the motion model use."""
+    from stereo.errors import InputError
+    from tracking.body_shape import PART_JOINT_NAMES
+    from tracking.motion_model import load_motion_model
+
+    needed = set(PART_JOINT_NAMES.values()) | {"Neck1", "LeftToeBase", "RightToeBase", "LeftHandIndex1",
+                                                "RightHandIndex1"}
+    model = load_motion_model(model_name)
+    missing = sorted((needed | set(model.dof_joints)) - set(skeleton.names))
+    if missing:
+        raise InputError(f"{path}: --skeleton lacks the CMU joints {', '.join(missing)}")
+    try:
+        model.skeleton_slots(skeleton)
+    except ValueError as e:
+        raise InputError(f"{path}: --skeleton does not fit the motion model: {e}") from e

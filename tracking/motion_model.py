@@ -39,6 +39,8 @@ wrist channel, jumps of 15–30° between frames in some clips, and too small to
 from __future__ import annotations
 
 import os
+import zipfile
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -358,7 +360,7 @@ def load_motion_model(name_or_path: str | os.PathLike[str]) -> MotionModel:
             arrays = {k: data[k] for k in data.files}
     except FileNotFoundError as e:
         raise InputError(f"{path}: no such motion model file") from e
-    except (OSError, ValueError, EOFError) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
         raise InputError(f"{path}: not a Strider motion model (.npz): {e}") from e
     if "magic" not in arrays or str(arrays["magic"]) != _MAGIC:
         raise InputError(f"{path}: not a Strider motion model (no '{_MAGIC}' marker)")
