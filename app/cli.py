@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "app.cmd_rig",
     "app.cmd_render",
     "app.cmd_plot",
+    "app.cmd_batch",
 )
 
 

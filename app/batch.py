@@ -1,0 +1,426 @@
+"""`strider batch`: one `strider track` per capture, run as tasks on a Dask distributed cluster, resumable.
+
+A *capture* is a subfolder of CAPTURES_DIR holding a ``rig.yaml`` (the input-folder contract). Each one
+becomes one Dask task (:func:`process_capture`), which runs :func:`app.pipeline.run_track` on the worker
+and, when ``CAPTURE/truth/joints.csv`` exists, evaluates the track against it. Its results are built under
+a hidden temporary name in RESULTS_DIR (``.<capture>.partial-<pid>``, :class:`app.pipeline.OutputFolder`)
+and renamed to ``RESULTS_DIR/<capture>/`` only when complete, with ``batch.json`` — the completeness
+marker — written last, just before the rename. A worker killed mid-capture therefore leaves no folder
+under a final name.
+
+Completeness: ``RESULTS_DIR/<capture>/batch.json`` exists, records the same input fingerprint (the
+capture's files: relative names, sizes and modification times) and the same settings digest (every
+TrackJob setting that changes the results), and every file it lists still exists. A rerun skips such
+captures and processes the rest (failed, missing, stale or changed ones).
+
+Failures: an :class:`~stereo.errors.InputError` inside a task is caught there and recorded as a failed
+capture with its one-line reason (no retry: the input will not change). Any other exception is retried
+``retries`` times by Dask (``submit(retries=…)``) and then recorded as failed (type and message; the
+traceback is logged). A worker process that dies (killed, or over its memory limit) is restarted by its
+nanny and the scheduler reruns its capture elsewhere; after ``retries + 1`` deaths the scheduler gives up
+(``distributed.scheduler.allowed-failures``, raising ``KilledWorker``) and the capture is recorded failed.
+
+Threads: the local cluster has one Dask thread per worker process and sets OMP/OpenBLAS/MKL thread counts
+in the workers' environment before they start (``distributed.nanny.pre-spawn-environ``); each task also
+limits BLAS/OpenMP (threadpoolctl) and OpenCV to ``threads`` so that workers of a foreign cluster behave
+the same. N workers then use N cores, not N × cores.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import re
+import shutil
+import socket
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from app.atomic import write_text_atomic
+from app.pipeline import OutputFolder, TrackJob
+from app.progress import Progress
+from stereo.errors import InputError
+
+log = logging.getLogger(__name__)
+
+MARKER = "batch.json"
+SUMMARY = "summary.csv"
+SUMMARY_COLUMNS = ("capture", "status", "frames", "frames_flagged", "seconds", "residual_mm",
+                   "mpjpe_lower_mm", "knee_rmse_deg", "worker", "reason")
+_SCHEDULER_ADDRESS = re.compile(r"^(tcp|tls)://[^\s/:]+:\d{1,5}$")
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One input folder of the batch: ``input_dir`` (absolute), its truth folder if any, its fingerprint."""
+
+    name: str
+    input_dir: Path
+    truth_dir: Path | None
+    fingerprint: str
+
+
+@dataclass(frozen=True)
+class CaptureResult:
+    """One row of summary.csv. status: done / failed / skipped (done by an earlier run) / pending."""
+
+    capture: str
+    status: str
+    frames: int | None = None
+    frames_flagged: int | None = None
+    seconds: float | None = None          # wall time of the capture's task on its worker
+    residual_mm: float | None = None      # mean over frames of the RMS point-to-skin distance
+    mpjpe_lower_mm: float | None = None   # against CAPTURE/truth/joints.csv, when it exists
+    knee_rmse_deg: float | None = None
+    worker: str = ""                      # host:pid of the worker process that did it
+    reason: str = ""                      # one line, why it failed (or why truth could not be used)
+
+
+@dataclass(frozen=True)
+class BatchJob:
+    """What `strider batch` was asked to do. ``track``'s input_dir and output_dir are set per capture."""
+
+    captures_dir: Path
+    results_dir: Path
+    track: TrackJob
+    workers: int = 2                       # local cluster size (ignored with ``scheduler``)
+    scheduler: str | None = None           # address of an existing Dask scheduler, tcp://host:port
+    retries: int = 2                       # extra attempts after an error or a dead worker
+    threads: int = 1                       # BLAS / OpenMP / OpenCV threads per worker
+    connect_timeout_s: float = 10.0
+    quiet: bool = False
+
+
+# ---------------------------------------------------------------------------------------------- captures
+
+def find_captures(captures_dir: Path) -> tuple[Capture, ...]:
+    """The subfolders of ``captures_dir`` holding a rig.yaml, by name. InputError when there are none."""
+    root = Path(captures_dir)
+    if not root.is_dir():
+        raise InputError(f"{root}: no such captures folder")
+    if (root / "rig.yaml").is_file():
+        raise InputError(f"{root}: is itself a capture (has rig.yaml); pass the folder that holds the captures")
+    captures = []
+    for sub in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if not (sub / "rig.yaml").is_file():
+            log.info("%s: no rig.yaml, not a capture", sub)
+            continue
+        truth = sub / "truth"
+        captures.append(Capture(name=sub.name, input_dir=sub.resolve(),
+                                truth_dir=truth.resolve() if (truth / "joints.csv").is_file() else None,
+                                fingerprint=input_fingerprint(sub)))
+    if not captures:
+        raise InputError(f"{root}: no captures found (expected subfolders holding a rig.yaml)")
+    return tuple(captures)
+
+
+def input_fingerprint(folder: Path) -> str:
+    """sha256 of the sorted (relative name, size, mtime in ns) of every non-hidden file under ``folder``."""
+    digest = hashlib.sha256()
+    for path in sorted(folder.rglob("*")):
+        rel = path.relative_to(folder)
+        if path.is_file() and not any(part.startswith(".") for part in rel.parts):
+            st = path.stat()
+            digest.update(f"{rel.as_posix()}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return digest.hexdigest()
+
+
+def settings_record(job: TrackJob) -> dict:
+    """Every setting of ``job`` that changes the results (not its folders, overwrite or quiet), as JSON."""
+    skip = {"input_dir", "output_dir", "overwrite", "quiet"}
+    return {f.name: _canonical(getattr(job, f.name)) for f in dataclasses.fields(job) if f.name not in skip}
+
+
+def settings_digest(job: TrackJob) -> str:
+    return hashlib.sha256(json.dumps(settings_record(job), sort_keys=True).encode()).hexdigest()
+
+
+def _canonical(value):
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, np.ndarray):
+        return {"shape": list(value.shape), "sha256": hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()}
+    if isinstance(value, list | tuple):
+        return [_canonical(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return str(value)
+
+
+# ------------------------------------------------------------------------------------ the task (a worker)
+
+def process_capture(capture: Capture, results_dir: Path, job: TrackJob, settings: str, threads: int = 1
+                    ) -> CaptureResult:
+    """Track one capture into ``results_dir/<capture>/`` atomically (runs on a Dask worker).
+
+    Returns a done result, or a failed one for an InputError; other exceptions propagate (Dask retries).
+    """
+    from app.cmd_eval import evaluate_folders
+    from app.pipeline import run_track
+
+    start = time.perf_counter()
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    out = None
+    try:
+        with _thread_limits(threads):
+            out = OutputFolder(Path(results_dir) / capture.name, overwrite=True)
+            track = run_track(replace(job, input_dir=capture.input_dir, output_dir=out.tmp, overwrite=True,
+                                      quiet=True))
+            mpjpe = knee = None
+            reason = ""
+            if capture.truth_dir is not None:
+                try:
+                    ev = evaluate_folders(out.tmp, capture.truth_dir)
+                    mpjpe, knee = ev.mpjpe_lower * 1000.0, math.degrees(ev.knee_rmse)
+                except InputError as e:
+                    reason = f"truth not used: {e}"
+            residual = track.residual_rms[np.isfinite(track.residual_rms)]
+            result = CaptureResult(
+                capture=capture.name, status="done", frames=track.n_frames,
+                frames_flagged=sum(1 for f in track.flags if f), seconds=time.perf_counter() - start,
+                residual_mm=float(residual.mean() * 1000.0) if residual.size else None,
+                mpjpe_lower_mm=mpjpe, knee_rmse_deg=knee, worker=worker, reason=reason)
+            _write_marker(out.tmp, capture, job, settings, result)
+            out.commit()
+            return result
+    except InputError as e:
+        if out is not None:
+            out.abort()
+        return CaptureResult(capture=capture.name, status="failed", seconds=time.perf_counter() - start,
+                             worker=worker, reason=_one_line(str(e)))
+    except BaseException:
+        if out is not None:
+            out.abort()
+        raise
+
+
+@contextlib.contextmanager
+def _thread_limits(threads: int) -> Iterator[None]:
+    """BLAS / OpenMP (threadpoolctl) and OpenCV limited to ``threads`` inside the block."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        with threadpool_limits(limits=threads):
+            yield
+    finally:
+        cv2.setNumThreads(before)
+
+
+def _write_marker(folder: Path, capture: Capture, job: TrackJob, settings: str, result: CaptureResult) -> None:
+    files = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
+    doc = {"format": "strider-batch", "version": 1, "capture": capture.name, "input": str(capture.input_dir),
+           "input_fingerprint": capture.fingerprint, "settings_digest": settings,
+           "settings": settings_record(job), "files": files, "result": dataclasses.asdict(result),
+           "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    write_text_atomic(folder / MARKER, json.dumps(doc, indent=1))
+
+
+def completed_result(folder: Path, capture: Capture, settings: str) -> CaptureResult | None:
+    """The recorded result if ``folder`` holds complete results of ``capture`` with ``settings``, else None."""
+    try:
+        doc = json.loads((folder / MARKER).read_text(encoding="utf-8"))
+        if (doc.get("format") != "strider-batch" or doc.get("input_fingerprint") != capture.fingerprint
+                or doc.get("settings_digest") != settings):
+            return None
+        if not all((folder / name).is_file() for name in doc["files"]):
+            return None
+        recorded = {k: v for k, v in doc["result"].items() if k in {f.name for f in dataclasses.fields(CaptureResult)}}
+        return replace(CaptureResult(**recorded), status="skipped")
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+# ------------------------------------------------------------------------------------- summary and cleanup
+
+def write_summary(path: Path, results: list[CaptureResult]) -> None:
+    """summary.csv, one row per capture (columns SUMMARY_COLUMNS; empty cells where not applicable)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(SUMMARY_COLUMNS)
+    for r in results:
+        row = dataclasses.asdict(r)
+        writer.writerow([_cell(row[c], c) for c in SUMMARY_COLUMNS])
+    write_text_atomic(path, buf.getvalue())
+
+
+def _cell(value, column: str) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.{1 if column in ('mpjpe_lower_mm', 'residual_mm', 'seconds') else 2}f}"
+    return str(value)
+
+
+def remove_partials(results_dir: Path, names: list[str]) -> None:
+    """Delete what dead workers left under hidden temporary names (``.<capture>.partial-*`` and the like)."""
+    for name in names:
+        for pattern in (f".{name}.partial-*", f"..{name}.partial-*", f".{name}.old-*"):
+            for leftover in results_dir.glob(pattern):
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+# ------------------------------------------------------------------------------------------- the driver
+
+def run_batch(job: BatchJob, *, on_result: Callable[[CaptureResult], None] | None = None
+              ) -> tuple[CaptureResult, ...]:
+    """Process every capture not yet complete on the cluster; keep RESULTS_DIR/summary.csv up to date.
+
+    Returns one result per capture, in name order. ``on_result`` is called as each capture finishes.
+    """
+    if job.scheduler is not None and not _SCHEDULER_ADDRESS.match(job.scheduler):
+        raise InputError(f"--scheduler: expected an address like tcp://host:8786, found {job.scheduler!r}")
+    if job.workers < 1 or job.retries < 0 or job.threads < 1:
+        raise InputError(f"--workers/--threads must be at least 1 and --retries at least 0, found "
+                         f"{job.workers}/{job.threads}/{job.retries}")
+    captures = find_captures(job.captures_dir)
+    results_dir = Path(job.results_dir).resolve()
+    if results_dir.exists() and not results_dir.is_dir():
+        raise InputError(f"{results_dir}: exists and is not a folder")
+    results_dir.mkdir(parents=True, exist_ok=True)
+    settings = settings_digest(job.track)
+    results: dict[str, CaptureResult] = {}
+    todo = []
+    for capture in captures:
+        done = completed_result(results_dir / capture.name, capture, settings)
+        if done is None:
+            todo.append(capture)
+            results[capture.name] = CaptureResult(capture=capture.name, status="pending")
+        else:
+            results[capture.name] = done
+
+    def summarise() -> None:
+        write_summary(results_dir / SUMMARY, [results[c.name] for c in captures])
+
+    with _results_lock(results_dir):
+        summarise()
+        if todo:
+            with open_client(job) as client:
+                for result in _run_tasks(client, todo, results_dir, job, settings):
+                    results[result.capture] = result
+                    summarise()
+                    if on_result is not None:
+                        on_result(result)
+        remove_partials(results_dir, [c.name for c in captures])
+        summarise()
+    return tuple(results[c.name] for c in captures)
+
+
+@contextlib.contextmanager
+def _results_lock(results_dir: Path) -> Iterator[None]:
+    """One batch at a time per RESULTS_DIR (an advisory lock, released when the process ends)."""
+    import fcntl
+
+    with open(results_dir / ".strider-batch.lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as e:
+            raise InputError(f"{results_dir}: another strider batch is writing here") from e
+        yield
+
+
+@contextlib.contextmanager
+def open_client(job: BatchJob) -> Iterator:
+    """A Dask client: of the scheduler at ``job.scheduler``, or of a new loopback LocalCluster."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if job.scheduler is not None:
+        try:
+            client = Client(job.scheduler, timeout=job.connect_timeout_s)
+        except (OSError, TimeoutError, ValueError) as e:
+            raise InputError(f"--scheduler: cannot reach a Dask scheduler at {job.scheduler} "
+                             f"({_one_line(str(e))})") from e
+        with client:
+            if not client.nthreads():
+                log.warning("%s: no workers yet; the captures wait for some to join", job.scheduler)
+            yield client
+        return
+    with dask.config.set(local_cluster_config(job.threads, job.retries)):
+        cluster = LocalCluster(n_workers=job.workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},  # HTTP: loopback, any port
+                               env=blas_environment(job.threads),
+                               silence_logs=logging.CRITICAL)  # failures are reported by the client
+    with cluster, Client(cluster) as client:
+        client.wait_for_workers(job.workers, timeout=60)
+        yield client
+
+
+def blas_environment(threads: int) -> dict[str, str]:
+    """Thread counts for numpy's BLAS and OpenMP, to be set before a worker process imports numpy."""
+    return {name: str(threads) for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+
+
+def local_cluster_config(threads: int, retries: int) -> dict:
+    """Dask settings of the local cluster: BLAS threads before spawn, deaths allowed, one task per thread."""
+    return {"distributed.nanny.pre-spawn-environ": {"MALLOC_TRIM_THRESHOLD_": 65536, **blas_environment(threads)},
+            "distributed.scheduler.allowed-failures": retries,
+            "distributed.scheduler.worker-saturation": 1.0}
+
+
+def _run_tasks(client, todo: list[Capture], results_dir: Path, job: BatchJob, settings: str
+               ) -> Iterator[CaptureResult]:
+    """Submit the captures, at most one per worker thread in flight (a dead worker then costs one capture a
+    strike, not a queue of them); yield each result as it comes; show done / failed / running."""
+    from distributed import wait
+
+    pending = list(reversed(todo))
+    running: dict = {}
+    counts = {"done": 0, "failed": 0}
+    with Progress("batch", len(todo), quiet=job.quiet) as progress:
+        while pending or running:
+            slots = max(1, sum(client.nthreads().values()))
+            while pending and len(running) < slots:
+                capture = pending.pop()
+                future = client.submit(process_capture, capture, results_dir, job.track, settings, job.threads,
+                                       key=f"strider-batch-{capture.name}-{uuid.uuid4().hex[:8]}",
+                                       retries=job.retries, pure=False)
+                running[future] = capture
+            try:
+                finished = wait(list(running), timeout=1.0, return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                continue
+            for future in finished:
+                result = _outcome(future, running.pop(future))
+                counts[result.status] += 1
+                progress.step(note=f"{counts['done']} done, {counts['failed']} failed, {len(running)} running")
+                yield result
+
+
+def _outcome(future, capture: Capture) -> CaptureResult:
+    from distributed import KilledWorker
+
+    try:
+        return future.result()
+    except KilledWorker as e:
+        reason = (f"the worker died on each of {e.allowed_failures + 1} attempts (killed, or over its memory "
+                  f"limit); last worker {e.last_worker.address}")
+    except Exception as e:  # a bug in one capture must not lose the others; the traceback goes to the log
+        log.error("%s: %s", capture.name, e, exc_info=e)
+        reason = _one_line(f"{type(e).__name__}: {e}")
+    finally:
+        future.release()
+    return CaptureResult(capture=capture.name, status="failed", reason=reason)
