@@ -34,6 +34,7 @@ from stereo.rig import Rig
 from stereo.segment import (
     CleanParams,
     ForegroundParams,
+    blur_for_mask,
     clean_cloud,
     depth_gate,
     foreground_mask,
@@ -41,7 +42,7 @@ from stereo.segment import (
     median_background,
     sample_indices,
 )
-from stereo.triangulate import FusionParams, fuse_ranges, points_from_range, range_from_disparity, ray_norms
+from stereo.triangulate import FusionParams, fuse_ranges, points_at, range_from_disparity, ray_norms
 
 log = logging.getLogger(__name__)
 
@@ -96,7 +97,8 @@ class StereoProcessor:
         self.rig, self.config = rig, config
         ref = rig.cameras[0]
         self.reference = ref.name
-        self.background = None if background is None else background.get(ref.name)
+        bg = None if background is None else background.get(ref.name)
+        self._background_blurred = None if bg is None else blur_for_mask(bg, config.foreground)
         self.pairs: list[RectifiedPair] = [rectify_pair(ref, cam, alpha=config.rectify_alpha)
                                            for cam in rig.cameras[1:3]]
         self.params: list[SGBMParams] = [
@@ -109,6 +111,8 @@ class StereoProcessor:
         self.matchers = [make_matcher(p) for p in self.params]
         self.norms = [ray_norms(p.K_rect, p.size) for p in self.pairs]
         self.transfers = [grid_transfer_maps(p, self.pairs[0]) for p in self.pairs[1:]]
+        # where each rectified-left pixel of pair 0 comes from in camera 0's image (for the points' colours)
+        self._source_xy = cv2.convertMaps(*self.pairs[0].maps_left, cv2.CV_32FC1)
         self._pool = ThreadPoolExecutor(max_workers=2) if config.parallel and len(self.pairs) > 1 else None
 
     @classmethod
@@ -129,11 +133,30 @@ class StereoProcessor:
 
     # ------------------------------------------------------------------------------------------- steps
     def _match(self, k: int, left: np.ndarray, right: np.ndarray,
-               roi: tuple[int, int, int, int] | None) -> tuple[np.ndarray, np.ndarray, float]:
+               roi: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, float]:
         t0 = time.perf_counter()
         disp = compute_disparity(self.matchers[k], self.params[k], left, right, roi)
-        sigma = disparity_sigma(disp)
+        x0, y0, x1, y1 = roi
+        sigma = np.full_like(disp, np.nan)
+        if x1 > x0 and y1 > y0:
+            sigma[y0:y1, x0:x1] = disparity_sigma(disp[y0:y1, x0:x1])
         return disp, sigma, (time.perf_counter() - t0) * 1e3
+
+    def _ranges(self, k: int, disp: np.ndarray, sigma: np.ndarray,
+                box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Range, its σ and the disparity σ inside ``box`` of pair k's grid (each (h, w) float32)."""
+        x0, y0, x1, y1 = box
+        d, s = disp[y0:y1, x0:x1], sigma[y0:y1, x0:x1]
+        r, sr = range_from_disparity(self.pairs[k], d, s, self.norms[k][y0:y1, x0:x1])
+        return r, sr, s
+
+    def _colours(self, image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """RGB 0..1 (N, 3) float32 of camera 0's image at rectified pixels of pair 0 (nearest source pixel)."""
+        mx, my = self._source_xy
+        h, w = image.shape[:2]
+        x = np.clip(np.rint(mx[rows, cols]).astype(np.int32), 0, w - 1)
+        y = np.clip(np.rint(my[rows, cols]).astype(np.int32), 0, h - 1)
+        return image[y, x][:, ::-1].astype(np.float32) * (1.0 / 255.0)
 
     def process(self, images: dict[str, np.ndarray], frame: int = 0) -> Cloud:
         """The person's cloud from one frame's images (camera name → (H, W, 3) uint8 BGR)."""
@@ -150,20 +173,20 @@ class StereoProcessor:
         ref_img = images[self.reference]
         grey = {name: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for name, img in images.items()}
         rect = [(remap(grey[p.left], p.maps_left), remap(grey[p.right], p.maps_right)) for p in pairs]
-        colour = remap(ref_img, pairs[0].maps_left) if cfg.colors else None
         lap("rectify")
 
-        if self.background is not None:
-            fg = foreground_mask(ref_img, self.background, cfg.foreground).astype(np.uint8)
+        if self._background_blurred is not None:
+            fg = foreground_mask(ref_img, self._background_blurred, cfg.foreground,
+                                 background_blurred=True).astype(np.uint8)
             fg_rect = [remap(fg, p.maps_left, interpolation=cv2.INTER_NEAREST).astype(bool) for p in pairs]
         else:
             fg_rect = [np.ones((p.size[1], p.size[0]), dtype=bool) for p in pairs]
-        # ROI: the foreground's bounding box (an empty mask gives an empty box, hence an empty cloud)
-        rois = [(mask_roi(m, margin_px=2 * cfg.block_size) or (0, 0, 0, 0)) if cfg.use_roi else None
-                for m in fg_rect]
+        # the box SGBM and the fusion work in: the foreground's bounding box (empty mask → empty box)
+        boxes = [(mask_roi(m, margin_px=2 * cfg.block_size) or (0, 0, 0, 0)) if cfg.use_roi
+                 else (0, 0, p.size[0], p.size[1]) for m, p in zip(fg_rect, pairs, strict=True)]
         lap("mask")
 
-        jobs = [(k, *rect[k], rois[k]) for k in range(len(pairs))]
+        jobs = [(k, *rect[k], boxes[k]) for k in range(len(pairs))]
         if self._pool is not None:
             results = list(self._pool.map(lambda job: self._match(*job), jobs))
         else:
@@ -172,19 +195,28 @@ class StereoProcessor:
         t["sgbm_v"] = results[1][2] if len(results) > 1 else 0.0
         lap("sgbm")
 
-        ranges = [range_from_disparity(p, d, s, n) for p, (d, s, _), n in zip(pairs, results, self.norms, strict=True)]
-        fused, sigma = ranges[0]
-        d_sigma = results[0][1]
+        x0, y0, x1, y1 = boxes[0]
+        if x1 <= x0 or y1 <= y0:  # no foreground: nobody in view
+            t["fuse"] = t["filter"] = 0.0
+            t["total"] = (time.perf_counter() - t_start) * 1e3
+            return Cloud(frame=frame, points=np.zeros((0, 3), np.float32),
+                         colors=np.zeros((0, 3), np.float32) if cfg.colors else None, n_raw=0, timings_ms=t)
+        fused, sigma, d_sigma = self._ranges(0, results[0][0], results[0][1], boxes[0])
         for k in range(1, len(pairs)):
-            moved = _transfer(np.dstack([*ranges[k], results[k][1]]), self.transfers[k - 1])
+            h_k, w_k = pairs[k].size[1], pairs[k].size[0]
+            stack = np.full((h_k, w_k, 3), np.nan, dtype=np.float32)
+            bx0, by0, bx1, by1 = boxes[k]
+            stack[by0:by1, bx0:bx1] = np.dstack(self._ranges(k, results[k][0], results[k][1], boxes[k]))
+            maps = tuple(np.ascontiguousarray(m[y0:y1, x0:x1]) if m is not None and m.size else m
+                         for m in self.transfers[k - 1])
+            moved = _transfer(stack, maps)
             fused, _source = fuse_ranges(fused, sigma, d_sigma, moved[..., 0], moved[..., 1], moved[..., 2],
                                          cfg.fusion)
-        keep = depth_gate(fused, fg_rect[0], min_m=cfg.min_depth_m, max_m=cfg.max_depth_m, gate_m=cfg.clean.gate_m)
-        points = points_from_range(pairs[0], fused, keep, self.norms[0])
-        colours = None
-        if colour is not None:
-            sel = keep & np.isfinite(fused)
-            colours = colour[sel][:, ::-1].astype(np.float32) * (1.0 / 255.0)
+        keep = depth_gate(fused, fg_rect[0][y0:y1, x0:x1], min_m=cfg.min_depth_m, max_m=cfg.max_depth_m,
+                          gate_m=cfg.clean.gate_m)
+        rows, cols = np.nonzero(keep)
+        points = points_at(pairs[0], fused[rows, cols], rows + y0, cols + x0)
+        colours = self._colours(ref_img, rows + y0, cols + x0) if cfg.colors else None
         lap("fuse")
 
         cleaned, cleaned_colours = clean_cloud(points, colours, cfg.clean)

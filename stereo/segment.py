@@ -59,19 +59,26 @@ def sample_indices(n_frames: int, max_frames: int) -> np.ndarray:
     return np.unique(np.linspace(0, n_frames - 1, num=min(n_frames, max_frames)).round().astype(int))
 
 
-def foreground_mask(image: np.ndarray, background: np.ndarray,
-                    params: ForegroundParams = ForegroundParams()) -> np.ndarray:
+def blur_for_mask(image: np.ndarray, params: ForegroundParams = ForegroundParams()) -> np.ndarray:
+    """The Gaussian blur :func:`foreground_mask` compares; apply it once to a background that is reused."""
+    k = params.blur_px | 1
+    return cv2.GaussianBlur(image, (k, k), 0)
+
+
+def foreground_mask(image: np.ndarray, background: np.ndarray, params: ForegroundParams = ForegroundParams(), *,
+                    background_blurred: bool = False) -> np.ndarray:
     """Pixels that differ from the background: (H, W) bool, for (H, W, 3) uint8 BGR frame and background.
 
     The difference is the largest per-channel absolute difference of the blurred images (robust to sensor
     noise and to colour-only changes); then an opening removes specks, a closing fills small holes, and
-    connected blobs smaller than ``min_area_px`` are dropped.
+    connected blobs smaller than ``min_area_px`` are dropped. ``background_blurred``: the background has
+    already been through :func:`blur_for_mask` (a processor does it once, not every frame).
     """
-    k = params.blur_px | 1
-    a = cv2.GaussianBlur(image, (k, k), 0)
-    b = cv2.GaussianBlur(background, (k, k), 0)
+    a = blur_for_mask(image, params)
+    b = background if background_blurred else blur_for_mask(background, params)
     diff = cv2.absdiff(a, b)
-    diff = diff.max(axis=2) if diff.ndim == 3 else diff
+    if diff.ndim == 3:  # max over channels; np.max(axis=2) is 20× slower on (H, W, 3) uint8
+        diff = np.maximum(np.maximum(diff[..., 0], diff[..., 1]), diff[..., 2])
     mask = (diff > params.threshold).astype(np.uint8)
     if params.open_px > 1:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((params.open_px, params.open_px), np.uint8))
@@ -81,7 +88,7 @@ def foreground_mask(image: np.ndarray, background: np.ndarray,
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         keep = np.zeros(n, dtype=bool)
         keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= params.min_area_px
-        mask = keep[labels]
+        return keep[labels]
     return mask.astype(bool)
 
 

@@ -83,19 +83,27 @@ def fuse_ranges(r_a: np.ndarray, s_a: np.ndarray, d_sigma_a: np.ndarray, r_b: np
     return fused, source
 
 
-def points_from_range(pair: RectifiedPair, range_m: np.ndarray, mask: np.ndarray,
-                      norms: np.ndarray) -> np.ndarray:
-    """World points (N, 3) float32 metres of the pixels where ``mask`` (H, W) bool holds and range is finite.
+def points_at(pair: RectifiedPair, range_m: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """World points (N, 3) float32 metres of rectified-left pixels (rows, cols) (N,) at ranges (N,) metres.
 
-    Points are ordered by pixel (row-major); ``r/|ray|`` gives Z, then X = (u − cx)·Z/f, Y = (v − cy)·Z/f in
-    the rectified-left frame of ``pair``, mapped to the world with ``pair.rect_to_world``.
+    ``Z = r/|ray|``, then X = (u − cx)·Z/f, Y = (v − cy)·Z/f in the rectified-left frame of ``pair``,
+    mapped to the world with ``pair.rect_to_world``.
     """
-    sel = mask & np.isfinite(range_m)
-    v, u = np.nonzero(sel)
-    z = range_m[v, u] / norms[v, u]
     K = pair.K_rect.astype(np.float32)
+    x = (cols.astype(np.float32) - K[0, 2]) / K[0, 0]
+    y = (rows.astype(np.float32) - K[1, 2]) / K[1, 1]
+    z = np.asarray(range_m, dtype=np.float32) / np.sqrt(1.0 + x * x + y * y)
     pts = np.empty((len(z), 3), dtype=np.float32)
-    pts[:, 0] = (u.astype(np.float32) - K[0, 2]) * z / K[0, 0]
-    pts[:, 1] = (v.astype(np.float32) - K[1, 2]) * z / K[1, 1]
-    pts[:, 2] = z
+    pts[:, 0], pts[:, 1], pts[:, 2] = x * z, y * z, z
     return pair.rect_to_world(pts)
+
+
+def points_from_range(pair: RectifiedPair, range_m: np.ndarray, mask: np.ndarray,
+                      origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """World points (N, 3) float32 of the pixels where ``mask`` (H, W) bool holds and ``range_m`` is finite.
+
+    range_m, mask: (H, W) windows of the rectified-left grid whose top-left pixel is ``origin`` = (x0, y0).
+    Points are ordered by pixel (row-major).
+    """
+    rows, cols = np.nonzero(mask & np.isfinite(range_m))
+    return points_at(pair, range_m[rows, cols], rows + origin[1], cols + origin[0])

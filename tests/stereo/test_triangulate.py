@@ -32,7 +32,7 @@ def test_points_from_disparity_are_on_the_rays_at_fb_over_d(pair) -> None:
     norms = ray_norms(p.K_rect, p.size)
     r, sr = range_from_disparity(p, d, sigma, norms)
     assert np.isnan(r[0, 0]) and np.isnan(sr[0, 0])
-    pts = points_from_range(p, r, np.ones((h, w), bool), norms)
+    pts = points_from_range(p, r, np.ones((h, w), bool))
     assert pts.shape == (2, 3) and pts.dtype == np.float32
     cam0 = rig.cameras[0]
     for (v, u), pt, dd in zip([(100, 200), (300, 500)], pts, [20.0, 12.5], strict=True):
@@ -52,7 +52,9 @@ def test_mask_selects_points(pair) -> None:
     r = np.full((h, w), 3.0, np.float32)
     mask = np.zeros((h, w), bool)
     mask[10:20, 30:35] = True
-    assert len(points_from_range(p, r, mask, ray_norms(p.K_rect, p.size))) == 50
+    assert len(points_from_range(p, r, mask)) == 50
+    sub = points_from_range(p, r[10:20, 30:35], mask[10:20, 30:35], origin=(30, 10))
+    np.testing.assert_allclose(sub, points_from_range(p, r, mask), atol=1e-6)
 
 
 def _maps(*values):
