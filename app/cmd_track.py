@@ -80,16 +80,11 @@ def run(args: argparse.Namespace) -> int:
 def check_skeleton(skeleton, path: Path, model_name: str) -> None:
     """InputError naming ``path`` unless the skeleton has the CMU joints the body and the motion model use."""
     from stereo.errors import InputError
-    from tracking.body_shape import PART_JOINT_NAMES
     from tracking.motion_model import load_motion_model
+    from tracking.skeleton import require_cmu_joints
 
-    needed = set(PART_JOINT_NAMES.values()) | {"Neck1", "LeftToeBase", "RightToeBase", "LeftHandIndex1",
-                                                "RightHandIndex1"}
-    model = load_motion_model(model_name)
-    missing = sorted((needed | set(model.dof_joints)) - set(skeleton.names))
-    if missing:
-        raise InputError(f"{path}: --skeleton lacks the CMU joints {', '.join(missing)}")
+    require_cmu_joints(skeleton, str(path))
     try:
-        model.skeleton_slots(skeleton)
-    except ValueError as e:
+        load_motion_model(model_name).skeleton_slots(skeleton)
+    except (KeyError, ValueError) as e:
         raise InputError(f"{path}: --skeleton does not fit the motion model: {e}") from e

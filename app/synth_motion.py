@@ -50,6 +50,7 @@ from tracking.rotations import (
     slerp,
     unwrap_euler,
 )
+from tracking.skeleton import require_cmu_joints
 
 
 @dataclass(frozen=True)
@@ -183,6 +184,7 @@ def load_clip(path: str | Path, *, scale: float = 1.0, activity: str | None = No
     """
     path = Path(path)
     motion = read_bvh(path)
+    require_cmu_joints(motion.skeleton, str(path))
     raw = np.concatenate([motion.root_positions, motion.rotations.reshape(motion.n_frames, -1)], axis=1)
     first = 1 if motion.n_frames > 1 else 0  # frame 0 is the converter's reference pose
     while first < motion.n_frames and not np.any(raw[first]):

@@ -170,6 +170,8 @@ def read_bvh(path: str | os.PathLike[str], unit_m: float = CMU_UNIT_M) -> Motion
         for c in chans:
             if c not in _POSITION_NAMES + _ROTATION_NAMES:
                 raise tokens.error(f"unknown channel {c!r} in joint {name_tok}", line)
+            if chans.count(c) > 1:
+                raise tokens.error(f"joint {name_tok} lists channel {c} twice", line)
         if parent >= 0 and any(c in _POSITION_NAMES for c in chans):
             raise tokens.error(f"position channels on non-root joint {name_tok} are not supported", line)
         channels.append(chans)

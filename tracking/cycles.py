@@ -49,7 +49,7 @@ import numpy as np
 from stereo.errors import InputError
 from tracking.bvh import Motion, read_bvh
 from tracking.rotations import euler_to_quaternion, quaternion_to_euler, slerp, unwrap_euler
-from tracking.skeleton import Skeleton, forward_kinematics
+from tracking.skeleton import Skeleton, forward_kinematics, require_cmu_joints
 
 log = logging.getLogger(__name__)
 
@@ -361,6 +361,7 @@ def cycles_from_clips(clips: Sequence[tuple[str | Path, str]], *, samples: int =
     out = []
     for path, activity in clips:
         motion = read_bvh(path)
+        require_cmu_joints(motion.skeleton, str(path))
         found = clip_cycles(motion, clip=Path(path).stem, subject=subject_of(path), activity=activity,
                             path=str(path), samples=samples, mirror=mirror)
         if not found.cycles:

@@ -207,3 +207,21 @@ def generic_skeleton(height_m: float | None = None) -> Skeleton:
     if height_m is not None:
         skeleton = skeleton.scaled(height_m / skeleton.rest_height())
     return skeleton
+
+
+# The CMU joints Strider needs in a person's motion: the body model's parts and their ends
+# (tracking.body_shape) and the motion models' degrees of freedom (tracking.motion_model.LOCOMOTION_JOINTS).
+CMU_JOINTS = (
+    "Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RightUpLeg", "RightLeg", "RightFoot",
+    "RightToeBase", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head", "LeftArm", "LeftForeArm",
+    "LeftHand", "LeftHandIndex1", "RightArm", "RightForeArm", "RightHand", "RightHandIndex1",
+)
+
+
+def require_cmu_joints(skeleton: Skeleton, where: str) -> None:
+    """InputError naming ``where`` (a file) unless ``skeleton`` has every joint of :data:`CMU_JOINTS`."""
+    from stereo.errors import InputError
+
+    missing = [n for n in CMU_JOINTS if n not in skeleton.names]
+    if missing:
+        raise InputError(f"{where}: not a CMU skeleton: lacks the joints {', '.join(missing)}")

@@ -233,14 +233,21 @@ def test_missing_bvh(work, capfd):
                   str(work / "nope.bvh"), "no such BVH file")
 
 
-def test_skeleton_without_the_models_joints(work, capfd):
-    """A well-formed BVH whose hierarchy is not CMU's cannot carry the motion model's angles."""
+TINY_BVH = ("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation "
+            "Yrotation Xrotation\n JOINT Leg\n {\n  OFFSET 0 -10 0\n  CHANNELS 3 Zrotation Yrotation Xrotation\n"
+            "  End Site\n  {\n   OFFSET 0 -10 0\n  }\n }\n}\nMOTION\nFrames: 3\nFrame Time: 0.01\n"
+            + "".join(f"{t} 0 0 0 0 0 0 0 0\n" for t in range(3)))
+
+
+@pytest.mark.parametrize("command", ["track", "synth", "model"])
+def test_bvh_that_is_not_a_cmu_skeleton(work, capfd, command):
+    """A well-formed BVH whose hierarchy is not CMU's: the body model and the motion model cannot use it."""
     bvh = work / "tiny.bvh"
-    bvh.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation "
-                   "Yrotation Xrotation\n JOINT Leg\n {\n  OFFSET 0 -10 0\n  CHANNELS 3 Zrotation Yrotation "
-                   "Xrotation\n  End Site\n  {\n   OFFSET 0 -10 0\n  }\n }\n}\nMOTION\nFrames: 1\n"
-                   "Frame Time: 0.01\n0 0 0 0 0 0 0 0 0\n")
-    fails_cleanly(track(work, "--skeleton", str(bvh)), capfd, work, str(bvh), "LeftUpLeg")
+    bvh.write_text(TINY_BVH)
+    argv = {"track": track(work, "--skeleton", str(bvh)),
+            "synth": ["synth", str(bvh), "-o", str(work / "synth"), "--quiet"],
+            "model": ["model", "build", str(bvh), "-o", str(work / "m.npz"), "-q"]}[command]
+    fails_cleanly(argv, capfd, work, str(bvh), "not a CMU skeleton", "LeftUpLeg")
 
 
 # ---------------------------------------------------------------------------------------------- models
