@@ -117,17 +117,21 @@ def point_to_mesh_m(points: np.ndarray, vertices: np.ndarray, triangles: np.ndar
 
 def evaluate_clouds(folder: InputFolder, clouds: Iterable[Cloud]) -> StereoAccuracy:
     """Compare clouds of a synthetic folder's frames with its true skin (one frame in memory at a time)."""
+    from app.synth_scene import body_labels, camera_rays, room_depth
     from app.synth_truth import load_truth
     from tracking.skeleton import forward_kinematics
 
     truth = load_truth(folder.root)
     cam0 = folder.rig.cameras[0]
+    rays = camera_rays(cam0)  # once: the true labels of every frame reuse camera 0's rays and room depth
+    room = truth.room()
+    room_m = room_depth(cam0, room, rays) if room is not None else None
     _, joints = forward_kinematics(truth.motion.skeleton, truth.motion.global_poses(), truth.motion.rotations)
     hips = truth.motion.skeleton.index("Hips")
     frames, all_d, covered, visible = [], [], 0.0, 0
     for cloud in clouds:
         skin = truth.skin(cloud.frame)
-        labels = truth.labels(cloud.frame, cam0)
+        labels = body_labels(cam0, skin, rays=rays, room_depth_m=room_m)
         vis = visible_skin_points(labels.depth_m, cam0)
         pelvis_z = float((cam0.R @ joints[cloud.frame, hips] + cam0.t)[2])
         fa = frame_accuracy(cloud, skin.vertices, skin.triangles, vis, pelvis_z)
@@ -168,13 +172,13 @@ def format_report(acc: StereoAccuracy) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app.stereo_eval", description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="a folder written by `strider synth` (with truth/)")
-    parser.add_argument("--frames", help="A:B, a slice of frames (default all)")
+    parser.add_argument("--frames", help="A:B or A:B:STEP, a slice of frames (default all)")
     parser.add_argument("--json", type=Path, help="also write the per-frame figures here")
     args = parser.parse_args(argv)
     frames = None
     if args.frames:
-        a, b = (int(x) if x else None for x in args.frames.split(":"))
-        frames = range(open_input_folder(args.folder).n_frames)[slice(a, b)]
+        parts = [int(x) if x else None for x in args.frames.split(":")]
+        frames = range(open_input_folder(args.folder).n_frames)[slice(*parts)]
     acc = evaluate_folder(args.folder, frames=frames)
     print(format_report(acc))
     if args.json:

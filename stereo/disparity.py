@@ -80,14 +80,27 @@ def make_matcher(params: SGBMParams) -> cv2.StereoSGBM:
         speckleRange=params.speckle_range, mode=MODES[params.mode])
 
 
+def match_window(params: SGBMParams, roi: tuple[int, int, int, int] | None,
+                 size: tuple[int, int]) -> tuple[int, int, int, int]:
+    """The part ``(x0, y0, x1, y1)`` of both rectified images SGBM reads to match ``roi`` of the left image.
+
+    It extends the ROI leftwards by the disparity search range (the right image's candidates) and by two
+    block sizes all round (the matching windows and SGBM's path costs). size: (width, height) of the grid.
+    """
+    w, h = size
+    x0, y0, x1, y1 = roi if roi is not None else (0, 0, w, h)
+    pad = 2 * params.block_size
+    return (max(0, x0 - params.max_disparity - pad), max(0, y0 - pad), min(w, x1 + pad), min(h, y1 + pad))
+
+
 def compute_disparity(matcher: cv2.StereoSGBM, params: SGBMParams, left: np.ndarray, right: np.ndarray,
                       roi: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """Disparity of the left image, (H, W) float32 pixels, NaN where invalid (SGBM, then
     :func:`refine_disparity` unless ``params.refine_window`` is 0).
 
-    left, right: rectified (H, W) uint8 grey images. roi: ``(x0, y0, x1, y1)`` of the left image to match
-    (half-open); outside it the result is NaN. SGBM then runs on the columns ``[x0 − max_disparity −
-    block, x1)`` only — the right image's search window for the ROI — and a few block sizes of rows around it.
+    left, right: rectified (H, W) uint8 grey images (only their :func:`match_window` is read, so a caller
+    may fill just that part). roi: ``(x0, y0, x1, y1)`` of the left image to match (half-open); outside it
+    the result is NaN.
     """
     h, w = left.shape[:2]
     out = np.full((h, w), np.nan, dtype=np.float32)
@@ -96,18 +109,16 @@ def compute_disparity(matcher: cv2.StereoSGBM, params: SGBMParams, left: np.ndar
     x0, y0, x1, y1 = (int(v) for v in roi)
     if x1 <= x0 or y1 <= y0:
         return out
-    pad = 2 * params.block_size
-    cx0 = max(0, x0 - params.max_disparity - pad)
-    cy0, cy1 = max(0, y0 - pad), min(h, y1 + pad)
-    cx1 = min(w, x1 + pad)
-    raw = matcher.compute(np.ascontiguousarray(left[cy0:cy1, cx0:cx1]),
-                          np.ascontiguousarray(right[cy0:cy1, cx0:cx1]))
+    cx0, cy0, cx1, cy1 = match_window(params, roi, (w, h))
+    crop_l = np.ascontiguousarray(left[cy0:cy1, cx0:cx1])
+    crop_r = np.ascontiguousarray(right[cy0:cy1, cx0:cx1])
+    raw = matcher.compute(crop_l, crop_r)
     disp = raw.astype(np.float32) * (1.0 / cv2.StereoMatcher_DISP_SCALE)
     disp[raw < params.min_disparity * cv2.StereoMatcher_DISP_SCALE] = np.nan
     # the first max_disparity columns of the crop cannot be matched (their window leaves the right image)
     disp[:, : params.max_disparity] = np.nan
     if params.refine_window > 0:
-        disp = refine_disparity(left[cy0:cy1, cx0:cx1], right[cy0:cy1, cx0:cx1], disp, window=params.refine_window)
+        disp = refine_disparity(crop_l, crop_r, disp, window=params.refine_window)
     oy0, ox0 = y0 - cy0, x0 - cx0
     out[y0:y1, x0:x1] = disp[oy0: oy0 + (y1 - y0), ox0: ox0 + (x1 - x0)]
     return out

@@ -2,10 +2,10 @@
 
 Per frame (``StereoProcessor.process``), each step a function of its own module:
 
-1. rectify the pairs (cam0, cam1) and (cam0, cam2), undistortion included (:mod:`stereo.rectify`; the maps
-   are computed once, in the constructor);
-2. background-subtract camera 0 and carry the mask into both rectified grids; its bounding box is the ROI
+1. background-subtract camera 0 and carry the mask into both rectified grids; its bounding box is the ROI
    SGBM runs on (:mod:`stereo.segment`);
+2. rectify the pairs (cam0, cam1) and (cam0, cam2) — only the part SGBM reads — with undistortion
+   included (:mod:`stereo.rectify`; the maps are computed once, in the constructor);
 3. SGBM on both pairs, in two threads (OpenCV releases the GIL) (:mod:`stereo.disparity`);
 4. ranges from disparities, the second pair's resampled onto the first's grid, and the fusion rule
    (:mod:`stereo.triangulate`);
@@ -27,9 +27,16 @@ import cv2
 import numpy as np
 
 from stereo.cloud import Cloud, write_cloud_ply
-from stereo.disparity import SGBMParams, compute_disparity, disparity_sigma, make_matcher, sgbm_params_for
+from stereo.disparity import (
+    SGBMParams,
+    compute_disparity,
+    disparity_sigma,
+    make_matcher,
+    match_window,
+    sgbm_params_for,
+)
 from stereo.frames import InputFolder, iter_frames, read_background, read_frame
-from stereo.rectify import RectifiedPair, grid_transfer_maps, rectify_pair, remap
+from stereo.rectify import RectifiedPair, grid_transfer_maps, rectify_pair, remap, remap_window
 from stereo.rig import Rig
 from stereo.segment import (
     CleanParams,
@@ -171,10 +178,6 @@ class StereoProcessor:
             clock = now
 
         ref_img = images[self.reference]
-        grey = {name: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for name, img in images.items()}
-        rect = [(remap(grey[p.left], p.maps_left), remap(grey[p.right], p.maps_right)) for p in pairs]
-        lap("rectify")
-
         if self._background_blurred is not None:
             fg = foreground_mask(ref_img, self._background_blurred, cfg.foreground,
                                  background_blurred=True).astype(np.uint8)
@@ -185,6 +188,12 @@ class StereoProcessor:
         boxes = [(mask_roi(m, margin_px=2 * cfg.block_size) or (0, 0, 0, 0)) if cfg.use_roi
                  else (0, 0, p.size[0], p.size[1]) for m, p in zip(fg_rect, pairs, strict=True)]
         lap("mask")
+
+        grey = {name: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for name, img in images.items()}
+        windows = [match_window(prm, box, p.size) for prm, box, p in zip(self.params, boxes, pairs, strict=True)]
+        rect = [(remap_window(grey[p.left], p.maps_left, win, p.size),
+                 remap_window(grey[p.right], p.maps_right, win, p.size)) for p, win in zip(pairs, windows, strict=True)]
+        lap("rectify")
 
         jobs = [(k, *rect[k], boxes[k]) for k in range(len(pairs))]
         if self._pool is not None:

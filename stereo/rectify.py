@@ -117,6 +117,20 @@ def remap(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], *,
     return cv2.remap(image, maps[0], maps[1], interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
+def remap_window(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], window: tuple[int, int, int, int],
+                 size: tuple[int, int]) -> np.ndarray:
+    """A rectified image of grid ``size`` (width, height) with only ``window`` (x0, y0, x1, y1) computed (0 elsewhere).
+
+    Remapping just the part a matcher reads saves most of the remap cost when the person fills a small box.
+    """
+    x0, y0, x1, y1 = window
+    out = np.zeros((size[1], size[0]) + image.shape[2:], dtype=image.dtype)
+    if x1 > x0 and y1 > y0:
+        sub = tuple(np.ascontiguousarray(m[y0:y1, x0:x1]) if m is not None and m.size else m for m in maps)
+        out[y0:y1, x0:x1] = remap(image, sub)
+    return out
+
+
 def rectify_images(pair: RectifiedPair, left_image: np.ndarray,
                    right_image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rectified (left, right) images of ``pair``, each (size[1], size[0][, C])."""

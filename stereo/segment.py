@@ -33,6 +33,10 @@ class CleanParams:
 
     gate_m: points farther than this from the median range of the foreground are dropped (the person is
     well under a metre deep). ``voxel_m = 0`` keeps every point. ``dbscan_eps_m = 0`` skips clustering.
+    cluster: ``"dbscan"`` (Open3D's DBSCAN, eps ``dbscan_eps_m``, ``dbscan_min_points``) or ``"grid"``
+    (connected components of an occupancy grid of ``dbscan_eps_m`` cells, 26-connected: single-linkage
+    clusters at a linking distance between one and two cells; ~40× faster, the same largest cluster on
+    the sample sequences).
     """
 
     voxel_m: float = 0.02
@@ -41,6 +45,7 @@ class CleanParams:
     dbscan_eps_m: float = 0.06
     dbscan_min_points: int = 6
     gate_m: float = 0.8
+    cluster: str = "dbscan"
 
 
 def median_background(images: Sequence[np.ndarray]) -> np.ndarray:
@@ -138,7 +143,12 @@ def clean_cloud(points: np.ndarray, colors: np.ndarray | None,
     if params.sor_neighbors > 0 and len(pcd.points) > params.sor_neighbors:
         pcd, _ = pcd.remove_statistical_outlier(nb_neighbors=params.sor_neighbors, std_ratio=params.sor_std_ratio)
     if params.dbscan_eps_m > 0 and len(pcd.points) > 0:
-        labels = np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps_m, min_points=params.dbscan_min_points))
+        if params.cluster == "grid":
+            labels = grid_clusters(np.asarray(pcd.points), params.dbscan_eps_m)
+        elif params.cluster == "dbscan":
+            labels = np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps_m, min_points=params.dbscan_min_points))
+        else:
+            raise ValueError(f"cluster must be 'dbscan' or 'grid', got {params.cluster!r}")
         if labels.max(initial=-1) >= 0:
             largest = np.bincount(labels[labels >= 0]).argmax()
             pcd = pcd.select_by_index(np.nonzero(labels == largest)[0])
@@ -147,3 +157,18 @@ def clean_cloud(points: np.ndarray, colors: np.ndarray | None,
     out = np.asarray(pcd.points, dtype=np.float32).reshape(-1, 3)
     out_colors = np.asarray(pcd.colors, dtype=np.float32).reshape(-1, 3) if colors is not None else None
     return out, out_colors
+
+
+def grid_clusters(points: np.ndarray, cell_m: float) -> np.ndarray:
+    """Cluster label (N,) int of each point (N, 3): connected components of the occupied ``cell_m`` cells.
+
+    Cells touching by a face, an edge or a corner are connected (26-neighbourhood), so two points link
+    when they are less than one cell apart and never when more than two cells apart.
+    """
+    from scipy import ndimage
+
+    q = np.floor((points - points.min(axis=0)) / cell_m).astype(np.int64)
+    occupied = np.zeros(tuple(q.max(axis=0) + 1), dtype=bool)
+    occupied[q[:, 0], q[:, 1], q[:, 2]] = True
+    labels, _ = ndimage.label(occupied, structure=np.ones((3, 3, 3), dtype=bool))
+    return labels[q[:, 0], q[:, 1], q[:, 2]] - 1

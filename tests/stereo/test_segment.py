@@ -97,3 +97,19 @@ def test_clean_cloud_empty_and_no_cluster() -> None:
     sparse = np.random.default_rng(3).uniform(0, 10, size=(20, 3)).astype(np.float32)
     out, _ = clean_cloud(sparse, None, CleanParams(voxel_m=0.0, sor_neighbors=0))
     assert len(out) == 0
+
+
+def test_grid_clusters_and_both_clusterings_agree() -> None:
+    rng = np.random.default_rng(4)
+    a = rng.uniform([0, 0, 0], [0.4, 0.3, 1.6], size=(2000, 3))
+    b = rng.uniform([1.0, 0, 0], [1.2, 0.2, 0.3], size=(200, 3))
+    from stereo.segment import grid_clusters
+
+    labels = grid_clusters(np.concatenate([a, b]), 0.06)
+    assert len(set(labels[:2000])) == 1 and len(set(labels[2000:])) == 1 and labels[0] != labels[-1]
+    pts = np.concatenate([a, b]).astype(np.float32)
+    grid, _ = clean_cloud(pts, None, CleanParams(voxel_m=0.0, sor_neighbors=0, cluster="grid"))
+    dbscan, _ = clean_cloud(pts, None, CleanParams(voxel_m=0.0, sor_neighbors=0, cluster="dbscan"))
+    assert len(grid) == 2000 and 0.95 * 2000 < len(dbscan) <= 2000  # DBSCAN also drops sparse border points
+    with pytest.raises(ValueError):
+        clean_cloud(pts, None, CleanParams(cluster="kmeans"))
