@@ -1,0 +1,59 @@
+"""`strider track` end to end on a rendered synthetic trinocular sequence (stereo → tracker → files)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.cmd_eval import evaluate_folders
+from app.export import read_joints_csv
+from tracking.bvh import read_bvh
+from tracking.model_files import MOCAP_DIR
+from tracking.skeleton import forward_kinematics
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipeline")
+    capture, out = root / "capture", root / "out"
+    # a subject and texture the sample data does not use, walking the other way, nearer the rig
+    assert main(["synth", str(MOCAP_DIR / "08" / "08_03.bvh"), "-o", str(capture), "--frames", "12",
+                 "--seed", "5", "--texture-seed", "9", "--heading", "25", "--distance", "3.2", "--quiet"]) == 0
+    assert main(["track", str(capture), "-o", str(out), "--quiet", "--save-clouds"]) == 0
+    return capture, out
+
+
+def test_lower_body_within_tolerance(tracked, capsys):
+    capture, out = tracked
+    ev = evaluate_folders(out, capture / "truth")
+    assert ev.mpjpe_lower < 0.06, ev.summary_line()
+    assert ev.swaps == 0
+    assert main(["eval", str(out), str(capture / "truth")]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("MPJPE-lower ") and " mm  knee-RMSE " in last and last.endswith(f"swaps {ev.swaps}")
+
+
+def test_output_files_agree(tracked):
+    _, out = tracked
+    names, times, joints = read_joints_csv(out / "joints.csv")
+    motion = read_bvh(out / "poses.bvh")
+    assert motion.n_frames == len(joints) == 12
+    assert abs(motion.frame_time_s - 1 / 14) < 1e-6
+    _, fk = forward_kinematics(motion.skeleton, motion.global_poses(), motion.rotations)
+    order = [motion.skeleton.names.index(n) for n in names]
+    np.testing.assert_allclose(fk[:, order], joints, atol=1e-4)   # the BVH reproduces joints.csv
+    doc = json.loads((out / "track.json").read_text())
+    assert doc["n_frames"] == 12 and len(doc["frames"]) == 12
+    frame = doc["frames"][3]
+    assert set(frame) >= {"global_pose", "phase", "coefficients", "activity", "residual_rms", "points_used",
+                          "points_attached", "flags"}
+    assert frame["activity"] == "walk" and 0 < frame["residual_rms"] < 0.05
+    assert set(doc["timings_s"]) >= {"initialise", "recursive_global_pose", "batch"}
+    angles = (out / "angles.csv").read_text().splitlines()
+    assert angles[0] == "frame,time_s,joint,dof,degrees"
+    knee = [float(r.split(",")[4]) for r in angles[1:] if ",LeftLeg,flexion," in r]
+    assert len(knee) == 12 and 0 <= min(knee) and max(knee) < 120
+    assert len(list((out / "clouds").glob("*.ply"))) == 12
+    assert (out / "video.mp4").stat().st_size > 10_000
+    assert not list(out.parent.glob(".*partial*"))
