@@ -50,6 +50,7 @@ class OutputFolder:
 
     def __init__(self, final: Path, *, overwrite: bool) -> None:
         self.final = Path(final)
+        self._clean_stale()
         if self.final.exists() and not overwrite:
             raise InputError(f"{self.final}: output folder exists (use --overwrite to replace it)")
         if self.final.exists() and not self.final.is_dir():
@@ -59,6 +60,19 @@ class OutputFolder:
         if self.tmp.exists():
             shutil.rmtree(self.tmp)
         self.tmp.mkdir()
+
+    def _clean_stale(self) -> None:
+        """Remove what killed runs (SIGKILL, power loss) left beside OUT: their partial folders, and their
+        previous OUT parked during :meth:`commit` (put back if OUT itself is missing)."""
+        for kind in ("partial", "old"):
+            for stale in self.final.parent.glob(f".{self.final.name}.{kind}-*"):
+                pid = stale.name.rsplit("-", 1)[1]
+                if not pid.isdigit() or _process_alive(int(pid)):
+                    continue
+                if kind == "old" and not self.final.exists():
+                    os.replace(stale, self.final)
+                else:
+                    shutil.rmtree(stale, ignore_errors=True)
 
     def commit(self) -> None:
         old = None
@@ -71,6 +85,16 @@ class OutputFolder:
 
     def abort(self) -> None:
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None
