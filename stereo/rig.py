@@ -145,6 +145,16 @@ def node_values(node: cv2.FileNode, key: str, where: str, name: str) -> np.ndarr
     return values
 
 
+def node_name(node: cv2.FileNode, what: str) -> str:
+    """A camera name stored as a string or an integer; InputError starting with ``what`` otherwise."""
+    if node.isString():
+        return node.string()
+    value = node.real() if (node.isInt() or node.isReal()) else float("nan")
+    if not (np.isfinite(value) and value == int(value)):
+        raise InputError(f"{what} must be a string or an integer")
+    return str(int(value))
+
+
 def _node_matrix(node: cv2.FileNode, key: str, shape: tuple[int, ...], where: str, name: str) -> np.ndarray:
     values = node_values(node, key, where, name)
     if values.size != int(np.prod(shape)):
@@ -209,7 +219,7 @@ def _parse_rig(fs: cv2.FileStorage, where: str) -> tuple[list[Camera], float]:
         name_node = node.getNode("name")
         if name_node.empty() or name_node.isNone():
             raise InputError(f"{where}: camera {i}: missing field 'name'")
-        name = name_node.string() if name_node.isString() else str(int(name_node.real()))
+        name = node_name(name_node, f"{where}: camera {i}: field 'name'")
         if not name:
             raise InputError(f"{where}: camera {i}: field 'name' is empty")
         size = []

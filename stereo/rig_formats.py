@@ -43,6 +43,7 @@ from stereo.rig import (
     Rig,
     _cv_message,
     _node_matrix,
+    node_name,
     node_values,
     open_storage,
     read_rig_yaml,
@@ -170,14 +171,16 @@ def _names(fs: cv2.FileStorage, where: Path) -> list[str]:
     names = []
     for i in range(node.size()):
         item = node.at(i)
-        names.append(item.string() if item.isString() else str(int(item.real())))
+        names.append(node_name(item, f"{where}: names: entry {i}"))
     return names
 
 
-def _optional_int(fs: cv2.FileStorage, key: str) -> int | None:
+def _optional_int(fs: cv2.FileStorage, key: str, where: Path) -> int | None:
     node = fs.getNode(key)
     if node.empty() or node.isNone():
         return None
+    if not (node.isInt() or node.isReal()) or not np.isfinite(node.real()):
+        raise InputError(f"{where}: field '{key}' must be a number")
     return int(round(node.real()))
 
 
@@ -230,7 +233,7 @@ def _parse_easymocap(intri: cv2.FileStorage, extri: cv2.FileStorage, intri_path:
             rvec = _node_matrix(root_e, f"R_{name}", (3,), str(extri_path), name)
             R = cv2.Rodrigues(rvec.reshape(3, 1))[0]
         t = _node_matrix(root_e, f"T_{name}", (3,), str(extri_path), name)
-        w, h = _optional_int(intri, f"W_{name}"), _optional_int(intri, f"H_{name}")
+        w, h = _optional_int(intri, f"W_{name}", intri_path), _optional_int(intri, f"H_{name}", intri_path)
         if w is None or h is None:
             if size is None:
                 raise InputError(f"{intri_path}: camera {name}: missing field 'W_{name}'/'H_{name}' "

@@ -154,3 +154,33 @@ def test_mutated_rig_loads_or_raises_input_error(originals: Path, name: str, ops
 @given(ops=structured)
 def test_structured_mutations_load_or_raise_input_error(originals: Path, name: str, ops) -> None:
     load_mutated(originals, name, mutate_structured((originals / CASES[name][1]).read_bytes(), ops))
+
+
+@pytest.mark.parametrize("name, old, new", [
+    ("extri.yml", b"- cam0", b"- .inf"),  # found by the property test: a camera name that is a non-finite number
+    ("intri.yml", b"- cam0", b"- .nan"),
+    ("rig.yaml", b"name: cam0", b"name: .inf"),
+    ("rig.yaml", b"name: cam0", b"name: 2.5"),
+])
+def test_non_integer_camera_names_are_input_errors(originals: Path, name: str, old: bytes, new: bytes) -> None:
+    data = (originals / CASES[name][1]).read_bytes()
+    assert old in data
+    with pytest.raises(InputError, match="must be a string or an integer"):
+        fmt = CASES[name][0]
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp)
+            for f in originals.iterdir():
+                shutil.copy(f, work / f.name)
+            (work / CASES[name][1]).write_bytes(data.replace(old, new, 1))
+            {"yaml": lambda: read_rig_yaml(work / "rig.yaml"), "easymocap": lambda: read_easymocap(work)}[fmt]()
+
+
+def test_non_finite_image_size_is_an_input_error(originals: Path, tmp_path: Path) -> None:
+    for f in originals.iterdir():
+        shutil.copy(f, tmp_path / f.name)
+    intri = tmp_path / "intri.yml"
+    text = intri.read_text()
+    assert "W_cam0: 640" in text
+    intri.write_text(text.replace("W_cam0: 640", "W_cam0: .nan", 1))
+    with pytest.raises(InputError, match="W_cam0"):
+        read_easymocap(tmp_path)
