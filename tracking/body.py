@@ -104,6 +104,8 @@ class BodyModel:
         self.skeleton = skeleton
         self.shape = shape if shape is not None else BodyShape.default()
         self.level = 1.0
+        self._fk_cache: dict[bytes, tuple] = {}
+        self._fk_cache_size = 256
         self.part_names = PART_NAMES
         self.part_joint = np.array([skeleton.index(PART_JOINT_NAMES[b]) for b in PART_NAMES])
         prims = build_primitives(skeleton, self.shape)
@@ -152,7 +154,22 @@ class BodyModel:
 
     def _kinematics(self, global_pose: np.ndarray, joint_angles: np.ndarray):
         """World rotations (J,3,3) and positions (J,3) of the needed joints (zeros elsewhere), the root's
-        rotation factors, and the per-joint partial products needed for DOF axes."""
+        rotation factors, and the per-joint partial products needed for DOF axes.
+
+        The last results are kept (keyed by the exact pose bytes): an optimiser evaluates one pose several
+        times (attachment, residuals, Jacobian), and forward kinematics is a Python loop over tree levels.
+        """
+        key = global_pose.tobytes() + joint_angles.tobytes()
+        hit = self._fk_cache.get(key)
+        if hit is not None:
+            return hit
+        out = self._kinematics_uncached(global_pose, joint_angles)
+        if len(self._fk_cache) >= self._fk_cache_size:
+            self._fk_cache.pop(next(iter(self._fk_cache)))
+        self._fk_cache[key] = out
+        return out
+
+    def _kinematics_uncached(self, global_pose: np.ndarray, joint_angles: np.ndarray):
         g = global_pose
         cx, sx, cy, sy, cz, sz = (math.cos(g[3]), math.sin(g[3]), math.cos(g[4]), math.sin(g[4]),
                                   math.cos(g[5]), math.sin(g[5]))

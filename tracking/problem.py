@@ -142,6 +142,7 @@ class SequenceProblem:
         self.attachments = [np.full(len(c), -1) for c in self.clouds]
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
         self._prior_matrix = self._build_prior_matrix()
+        self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).toarray()
 
     # -- parameter layout ------------------------------------------------------------------------------
     @property
@@ -239,6 +240,35 @@ class SequenceProblem:
         )
         residual_parts.append(self._prior_matrix @ x)
         return np.concatenate(residual_parts), sp.vstack([data_j, self._prior_matrix]).tocsr()
+
+    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, JᵀJ (n, n) dense, Jᵀr (n,)) assembled frame by frame from the (n_t, 7 + m) blocks of
+        :meth:`residuals_and_jacobian` without forming J (n = 7T + W·m is a few hundred per chunk)."""
+        g, mu, alpha, angles = self.frame_angles(x)
+        t_count, m = self.n_frames, self.m
+        dtheta_dmu = self.model.dtheta_dphase(mu, alpha)
+        dtheta_dalpha = self.model.dtheta_dcoefficients(mu)
+        scales = self._scales()
+        n = self.n_parameters
+        jtj = self._prior_normal.copy()
+        prior_r = self._prior_matrix @ x
+        jtr = self._prior_matrix.T @ prior_r
+        parts = []
+        for t in range(t_count):
+            r, jg, jt = self.body.residuals_and_jacobian(g[t], angles[t], self.clouds[t], self.attachments[t],
+                                                         self.dofs)
+            s = scales[t]
+            parts.append(r * s)
+            if len(r) == 0:
+                continue
+            block = np.hstack([jg, (jt @ dtheta_dmu[t])[:, None], jt @ dtheta_dalpha[t]]) * s
+            col = np.concatenate([6 * t + np.arange(6), [6 * t_count + t],
+                                  7 * t_count + self.window[t] * m + np.arange(m)])
+            jtj[np.ix_(col, col)] += block.T @ block
+            jtr[col] += block.T @ (r * s)
+        parts.append(prior_r)
+        assert jtj.shape == (n, n)
+        return np.concatenate(parts), jtj, jtr
 
     def frame_costs(self, x: np.ndarray) -> np.ndarray:
         """F_t / n_t for every frame (T,): the mean squared field residual of each frame."""

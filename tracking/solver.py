@@ -1,7 +1,8 @@
 """Levenberg–Marquardt for the tracking problems (the "standard least-squares technique" of §4, [16]).
 
 The problem is two callables, like ``scipy.optimize.least_squares``: ``residuals(x) -> r (m,)`` and
-``residuals_and_jacobian(x) -> (r (m,), J (m, n))``, J dense or ``scipy.sparse``. Each iteration solves
+``residuals_and_jacobian(x) -> (r (m,), J (m, n))``, J dense or ``scipy.sparse`` (or, for problems
+with block structure, ``normal_equations(x) -> (r, JᵀJ, Jᵀr)``). Each iteration solves
 
     (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀ r                                                      (LM step)
 
@@ -56,9 +57,10 @@ def _solve(jtj, g: np.ndarray, damping: float) -> np.ndarray:
 
 def levenberg_marquardt(
     residuals: Callable[[np.ndarray], np.ndarray],
-    residuals_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, object]],
+    residuals_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, object]] | None,
     x0: np.ndarray,
     *,
+    normal_equations: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
     max_iterations: int = 15,
     initial_damping: float = 1e-3,
     ftol: float = 1e-4,
@@ -66,9 +68,25 @@ def levenberg_marquardt(
     on_accept: Callable[[np.ndarray], None] | None = None,
     max_retries: int = 8,
 ) -> Result:
-    """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method."""
+    """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method.
+
+    ``normal_equations(x) -> (r, JᵀJ, Jᵀr)`` may replace ``residuals_and_jacobian`` for problems that
+    assemble the normal equations block by block without forming J.
+    """
+    if (residuals_and_jacobian is None) == (normal_equations is None):
+        raise ValueError("give exactly one of residuals_and_jacobian and normal_equations")
+
+    def linearise(x):
+        if normal_equations is not None:
+            return normal_equations(x)
+        r, jac = residuals_and_jacobian(x)
+        jtj = jac.T @ jac
+        if sp.issparse(jtj):
+            jtj = sp.csr_matrix(jtj)
+        return r, jtj, np.asarray(jac.T @ r).ravel()
+
     x = np.array(x0, dtype=float)
-    r, jac = residuals_and_jacobian(x)
+    r, jtj, g = linearise(x)
     nfev, njev = 1, 1
     cost = 0.5 * float(r @ r)
     history = [cost]
@@ -77,11 +95,6 @@ def levenberg_marquardt(
     iteration = 0
     while iteration < max_iterations:
         iteration += 1
-        jtj = jac.T @ jac
-        g = jac.T @ r
-        if sp.issparse(jtj):
-            jtj = sp.csr_matrix(jtj)
-        g = np.asarray(g).ravel()
         if not np.all(np.isfinite(g)):
             status, message = -1, "non-finite gradient"
             break
@@ -105,7 +118,7 @@ def levenberg_marquardt(
         damping = max(damping / 4.0, 1e-9)
         if on_accept is not None:
             on_accept(x)
-        r, jac = residuals_and_jacobian(x)
+        r, jtj, g = linearise(x)
         nfev += 1
         njev += 1
         cost = 0.5 * float(r @ r)

@@ -296,7 +296,9 @@ def _fill_missing(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], init: Initialisation,
                           options: TrackerOptions) -> tuple[np.ndarray, int]:
-    """Step 2: G_t frame by frame with Θ(μ_t, α) held, started from G_{t−1} (§4). Returns (T, 6) and the most iterations of a frame."""
+    """Step 2: G_t frame by frame with Θ(μ_t, α) held, started from G_{t−1} (§4).
+
+    Returns G (T, 6) and the most iterations any frame took."""
     theta = model.theta(init.phases, init.coefficients)
     angles = model.joint_angles(theta, body.skeleton)
     g = init.global_poses.copy()
@@ -341,7 +343,7 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
         alpha_w = np.array([coefficients[window == w].mean(axis=0) for w in range(problem.n_windows)])
     x0 = problem.pack(global_poses, phases, alpha_w)
     problem.reattach(x0)
-    result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, x0,
+    result = levenberg_marquardt(problem.residuals, None, x0, normal_equations=problem.normal_equations,
                                  max_iterations=options.max_iterations, on_accept=problem.reattach)
     g, mu, alpha_w = problem.unpack(result.x)
     return g.copy(), mu.copy(), alpha_w[window].copy(), result.iterations

@@ -89,3 +89,15 @@ def test_frame_pose_jacobian(setup):
     problem.reattach(x)
     _, jac = problem.residuals_and_jacobian(x)
     _close(jac, _fd(problem.residuals, x))
+
+
+def test_normal_equations_match_the_jacobian(setup):
+    model, body, clouds, g, mu, alpha = setup
+    problem = SequenceProblem(body, model, clouds, np.array([0, 0, 1, 1]))
+    x = problem.pack(g, mu, np.tile(alpha, (2, 1)))
+    problem.reattach(x)
+    r, jac = problem.residuals_and_jacobian(x)
+    r2, jtj, jtr = problem.normal_equations(x)
+    np.testing.assert_allclose(r2, r)
+    np.testing.assert_allclose(jtj, (jac.T @ jac).toarray(), atol=1e-9)
+    np.testing.assert_allclose(jtr, jac.T @ r, atol=1e-9)
