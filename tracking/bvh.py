@@ -269,10 +269,12 @@ def _build_motion(names, parents, offsets, channels, end_sites, values, frame_ti
     end = np.full((n_joints, 3), np.nan)
     for j, off in end_sites.items():
         end[j] = bvh_to_world(off) * unit_m
+    offsets_world = bvh_to_world(np.array(offsets)) * unit_m
+    offsets_world[0] = 0.0  # the root's OFFSET is folded into root_positions
     skeleton = Skeleton(
         names=tuple(names),
         parents=np.array(parents, dtype=int),
-        offsets=bvh_to_world(np.array(offsets)) * unit_m,
+        offsets=offsets_world,
         orders=tuple(orders),
         end_sites=end,
     )
