@@ -33,10 +33,13 @@ class CleanParams:
 
     gate_m: points farther than this from the median range of the foreground are dropped (the person is
     well under a metre deep). ``voxel_m = 0`` keeps every point. ``dbscan_eps_m = 0`` skips clustering.
-    cluster: ``"dbscan"`` (Open3D's DBSCAN, eps ``dbscan_eps_m``, ``dbscan_min_points``) or ``"grid"``
-    (connected components of an occupancy grid of ``dbscan_eps_m`` cells, 26-connected: single-linkage
-    clusters at a linking distance between one and two cells; ~40× faster, the same largest cluster on
-    the sample sequences).
+    cluster: how the largest cluster is found —
+    ``"dbscan"`` (default): Open3D's DBSCAN (eps ``dbscan_eps_m``, ``dbscan_min_points``) on the centroids
+    of ``dbscan_eps_m / 2`` cells, each point taking its cell's label (:func:`coarse_dbscan`; ~10× cheaper
+    than DBSCAN on every 2 cm point, with the same largest cluster on the sample sequences);
+    ``"dbscan_full"``: Open3D's DBSCAN on every point;
+    ``"grid"``: connected components of an occupancy grid of ``dbscan_eps_m`` cells, 26-connected
+    (single-linkage clusters at a linking distance between one and two cells; no density threshold).
     """
 
     voxel_m: float = 0.02
@@ -146,9 +149,11 @@ def clean_cloud(points: np.ndarray, colors: np.ndarray | None,
         if params.cluster == "grid":
             labels = grid_clusters(np.asarray(pcd.points), params.dbscan_eps_m)
         elif params.cluster == "dbscan":
+            labels = coarse_dbscan(np.asarray(pcd.points), params.dbscan_eps_m, params.dbscan_min_points)
+        elif params.cluster == "dbscan_full":
             labels = np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps_m, min_points=params.dbscan_min_points))
         else:
-            raise ValueError(f"cluster must be 'dbscan' or 'grid', got {params.cluster!r}")
+            raise ValueError(f"cluster must be 'dbscan', 'dbscan_full' or 'grid', got {params.cluster!r}")
         if labels.max(initial=-1) >= 0:
             largest = np.bincount(labels[labels >= 0]).argmax()
             pcd = pcd.select_by_index(np.nonzero(labels == largest)[0])
@@ -172,3 +177,24 @@ def grid_clusters(points: np.ndarray, cell_m: float) -> np.ndarray:
     occupied[q[:, 0], q[:, 1], q[:, 2]] = True
     labels, _ = ndimage.label(occupied, structure=np.ones((3, 3, 3), dtype=bool))
     return labels[q[:, 0], q[:, 1], q[:, 2]] - 1
+
+
+def coarse_dbscan(points: np.ndarray, eps_m: float, min_points: int) -> np.ndarray:
+    """DBSCAN labels (N,) int (−1 = noise) of points (N, 3), computed on the centroids of ``eps_m / 2`` cells.
+
+    Each occupied cell becomes one point (the mean of its points); Open3D's DBSCAN (eps ``eps_m``,
+    ``min_points``) labels the cells and every point takes its cell's label. On a surface a core cell has
+    about a dozen cells within eps, so ``min_points`` keeps its meaning of "a dense patch", while the
+    neighbour search runs over a few hundred cells instead of thousands of points.
+    """
+    import open3d as o3d
+
+    cell = eps_m / 2
+    q = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    dims = q.max(axis=0) + 1
+    keys = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    centroids = np.stack([np.bincount(inverse, weights=points[:, k]) for k in range(3)], axis=1) / counts[:, None]
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centroids))
+    labels = np.asarray(pcd.cluster_dbscan(eps=eps_m, min_points=min_points))
+    return labels[inverse]

@@ -109,7 +109,9 @@ def test_grid_clusters_and_both_clusterings_agree() -> None:
     assert len(set(labels[:2000])) == 1 and len(set(labels[2000:])) == 1 and labels[0] != labels[-1]
     pts = np.concatenate([a, b]).astype(np.float32)
     grid, _ = clean_cloud(pts, None, CleanParams(voxel_m=0.0, sor_neighbors=0, cluster="grid"))
-    dbscan, _ = clean_cloud(pts, None, CleanParams(voxel_m=0.0, sor_neighbors=0, cluster="dbscan"))
-    assert len(grid) == 2000 and 0.95 * 2000 < len(dbscan) <= 2000  # DBSCAN also drops sparse border points
+    for method in ("dbscan", "dbscan_full"):
+        dbscan, _ = clean_cloud(pts, None, CleanParams(voxel_m=0.0, sor_neighbors=0, cluster=method))
+        assert 0.95 * 2000 < len(dbscan) <= 2000, method  # DBSCAN may also drop sparse border points
+    assert len(grid) == 2000
     with pytest.raises(ValueError):
         clean_cloud(pts, None, CleanParams(cluster="kmeans"))
