@@ -35,6 +35,7 @@ from stereo.disparity import (
     match_window,
     sgbm_params_for,
 )
+from stereo.errors import InputError
 from stereo.frames import InputFolder, iter_frames, read_background, read_frame
 from stereo.rectify import RectifiedPair, grid_transfer_maps, rectify_pair, remap, remap_window
 from stereo.rig import Rig
@@ -103,6 +104,10 @@ class StereoProcessor:
             log.warning("rig has %d cameras; the stereo stage uses the first three", len(rig.cameras))
         self.rig, self.config = rig, config
         ref = rig.cameras[0]
+        for cam in rig.cameras[1:3]:
+            if (cam.width, cam.height) != (ref.width, ref.height):
+                raise InputError(f"{rig.source or 'rig'}: camera {cam.name}: image size {cam.width}×{cam.height} "
+                                 f"differs from {ref.name}'s {ref.width}×{ref.height} (stereo pairs need equal sizes)")
         self.reference = ref.name
         bg = None if background is None else background.get(ref.name)
         self._background_blurred = None if bg is None else blur_for_mask(bg, config.foreground)

@@ -134,3 +134,13 @@ def test_folder_with_learnt_background_and_ply_round_trip(tmp_path: Path) -> Non
     np.testing.assert_allclose(back.points, clouds[2].points, atol=1e-6)
     assert back.colors is not None and back.colors.shape == back.points.shape
     assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_pairs_need_equal_image_sizes(rig) -> None:
+    from stereo.errors import InputError
+    from stereo.rig import Camera
+
+    c = rig.cameras[1]
+    small = Camera(c.name, 320, 240, c.K, c.dist, c.R, c.t)
+    with pytest.raises(InputError, match="camera cam1: image size 320×240 differs from cam0's 640×480"):
+        StereoProcessor(Rig((rig.cameras[0], small, rig.cameras[2]), rig.fps))
