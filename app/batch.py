@@ -58,7 +58,7 @@ log = logging.getLogger(__name__)
 MARKER = "batch.json"
 SUMMARY = "summary.csv"
 SUMMARY_COLUMNS = ("capture", "status", "frames", "frames_flagged", "seconds", "residual_mm",
-                   "mpjpe_lower_mm", "knee_rmse_deg", "worker", "reason")
+                   "mpjpe_lower_mm", "knee_rmse_deg", "peak_rss_mb", "worker", "reason")
 _SCHEDULER_ADDRESS = re.compile(r"^(tcp|tls)://[^\s/:]+:\d{1,5}$")
 
 
@@ -84,6 +84,7 @@ class CaptureResult:
     residual_mm: float | None = None      # mean over frames of the RMS point-to-skin distance
     mpjpe_lower_mm: float | None = None   # against CAPTURE/truth/joints.csv, when it exists
     knee_rmse_deg: float | None = None
+    peak_rss_mb: float | None = None      # the worker process's peak resident memory so far (≥ this capture's)
     worker: str = ""                      # host:pid of the worker process that did it
     reason: str = ""                      # one line, why it failed (or why truth could not be used)
 
@@ -195,7 +196,8 @@ def process_capture(capture: Capture, results_dir: Path, job: TrackJob, settings
                 capture=capture.name, status="done", frames=track.n_frames,
                 frames_flagged=sum(1 for f in track.flags if f), seconds=time.perf_counter() - start,
                 residual_mm=float(residual.mean() * 1000.0) if residual.size else None,
-                mpjpe_lower_mm=mpjpe, knee_rmse_deg=knee, worker=worker, reason=reason)
+                mpjpe_lower_mm=mpjpe, knee_rmse_deg=knee, peak_rss_mb=_peak_rss_mb(), worker=worker,
+                reason=reason)
             _write_marker(out.tmp, capture, job, settings, result)
             out.commit()
             return result
@@ -208,6 +210,12 @@ def process_capture(capture: Capture, results_dir: Path, job: TrackJob, settings
         if out is not None:
             out.abort()
         raise
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
 
 @contextlib.contextmanager
@@ -266,7 +274,7 @@ def _cell(value, column: str) -> str:
     if value is None:
         return ""
     if isinstance(value, float):
-        return f"{value:.{1 if column in ('mpjpe_lower_mm', 'residual_mm', 'seconds') else 2}f}"
+        return f"{value:.{2 if column == 'knee_rmse_deg' else 1}f}"
     return str(value)
 
 

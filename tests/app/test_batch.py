@@ -150,7 +150,7 @@ def test_batch_on_a_local_cluster_tracks_every_capture_records_failures_and_resu
         assert int(row["frames"]) == 6 and 0 <= int(row["frames_flagged"]) <= 6
         assert float(row["seconds"]) > 0 and 0 < float(row["residual_mm"]) < 100
         assert 0 < float(row["mpjpe_lower_mm"]) < 500 and 0 <= float(row["knee_rmse_deg"]) < 90
-        assert row["reason"] == ""
+        assert 0 < float(row["peak_rss_mb"]) < 4000 and row["reason"] == ""
         assert all((results / name / f).is_file() for f in OUTPUTS)
         assert not (results / name / "video.mp4").exists()  # video is off by default in batch
     workers = {rows[name]["worker"] for name in GOOD}
@@ -243,8 +243,9 @@ def _thread_report() -> dict:
 def test_local_cluster_workers_use_one_blas_thread_each(tmp_path):
     job = BatchJob(captures_dir=tmp_path, results_dir=tmp_path, track=TRACK, workers=2, quiet=True)
     with open_client(job) as client:
-        reports = client.run(_thread_report)
-        assert client.nthreads() == dict.fromkeys(reports, 1)  # one Dask thread per worker process
+        workers = list(client.nthreads())
+        assert client.nthreads() == dict.fromkeys(workers, 1)  # one Dask thread per worker process
+        reports = {w: client.submit(_thread_report, workers=[w], pure=False).result() for w in workers}  # tasks
         scheduler_host = client.scheduler.address
     assert scheduler_host.startswith("tcp://127.0.0.1:")
     for report in reports.values():
