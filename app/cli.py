@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "app.cmd_render",
     "app.cmd_plot",
     "app.cmd_batch",
+    "app.cmd_calibrate",
 )
 
 

@@ -29,7 +29,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "<camera>/NNNNNN.jpg, background/<camera>.png and truth/ (joints.csv, poses.bvh, body.json, "
         "meta.json). The same options give the same bytes.",
     )
-    p.add_argument("clip", type=Path, metavar="CLIP.bvh", help="the motion (CMU BVH clip)")
+    p.add_argument("clip", type=Path, metavar="CLIP.bvh", nargs="?", help="the motion (CMU BVH clip); not with --board")
+    g = p.add_argument_group("calibration boards (app.synth_board)")
+    g.add_argument("--board", default=None, metavar="SPEC", help="render a calibration-board sequence instead "
+                   "(charuco:COLSxROWS:SQUARE_M:MARKER_M[:DICT] or chessboard:COLSxROWS:SQUARE_M): --poses boards "
+                   "2-5 m from camera 0, tilted up to 50°, image 0 lying on the floor; DIR/truth_rig.yaml the truth")
+    g.add_argument("--poses", type=int, default=25, help="board poses with --board (%(default)s)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="DIR", help="output folder")
     g = p.add_argument_group("motion")
     g.add_argument("--fps", type=float, default=None, help="frame rate (default 14, or the --rig-yaml file's)")
@@ -79,6 +84,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.board is not None or args.clip is None:
+        from app.synth_board import run_board
+
+        return run_board(args)
     opts = SynthOptions(
         clip=args.clip, output=args.output, fps=args.fps, frames=args.frames, start_s=args.start,
         distance_m=args.distance, heading_deg=args.heading, seed=args.seed, texture_seed=args.texture_seed,

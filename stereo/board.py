@@ -179,7 +179,9 @@ class CornerDetector:
             n_markers = 0 if markers is None else len(markers)
             if ids is None or len(ids) < 4:
                 return empty_detection(n_markers)
-            return Detection(ids.ravel().astype(np.int64), corners.reshape(-1, 2).astype(np.float64), n_markers)
+            ids = ids.ravel().astype(np.int64)
+            pixels = corners.reshape(-1, 2).astype(np.float64)
+            return Detection(ids, refine_charuco(gray, pixels, ids, self.spec), n_markers)
         found = self._chessboard(gray)
         if found.count == 0:
             return found
@@ -222,3 +224,30 @@ def refine_corners(gray: np.ndarray, pixels: np.ndarray) -> np.ndarray:
     pts = pixels.astype(np.float32).reshape(-1, 1, 2).copy()
     cv2.cornerSubPix(gray, pts, (half, half), (-1, -1), _SUBPIX_CRITERIA)
     return pts.reshape(-1, 2).astype(np.float64)
+
+
+def refine_charuco(gray: np.ndarray, pixels: np.ndarray, ids: np.ndarray, spec: BoardSpec,
+                   max_move_px: float = 0.5) -> np.ndarray:
+    """Saddle-point refinement of ChArUco corners (M, 2) with ids (M,), each with the largest window that
+    stays clear of the markers: the white gap (SQUARE_M − MARKER_M)/2 around a corner, mapped into the image
+    by the board→image homography of the detected corners (2 to 11 px half-width). A corner that would move
+    by more than ``max_move_px`` (a window that caught a marker's edge) keeps OpenCV's position."""
+    if len(pixels) < 4:
+        return pixels
+    board_xy = spec.corner_points()[ids, :2]
+    H, _ = cv2.findHomography(board_xy, pixels)
+    if H is None:
+        return pixels
+    gap = (spec.square_m - spec.marker_m) / 2
+    around = board_xy[:, None, :] + gap * np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    clear = cv2.perspectiveTransform(around.reshape(-1, 1, 2), H).reshape(-1, 4, 2)
+    half = np.clip(np.floor(np.linalg.norm(clear - pixels[:, None], axis=2).min(axis=1)), 2, 11).astype(int)
+    refined = pixels.copy()
+    for h in np.unique(half):
+        sel = half == h
+        pts = pixels[sel].astype(np.float32).reshape(-1, 1, 2).copy()
+        cv2.cornerSubPix(gray, pts, (int(h), int(h)), (-1, -1), _SUBPIX_CRITERIA)
+        refined[sel] = pts.reshape(-1, 2)
+    moved = np.linalg.norm(refined - pixels, axis=1) > max_move_px
+    refined[moved] = pixels[moved]
+    return refined

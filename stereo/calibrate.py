@@ -38,8 +38,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix, diags
+from scipy.sparse.linalg import spsolve
 
 from stereo.board import BoardSpec, Detection, charuco_board
 from stereo.errors import InputError
@@ -94,7 +94,7 @@ class Calibration:
     camera0_from_board: np.ndarray
     camera0_from_world: np.ndarray
     rms_px: float
-    evaluations: int
+    iterations: int
 
     @property
     def baselines_m(self) -> tuple[float, ...]:
@@ -224,29 +224,95 @@ def reprojection_residuals(x: np.ndarray, obs: Observations, n_cameras: int, n_v
     return (project_points(in_cam, intr[obs.camera]) - obs.pixels).ravel()
 
 
-def jacobian_sparsity(obs: Observations, n_cameras: int, n_views: int) -> coo_matrix:
-    """(2M, n) pattern of the Jacobian of :func:`reprojection_residuals`: each observation depends on its
-    camera's 9 intrinsics, its camera's 6 pose parameters (none for camera 0) and its view's 6."""
+def reprojection_jacobian(x: np.ndarray, obs: Observations, n_cameras: int, n_views: int) -> csr_matrix:
+    """Sparse Jacobian (2M, n) of :func:`reprojection_residuals` by central differences.
+
+    A residual depends only on its camera's 9 intrinsics, its camera's 6 pose parameters (none for camera 0)
+    and its view's 6 board-pose parameters, so the k-th parameter of every camera (or of every view) is
+    perturbed at once: 2·(9 + 6 + 6) evaluations give the whole Jacobian, whatever the number of views.
+    Steps: 1e-6·max(1, |x|).
+    """
     m = len(obs.camera)
-    n_i = N_INTRINSICS * n_cameras
-    n_e = 6 * (n_cameras - 1)
-    cols = [N_INTRINSICS * obs.camera[:, None] + np.arange(N_INTRINSICS),
-            n_i + n_e + 6 * obs.view[:, None] + np.arange(6)]
-    rows = [np.repeat(np.arange(m)[:, None], N_INTRINSICS, 1), np.repeat(np.arange(m)[:, None], 6, 1)]
-    others = np.flatnonzero(obs.camera > 0)
-    cols.append(n_i + 6 * (obs.camera[others, None] - 1) + np.arange(6))
-    rows.append(np.repeat(others[:, None], 6, 1))
-    r = np.concatenate([a.ravel() for a in rows])
-    c = np.concatenate([a.ravel() for a in cols])
-    r, c = np.concatenate([2 * r, 2 * r + 1]), np.concatenate([c, c])
-    return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(2 * m, n_i + n_e + 6 * n_views))
+    n_i, n_e = N_INTRINSICS * n_cameras, 6 * (n_cameras - 1)
+    cams, views = np.arange(n_cameras), np.arange(n_views)
+    groups = [N_INTRINSICS * cams + k for k in range(N_INTRINSICS)]
+    owners = [obs.camera] * N_INTRINSICS
+    groups += [n_i + 6 * (cams - 1) + k for k in range(6)]  # camera 0's entry (−6 + k) is masked below
+    owners += [obs.camera] * 6
+    groups += [n_i + n_e + 6 * views + k for k in range(6)]
+    owners += [obs.view] * 6
+    rows, cols, vals = [], [], []
+    for g, (group, owner) in enumerate(zip(groups, owners, strict=True)):
+        valid = (obs.camera > 0) if N_INTRINSICS <= g < N_INTRINSICS + 6 else np.ones(m, bool)
+        live = group[1:] if N_INTRINSICS <= g < N_INTRINSICS + 6 else group
+        h = 1e-6 * np.maximum(1.0, np.abs(x[live]))
+        xp, xm = x.copy(), x.copy()
+        xp[live] += h
+        xm[live] -= h
+        d = (reprojection_residuals(xp, obs, n_cameras, n_views)
+             - reprojection_residuals(xm, obs, n_cameras, n_views)).reshape(m, 2)
+        step = np.zeros(len(group))
+        step[len(group) - len(live):] = h
+        idx = np.flatnonzero(valid)
+        col = group[owner[idx]]
+        d = d[idx] / (2 * step[owner[idx]])[:, None]
+        rows += [2 * idx, 2 * idx + 1]
+        cols += [col, col]
+        vals += [d[:, 0], d[:, 1]]
+    n = n_i + n_e + 6 * n_views
+    return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * m, n))
 
 
-def refine(x0: np.ndarray, obs: Observations, n_cameras: int, n_views: int):
-    """Step 4: minimise Eq. 1 over every parameter from ``x0``; returns scipy's ``OptimizeResult``."""
-    return least_squares(reprojection_residuals, x0, jac_sparsity=jacobian_sparsity(obs, n_cameras, n_views),
-                         method="trf", loss="huber", f_scale=1.0, x_scale="jac", ftol=1e-12, xtol=1e-12,
-                         gtol=1e-12, max_nfev=100, args=(obs, n_cameras, n_views))
+@dataclass(frozen=True)
+class RefineResult:
+    """The joint refinement's outcome: ``x`` (n,), ``cost`` ½Σρ(‖r‖²) (px²), ``iterations``, ``status``
+    (1: converged, 0: iteration limit), ``message``."""
+
+    x: np.ndarray
+    cost: float
+    iterations: int
+    status: int
+    message: str
+
+
+def _robust(r: np.ndarray, scale_px: float) -> tuple[float, np.ndarray]:
+    """Huber cost ½Σρ(‖r_i‖²) of per-corner residuals (2M,) and the IRLS weights (M,) (1 inside scale_px)."""
+    norm = np.linalg.norm(r.reshape(-1, 2), axis=1)
+    inside = norm <= scale_px
+    rho = np.where(inside, norm**2, 2 * scale_px * norm - scale_px**2)
+    return 0.5 * float(rho.sum()), np.where(inside, 1.0, scale_px / np.maximum(norm, 1e-12))
+
+
+def refine(x0: np.ndarray, obs: Observations, n_cameras: int, n_views: int, *, max_iterations: int = 50,
+           scale_px: float = 1.0, ftol: float = 1e-10) -> RefineResult:
+    """Step 4: Levenberg–Marquardt on Eq. 1 from ``x0`` with a Huber loss (scale ``scale_px``) by iteratively
+    reweighted least squares; each step solves (JᵀWJ + λ·diag JᵀWJ) δ = −JᵀWr with a sparse direct solver."""
+    x = np.asarray(x0, dtype=np.float64).copy()
+    r = reprojection_residuals(x, obs, n_cameras, n_views)
+    cost, w = _robust(r, scale_px)
+    lam = 1e-3
+    for it in range(1, max_iterations + 1):
+        J = reprojection_jacobian(x, obs, n_cameras, n_views)
+        W = np.repeat(w, 2)
+        A = (J.T @ J.multiply(W[:, None])).tocsc()
+        g = J.T @ (W * r)
+        diag = A.diagonal()
+        while True:
+            step = spsolve(A + diags(lam * np.maximum(diag, 1e-12)), -g)
+            x_new = x + step
+            r_new = reprojection_residuals(x_new, obs, n_cameras, n_views)
+            cost_new, w_new = _robust(r_new, scale_px)
+            if np.isfinite(cost_new) and cost_new <= cost:
+                break
+            lam *= 10
+            if lam > 1e12:
+                return RefineResult(x, cost, it, 1, "no further decrease")
+        decrease = cost - cost_new
+        x, r, cost, w = x_new, r_new, cost_new, w_new
+        lam = max(lam / 10, 1e-12)
+        if decrease <= ftol * max(cost, 1e-12):
+            return RefineResult(x, cost, it, 1, "converged (relative decrease below ftol)")
+    return RefineResult(x, cost, max_iterations, 0, "iteration limit reached")
 
 
 # ----------------------------------------------------------------------------------------------- step 5
@@ -372,4 +438,4 @@ def _assemble(result, obs: Observations, names, sizes, used, views, intrinsics, 
         reports.append(CameraReport(name, tuple(used[c]), view_rms, float(np.sqrt(np.mean(err[mine] ** 2))),
                                     intrinsics[c][3]))
     return Calibration(Rig(tuple(cameras), float(opts.fps)), tuple(reports), tuple(views), boards,
-                       camera0_from_world, float(np.sqrt(np.mean(err**2))), int(result.nfev))
+                       camera0_from_world, float(np.sqrt(np.mean(err**2))), int(result.iterations))
