@@ -48,7 +48,7 @@ class PriorWeights:
     rotation_acceleration: per radian of second difference of the root orientation.
     """
 
-    coefficients: float = 0.02
+    coefficients: float = 0.002
     style_smoothness: float = 0.3
     phase_acceleration: float = 30.0
     translation_acceleration: float = 5.0

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -104,7 +104,8 @@ class Track:
 
 @dataclass(frozen=True)
 class Initialisation:
-    """Result of :func:`initialise`: scaled skeleton, per-frame G_t, μ_t, the style α, and the search."""
+    """Result of :func:`initialise`: scaled skeleton, per-frame G_t, μ_t, the style α ((m,) or per frame
+    (T, m) after the segment search), the gait frequency and the lost frames."""
 
     skeleton: Skeleton
     height_m: float
@@ -377,14 +378,21 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
     body = BodyModel(init.skeleton)
     timings["initialise"] = time.perf_counter() - clock
     clock = time.perf_counter()
+    transitions = options.style == "variable" and len(model.activities) > 1
+    if transitions:
+        mu0, alpha0 = _segment_search(body, model, clouds, init.global_poses, init.phases,
+                                      np.tile(init.coefficients, (len(clouds), 1)), init.lost, fps, options)
+        init = replace(init, phases=mu0, coefficients=alpha0)
     g, it_recursive = recursive_global_pose(body, model, clouds, init, options)
     timings["recursive_global_pose"] = time.perf_counter() - clock
     clock = time.perf_counter()
     t_count = len(clouds)
     mu = init.phases.copy()
-    alpha = np.tile(init.coefficients, (t_count, 1))
+    alpha = np.broadcast_to(init.coefficients, (t_count, model.n_components)).copy()
     iterations = {"recursive": it_recursive, "steady": 0, "variable": 0}
-    g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
+    one_activity = len(set(model.classify(alpha))) == 1
+    if one_activity:
+        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
         angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
@@ -395,7 +403,8 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
         g[:, 2] += dz[0]
         timings["proportions"] = time.perf_counter() - clock_p
         log.info("segment scales %s", np.round(np.exp(log_scales), 3))
-        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
+        if one_activity:
+            g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
     if options.style == "variable":
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations)
     timings["batch"] = time.perf_counter() - clock
@@ -408,6 +417,81 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
     activity = tuple(str(a) for a in model.classify(alpha))
     return assemble_track(body, clouds, g, mu, alpha, activity, angles, init.lost, "deterministic-" + options.style,
                           iterations, timings, options, fps)
+
+
+def _frame_cost(body: BodyModel, angles: np.ndarray, g: np.ndarray, points: np.ndarray,
+                max_distance_m: float) -> float:
+    """F_t / n_t with outliers charged C² (a cost that cannot be lowered by dropping points)."""
+    if len(points) == 0:
+        return 0.0
+    att = body.attach(g, angles, points, max_distance_m=max_distance_m)
+    r = body.residuals(g, angles, points, att)
+    return (float(r @ r) + (len(points) - len(r)) * _outlier_cost(body)) / len(points)
+
+
+def _segment_search(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
+                    alpha: np.ndarray, lost: np.ndarray, fps: float, options: TrackerOptions,
+                    segment_frames: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Let the style and cadence change along the sequence before the variable-style fit (walk ↔ run).
+
+    Segment by segment (``segment_frames`` frames): every activity's mean style at its cadence (±15 %) and
+    at phases within ±0.25 cycle of continuity with the previous segment is scored by Σ F_t with the
+    current G_t; the four best are re-scored with G_t re-fitted to each (a runner leans and sits lower)
+    and the cheapest is kept. Continuing the current μ_t, α_t is always a candidate and wins ties (a change
+    must lower the cost by 3 %), so a steady motion is left as it is. Returns μ (T,), α (T, m).
+    """
+    small = subsample(clouds, 300, options.seed + 3)
+    mu, alpha = mu.copy(), alpha.copy()
+    t_count = len(clouds)
+
+    def cost_of(frames, mu_c, alpha_c, refit: bool) -> float:
+        angles = model.joint_angles(model.theta(mu_c, alpha_c), body.skeleton)
+        total = 0.0
+        for k, t in enumerate(frames):
+            if lost[t]:
+                continue
+            pose = g[t]
+            if refit:
+                problem = GlobalPoseProblem(body, small[t], angles[k], max_distance_m=options.max_distance_m)
+                problem.reattach(pose)
+                pose = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, pose,
+                                           max_iterations=4, on_accept=problem.reattach).x
+            total += _frame_cost(body, angles[k], pose, small[t], options.max_distance_m)
+        return total
+
+    for start in range(0, t_count, segment_frames):
+        frames = np.arange(start, min(start + segment_frames, t_count))
+        if np.all(lost[frames]):
+            continue
+        origin = 2 * mu[start - 1] - mu[start - 2] if start >= 2 else mu[start]
+        candidates = [(mu[frames], alpha[frames])]
+        for activity in model.activities:
+            a = np.tile(_activity_mean(model, activity), (len(frames), 1))
+            rate = _activity_rate(model, activity, fps)
+            for k in (0.85, 1.0, 1.15):
+                for shift in np.linspace(-0.25, 0.25, 11):
+                    candidates.append((origin + shift + k * rate * (frames - start), a))
+        coarse = np.array([cost_of(frames, mu_c, a_c, refit=False) for mu_c, a_c in candidates])
+        shortlist = [0] + [int(i) for i in np.argsort(coarse) if i != 0][:4]
+        fine = {i: cost_of(frames, *candidates[i], refit=True) for i in shortlist}
+        best = min(shortlist[1:], key=fine.get)
+        if fine[best] >= 0.97 * fine[0]:
+            best = 0
+        log.debug("segment %d: candidate %d, cost %.3f (kept %.3f)", start, best, fine[best], fine[0])
+        mu[frames], alpha[frames] = candidates[best]
+        if best and frames[-1] + 1 < t_count:   # later frames continue at the chosen cadence and style
+            rest = np.arange(frames[-1] + 1, t_count)
+            rate = (mu[frames[-1]] - mu[frames[0]]) / max(len(frames) - 1, 1)
+            mu[rest] = mu[frames[-1]] + rate * (rest - frames[-1])
+            alpha[rest] = alpha[frames[-1]]
+    return mu, alpha
+
+
+def _activity_rate(model: MotionModel, activity: str, fps: float) -> float:
+    """Phase advance per frame (cycles) of ``activity``: the median cadence of its training cycles."""
+    sel = np.array([a == activity for a in model.cycle_activity])
+    duration = np.median(model.cycle_duration_s[sel] if np.any(sel) else model.cycle_duration_s)
+    return float(1.0 / duration / fps)
 
 
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
