@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 NOT_CAMERAS = ("background", "truth")
+HIGH_RMS_PX = 0.5  # a good calibration reprojects its corners to a few tenths of a pixel
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -115,6 +116,10 @@ def report_lines(cal, spec, n_images: int, floor: int | None) -> list[str]:
         K = cam.K
         lines.append(f"       f=({K[0, 0]:.2f}, {K[1, 1]:.2f}) px  c=({K[0, 2]:.2f}, {K[1, 2]:.2f}) px  "
                      f"k1={d[0]:+.4f} k2={d[1]:+.4f} p1={d[2]:+.5f} p2={d[3]:+.5f} k3={d[4]:+.4f}")
+    high = [rep.name for rep in cal.reports if rep.rms_px > HIGH_RMS_PX]
+    if high:
+        lines.append(f"warning: RMS above {HIGH_RMS_PX} px for {', '.join(high)}: check the board spec (square and "
+                     "marker lengths), focus, motion blur and the worst views")
     ref = cal.rig.cameras[0].name
     lines.append("baselines: " + ", ".join(f"{ref}–{c.name} {b:.4f} m" for c, b in
                                            zip(cal.rig.cameras[1:], cal.baselines_m[1:], strict=True)))

@@ -1,11 +1,16 @@
 """``strider synth --board SPEC -o DIR``: a calibration-board sequence rendered through a known rig.
 
 The board (:mod:`stereo.board`) is shown in ``poses`` positions across the capture volume of camera 0
-(centres 2–5 m deep, anywhere in the middle 60 % of the image, turned in its plane by up to ±45° and tilted
-by up to ``max_tilt_deg`` about a random in-plane axis), each wholly inside every camera's image. Frame 0,
+(centres 2–5 m deep, anywhere in camera 0's image, turned in its plane by up to ±45° and tilted by up to
+``max_tilt_deg`` about a random in-plane axis, printed face towards every camera, above the floor), each with at
+least ``min_inside`` (half) of its corners inside every camera's image: boards cut by the image border put
+corners near the edges and corners of the images, which pins the distortion and the principal point down
+(with whole boards only, the tangential terms p1, p2 trade off against the principal point and the relative
+rotations come out about twice as uncertain). Frame 0,
 unless ``floor=False``, shows the board lying face up on the floor (z = 0) straight ahead of camera 0, its
 x axis along camera 0's horizontal right and its y axis towards camera 0, at the nearest distance where all
-cameras see it whole — the frame for ``strider calibrate --floor 0``.
+cameras see three quarters of its corners (the nearer, the less grazing the view and the better its pose) —
+the frame for ``strider calibrate --floor 0``.
 
 Rendering reuses the synthetic renderer (:mod:`app.synth_scene`): the room (floor and back wall) behind the
 board, the rays through the *undistorted* direction of every (distorted) pixel, and the sensor model
@@ -148,9 +153,10 @@ def _pose(rotation: np.ndarray, centre: np.ndarray, spec: BoardSpec) -> np.ndarr
     return T
 
 
-def floor_pose(rig: Rig, spec: BoardSpec) -> np.ndarray | None:
-    """world_from_board (4, 4) of the board lying face up on the floor ahead of camera 0 (module docstring),
-    or None when no distance up to 12 m lets every camera see it whole."""
+def floor_pose(rig: Rig, spec: BoardSpec, min_inside: float = 0.75) -> np.ndarray | None:
+    """world_from_board (4, 4) of the board lying face up on the floor ahead of camera 0 (module docstring)
+    at the nearest distance where every camera sees the fraction ``min_inside`` of its corners (1.0: the whole
+    board, then 10 cm further), or None when no distance up to 12 m does."""
     cam0 = rig.cameras[0]
     forward = cam0.R[2].copy()
     forward[2] = 0.0
@@ -162,8 +168,8 @@ def floor_pose(rig: Rig, spec: BoardSpec) -> np.ndarray | None:
     ground = cam0.center_world * np.array([1.0, 1.0, 0.0])
     for d in np.arange(0.5, 12.0, 0.05):
         pose = _pose(rotation, ground + d * forward, spec)
-        if _visible(rig, spec, pose, margin_px=12.0, max_view_deg=85.0, min_height_m=-1e-9):
-            return _pose(rotation, ground + (d + 0.1) * forward, spec)
+        if _visible(rig, spec, pose, min_inside=min_inside, margin_px=12.0, max_view_deg=85.0, min_height_m=-1e-9):
+            return pose if min_inside < 1.0 else _pose(rotation, ground + (d + 0.1) * forward, spec)
     return None
 
 

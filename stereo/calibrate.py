@@ -345,17 +345,18 @@ def _too_few_views(name: str, found: int, n_images: int, detections: Sequence[De
     """The error for a camera that found the board too rarely, saying whether the spec looks wrong."""
     text = f"camera {name}: the board was found in {found} of {n_images} images (need at least {min_views})"
     markers = sum(max(d.markers, 0) for d in detections)
+    with_markers = sum(d.markers > 0 for d in detections)
     corners = sum(d.count for d in detections)
     if spec.kind == "charuco" and markers == 0:
-        hint = f"no {spec.dictionary} markers at all: is the dictionary (--board …:DICT) right?"
+        hint = f"no {spec.dictionary} markers in any image: is the dictionary (--board …:DICT) right?"
     elif spec.kind == "charuco" and corners == 0:
-        hint = (f"{markers} markers but no board corners: do the size {spec.cols}x{spec.rows} squares and the "
-                "square/marker lengths match the board?")
+        hint = (f"{markers} {spec.dictionary} markers in {with_markers} images but no board corners: do the size "
+                f"({spec.cols}x{spec.rows} squares) and the square/marker lengths match the board?")
     elif spec.kind == "chessboard" and corners == 0:
-        hint = (f"no {spec.cols}x{spec.rows}-square chessboard anywhere: COLSxROWS counts squares, not inner "
+        hint = (f"no {spec.cols}x{spec.rows}-square chessboard in any image: COLSxROWS counts squares, not inner "
                 "corners; is the whole board in view?")
     else:
-        hint = "take more images with the whole board in view of this camera"
+        hint = "take more images with the board in view of this camera"
     return InputError(f"{text}; {hint}")
 
 
