@@ -128,7 +128,8 @@ class SequenceProblem:
     """
 
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
-                 *, priors: PriorWeights | None = None, max_distance_m: float = 0.1) -> None:
+                 *, priors: PriorWeights | None = None, max_distance_m: float = 0.1,
+                 reattach_tolerance_m: float = 0.003) -> None:
         self.body = body
         self.model = model
         self.clouds = [np.asarray(c, dtype=float) for c in clouds]
@@ -140,6 +141,8 @@ class SequenceProblem:
         self.max_distance_m = max_distance_m
         self.dofs = model_dofs(model, body.skeleton)
         self.attachments = [np.full(len(c), -1) for c in self.clouds]
+        self._attached_at: list[tuple[np.ndarray, np.ndarray] | None] = [None] * self.n_frames
+        self.reattach_tolerance_m = reattach_tolerance_m
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
         self._prior_matrix = self._build_prior_matrix()
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).toarray()
@@ -167,11 +170,21 @@ class SequenceProblem:
 
     # -- attachment (Eq. 3) ----------------------------------------------------------------------------
     def reattach(self, x: np.ndarray) -> None:
+        """Eq. 3 for every frame whose body moved by more than ``reattach_tolerance_m`` since its last
+        attachment (bone origins, plus bone rotations at a 0.2 m lever arm): attaching costs several times
+        an evaluation of F_t, and late LM steps barely move most frames."""
         g, _, _, angles = self.frame_angles(x)
-        self.attachments = [
-            self.body.attach(g[t], angles[t], self.clouds[t], max_distance_m=self.max_distance_m)
-            for t in range(self.n_frames)
-        ]
+        for t in range(self.n_frames):
+            rot, pos = self.body.bone_frames(g[t], angles[t])
+            last = self._attached_at[t]
+            if last is not None:
+                moved = np.max(np.linalg.norm(pos - last[1], axis=1)
+                               + 0.2 * np.linalg.norm(rot - last[0], axis=(1, 2)))
+                if moved < self.reattach_tolerance_m:
+                    continue
+            self.attachments[t] = self.body.attach(g[t], angles[t], self.clouds[t],
+                                                   max_distance_m=self.max_distance_m)
+            self._attached_at[t] = (rot, pos)
 
     def _scales(self) -> np.ndarray:
         return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])

@@ -435,10 +435,11 @@ def _segment_search(body: BodyModel, model: MotionModel, clouds: list[np.ndarray
     """Let the style and cadence change along the sequence before the variable-style fit (walk ↔ run).
 
     Segment by segment (``segment_frames`` frames): every activity's mean style at its cadence (±15 %) and
-    at phases within ±0.25 cycle of continuity with the previous segment is scored by Σ F_t with the
-    current G_t; the four best are re-scored with G_t re-fitted to each (a runner leans and sits lower)
-    and the cheapest is kept. Continuing the current μ_t, α_t is always a candidate and wins ties (a change
-    must lower the cost by 3 %), so a steady motion is left as it is. Returns μ (T,), α (T, m).
+    at phases within ±0.3 cycle of continuity with the previous segment is scored by Σ F_t with the
+    current G_t (300 points a frame); the three best are re-scored with G_t re-fitted to each (a runner
+    leans and sits lower) and the cheapest is kept. Continuing the current μ_t, α_t is always a candidate
+    and wins ties (a change must lower the cost by 3 %), so a steady motion is left as it is.
+    Returns μ (T,), α (T, m).
     """
     small = subsample(clouds, 300, options.seed + 3)
     mu, alpha = mu.copy(), alpha.copy()
@@ -469,10 +470,10 @@ def _segment_search(body: BodyModel, model: MotionModel, clouds: list[np.ndarray
             a = np.tile(_activity_mean(model, activity), (len(frames), 1))
             rate = _activity_rate(model, activity, fps)
             for k in (0.85, 1.0, 1.15):
-                for shift in np.linspace(-0.25, 0.25, 11):
+                for shift in np.linspace(-0.3, 0.3, 7):
                     candidates.append((origin + shift + k * rate * (frames - start), a))
         coarse = np.array([cost_of(frames, mu_c, a_c, refit=False) for mu_c, a_c in candidates])
-        shortlist = [0] + [int(i) for i in np.argsort(coarse) if i != 0][:4]
+        shortlist = [0] + [int(i) for i in np.argsort(coarse) if i != 0][:3]
         fine = {i: cost_of(frames, *candidates[i], refit=True) for i in shortlist}
         best = min(shortlist[1:], key=fine.get)
         if fine[best] >= 0.97 * fine[0]:
