@@ -74,13 +74,15 @@ def camera_folders(board_dir: Path, names: str | None) -> list[tuple[str, tuple[
     return cameras
 
 
-def detect_all(cameras, spec, *, quiet: bool):
-    """Detections per camera per image and each camera's (width, height); InputError naming a bad image."""
+def detect_all(cameras, spec, *, quiet: bool, min_views: int = 5):
+    """Detections per camera per image and each camera's (width, height); InputError naming a bad image, or
+    a camera that found the board too rarely (as soon as its folder is done)."""
     import cv2
     import numpy as np
 
     from app.progress import Progress
     from stereo.board import CornerDetector
+    from stereo.calibrate import check_views
     from stereo.errors import InputError
 
     detector = CornerDetector(spec)
@@ -99,6 +101,7 @@ def detect_all(cameras, spec, *, quiet: bool):
                 size = here
                 found.append(detector.detect(image))
                 progress.step()
+            check_views(name, found, spec, min_views=min_views)
             detections.append(found)
             sizes.append(size)
     return detections, sizes
@@ -153,11 +156,14 @@ def run(args: argparse.Namespace) -> int:
     if args.output.parent != Path("") and not args.output.parent.is_dir():
         raise InputError(f"{args.output.parent}: no such folder for -o")
     cameras = camera_folders(args.board_dir, args.cameras)
-    detections, sizes = detect_all(cameras, spec, quiet=args.quiet)
+    n_images = len(cameras[0][1])
+    if args.floor is not None and not 0 <= args.floor < n_images:
+        raise InputError(f"--floor: image index {args.floor} out of range 0..{n_images - 1}")
+    detections, sizes = detect_all(cameras, spec, quiet=args.quiet, min_views=args.min_views)
     names = [name for name, _ in cameras]
     opts = CalibrationOptions(fps=args.fps, floor_view=args.floor, min_views=args.min_views)
     cal = calibrate_rig(detections, spec, sizes, names, opts)
-    for line in report_lines(cal, spec, len(cameras[0][1]), args.floor):
+    for line in report_lines(cal, spec, n_images, args.floor):
         print(line)
     write_rig_yaml(args.output, cal.rig)
     written = [str(args.output)]

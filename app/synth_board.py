@@ -12,9 +12,9 @@ x axis along camera 0's horizontal right and its y axis towards camera 0, at the
 cameras see three quarters of its corners (the nearer, the less grazing the view and the better its pose) —
 the frame for ``strider calibrate --floor 0``.
 
-Rendering reuses the synthetic renderer (:mod:`app.synth_scene`): the room (floor and back wall) behind the
-board, the rays through the *undistorted* direction of every (distorted) pixel, and the sensor model
-(:func:`~app.synth_scene.expose`). The board is textured exactly: its printed image
+Rendering reuses the synthetic renderer (:mod:`app.synth_scene`): the room (floor, and a back wall 3 m beyond
+``far_m``) behind the board, the rays through the *undistorted* direction of every (distorted) pixel, and the
+sensor model (:func:`~app.synth_scene.expose`). The board is textured exactly: its printed image
 (``CharucoBoard.generateImage``, or the chessboard) with a white margin of half a square is looked up
 bilinearly (``cv2.remap``) at the board-frame coordinates of each ray's hit on the board plane
 (intersected analytically: the board is one rectangle). Each pixel averages ``supersample``² rays at
@@ -44,7 +44,7 @@ import numpy as np
 
 from app.progress import Progress
 from app.synth import SynthResult, _commit_output, _encode, _prepare_output
-from app.synth_scene import CameraView, camera_rays, digiclops_rig, expose, render_room, room_for
+from app.synth_scene import CameraView, digiclops_rig, expose, render_room, room_for
 from stereo.board import BoardSpec, board_image, parse_board
 from stereo.errors import InputError
 from stereo.rig import Camera, Rig, read_rig_yaml, write_rig_yaml
@@ -207,6 +207,31 @@ def supersampled_camera(cam: Camera, factor: int) -> Camera:
     return Camera(cam.name, cam.width * factor, cam.height * factor, K, cam.dist, cam.R, cam.t)
 
 
+def subpixel_rays(view: CameraView, factor: int) -> np.ndarray:
+    """World rays (f·H, f·W, 3) float32 (unit camera-z) through the sub-pixels of :func:`supersampled_camera`.
+
+    The undistorted normalised coordinates of the pixel centres (from ``view.rays``, exact) are interpolated
+    bilinearly at the sub-pixel offsets (linearly extrapolated by half a pixel at the borders): the
+    undistortion map is smooth, so this matches ``camera_rays(supersampled_camera(…))`` to ~1e-4 px at a
+    fraction of its cost.
+    """
+    cam = view.camera
+    norm = (view.rays.astype(np.float64) @ cam.R.T)[..., :2]
+    grid = np.pad(norm, ((1, 1), (1, 1), (0, 0)), mode="reflect", reflect_type="odd")  # 2·edge − inner
+    h, w = cam.height, cam.width
+    out = np.empty((h, factor, w, factor, 2))
+    offsets = (np.arange(factor) - (factor - 1) / 2) / factor
+    for a, dy in enumerate(offsets):
+        y0 = int(np.floor(dy))
+        rows = (1 - (dy - y0)) * grid[1 + y0:1 + y0 + h] + (dy - y0) * grid[2 + y0:2 + y0 + h]
+        for b, dx in enumerate(offsets):
+            x0 = int(np.floor(dx))
+            out[:, a, :, b] = (1 - (dx - x0)) * rows[:, 1 + x0:1 + x0 + w] + (dx - x0) * rows[:, 2 + x0:2 + x0 + w]
+    out = out.reshape(h * factor, w * factor, 2)
+    rays_cam = np.concatenate([out, np.ones(out.shape[:2] + (1,))], axis=2)
+    return (rays_cam @ cam.R).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class BoardTexture:
     """The printed board: ``albedo`` (h, w) float32 including the white margin, ``px_per_m`` its
@@ -244,7 +269,7 @@ def render_board_view(view: CameraView, sub_rays: np.ndarray, factor: int, textu
                       world_from_board: np.ndarray, light_m: np.ndarray) -> np.ndarray:
     """Linear radiance (H, W, 3) float32 of one camera seeing the room and the board at ``world_from_board``.
 
-    sub_rays: (f·H, f·W, 3) world rays of :func:`supersampled_camera` (``camera_rays``); ``light_m`` (3,) the
+    sub_rays: (f·H, f·W, 3) world rays of the sub-pixels (:func:`subpixel_rays`); ``light_m`` (3,) the
     point light (world m). Each pixel averages its f² sub-pixel rays' board radiance, weighted by the share of
     them that hit the board before the room.
     """
@@ -311,15 +336,18 @@ def synthesize_boards(opts: BoardSynthOptions) -> SynthResult:
 def _write(opts: BoardSynthOptions, tmp: Path, rig: Rig, spec: BoardSpec, poses: list[np.ndarray],
            has_floor: bool) -> float:
     write_rig_yaml(tmp / "truth_rig.yaml", rig)
-    centres = np.array([p[:3, :3] @ np.array([*np.array(spec.size_m) / 2, 0.0]) + p[:3, 3] for p in poses])
-    room = room_for(rig.cameras[0], centres, seed=opts.seed)
+    cam0 = rig.cameras[0]
+    ahead = cam0.R[2] * np.array([1.0, 1.0, 0.0])
+    ahead = ahead / np.linalg.norm(ahead) if np.linalg.norm(ahead) > 1e-6 else np.array([0.0, 1.0, 0.0])
+    far = cam0.center_world + (opts.far_m + 1.0) * ahead
+    room = room_for(cam0, far[None], seed=opts.seed)  # the wall 2 m behind the farthest board depth + 1 m
     texture = board_texture(spec)
     start = time.perf_counter()
     with Progress("synth boards", total=len(rig.cameras) * len(poses), quiet=opts.quiet) as progress:
         for k, cam in enumerate(rig.cameras):
             (tmp / cam.name).mkdir()
             view = render_room(cam, room, 3.5)
-            sub_rays = camera_rays(supersampled_camera(cam, opts.supersample))
+            sub_rays = subpixel_rays(view, opts.supersample)
             for f, pose in enumerate(poses):
                 radiance = render_board_view(view, sub_rays, opts.supersample, texture, spec, pose, room.light_m)
                 image = expose(radiance, np.random.default_rng([opts.seed, 1, f, k]), exposure=opts.exposure,

@@ -360,6 +360,16 @@ def _too_few_views(name: str, found: int, n_images: int, detections: Sequence[De
     return InputError(f"{text}; {hint}")
 
 
+def check_views(name: str, detections: Sequence[Detection], spec: BoardSpec, *, min_views: int = 5,
+                min_corners: int = 6) -> list[int]:
+    """The usable views of camera ``name`` (:func:`usable_views`); InputError naming the camera and the count,
+    and saying whether the board spec looks wrong, when there are fewer than ``min_views``."""
+    views = usable_views(detections, spec, min_corners)
+    if len(views) < min_views:
+        raise _too_few_views(name, len(views), len(detections), detections, spec, min_views)
+    return views
+
+
 def _board_poses(views: list[int], per_camera: list[dict[int, np.ndarray]],
                  camera_from_camera0: list[np.ndarray]) -> np.ndarray:
     """Step 3: camera0_from_board (V, 4, 4) for every view seen by some camera."""
@@ -376,11 +386,9 @@ def calibrate_rig(detections: Sequence[Sequence[Detection]], spec: BoardSpec, si
     the same number of synchronised images), ``sizes[c]`` its (width, height) px, ``names[c]`` its name;
     camera 0 is the reference. Raises InputError for too few or badly matching board views."""
     opts = options or CalibrationOptions()
-    n_images = _check_inputs(detections, spec, sizes, names, opts)
-    used = [usable_views(d, spec, opts.min_corners) for d in detections]
-    for name, views, dets in zip(names, used, detections, strict=True):
-        if len(views) < opts.min_views:
-            raise _too_few_views(name, len(views), n_images, dets, spec, opts.min_views)
+    _check_inputs(detections, spec, sizes, names, opts)
+    used = [check_views(name, d, spec, min_views=opts.min_views, min_corners=opts.min_corners)
+            for name, d in zip(names, detections, strict=True)]
     intrinsics = [calibrate_intrinsics(d, v, spec, s) for d, v, s in zip(detections, used, sizes, strict=True)]
     per_camera = [dict(zip(v, poses, strict=True)) for v, (_, _, poses, _) in zip(used, intrinsics, strict=True)]
     relative = [np.eye(4)]
