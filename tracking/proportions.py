@@ -9,7 +9,8 @@ per iteration, cheap next to the pose fit; the pose Jacobians stay analytic). A 
 log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions.
 
 Groups (left and right alike): pelvis width (hip joints), thigh (hip → knee), shank (knee → ankle),
-trunk (spine, neck, head), upper arm and forearm, and the whole body's size.
+trunk (spine, neck, head), upper arm and forearm, and the whole body's size; plus two girths (the trunk's
+widths and depths, the limbs' radii: people are not all built alike).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tracking.body import BodyModel
+from tracking.body import BodyModel, BodyShape
 from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
 
@@ -65,29 +66,41 @@ def sole_heights(body: BodyModel, global_poses: np.ndarray, joint_angles: np.nda
     return np.min(centre_z - np.linalg.norm(axes_z, axis=2), axis=1)
 
 
+TRUNK_GIRTH = ("pelvis_width", "pelvis_depth", "waist_width", "waist_depth", "chest_width", "chest_depth")
+LIMB_GIRTH = ("deltoid_radius", "upper_arm_radius", "forearm_radius", "wrist_radius", "thigh_radius",
+              "knee_radius", "calf_radius", "ankle_radius")
+
+
+def regirth(shape: BodyShape, log_trunk: float, log_limbs: float) -> BodyShape:
+    """The body shape with the trunk's widths/depths and the limbs' radii scaled by e^log_trunk, e^log_limbs."""
+    values = {k: getattr(shape, k) * np.exp(log_trunk) for k in TRUNK_GIRTH}
+    values.update({k: getattr(shape, k) * np.exp(log_limbs) for k in LIMB_GIRTH})
+    return replace(shape, **values)
+
+
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
                     max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0
-                    ) -> tuple[Skeleton, np.ndarray, np.ndarray]:
-    """Fit segment log-scales and a root height offset with the poses held.
+                    ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
+    """Fit segment log-scales, trunk and limb girths and a root height offset with the poses held.
 
     clouds: T × (N_t, 3); global_poses (T, 6); joint_angles (T, J, 3).
-    Returns (skeleton, log-scales (groups,), vertical offset (m)). Uses at most ``frames`` evenly spread
-    frames that have points. The ground is z = 0: ``floor_weight`` (per metre) pulls the lowest soles of
-    the third of the frames where they are lowest (the stance frames, also when running) onto it, which
-    fixes the leg length that a cloud seen from above the hips cannot.
+    Returns (skeleton, body shape, log-scales (groups + 2 girths,), vertical offset (m)). Uses at most
+    ``frames`` evenly spread frames that have points. The ground is z = 0: ``floor_weight`` (per metre)
+    pulls the lowest soles of the third of the frames where they are lowest (the stance frames, also when
+    running) onto it, which fixes the leg length that a cloud seen from above the hips cannot.
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
     if not usable:
-        return skeleton, np.zeros(len(SEGMENT_GROUPS)), np.zeros(1)
+        return skeleton, shape, np.zeros(len(SEGMENT_GROUPS) + 2), np.zeros(1)
     pick = np.array(usable)[np.unique(np.linspace(0, len(usable) - 1, min(frames, len(usable))).astype(int))]
-    n_groups = len(SEGMENT_GROUPS)
+    n_groups = len(SEGMENT_GROUPS) + 2   # segment groups, then trunk and limb girth
     attachments: list[np.ndarray] = []
 
     def unpack(x):
         g = global_poses[pick].copy()
         g[:, 2] += x[n_groups]
-        return BodyModel(rescale(skeleton, x[:n_groups]), shape), g
+        return BodyModel(rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1])), g
 
     def reattach(x):
         body, g = unpack(x)
@@ -108,7 +121,7 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
         r = residuals(x)
         jac = np.empty((len(r), len(x)))
         for i in range(len(x)):
-            h = 1e-4 if i < n_groups else 1e-4
+            h = 1e-4
             xp, xm = x.copy(), x.copy()
             xp[i] += h
             xm[i] -= h
@@ -120,4 +133,5 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     result = levenberg_marquardt(residuals, residuals_and_jacobian, x0, max_iterations=max_iterations,
                                  on_accept=reattach)
     x = result.x
-    return rescale(skeleton, x[:n_groups]), x[:n_groups], x[n_groups:]
+    return (rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1]), x[:n_groups],
+            x[n_groups:])

@@ -396,9 +396,9 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
         angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
-        skeleton, log_scales, dz = fit_proportions(body.skeleton, body.shape, clouds, g, angles,
-                                                   max_distance_m=options.max_distance_m)
-        body = BodyModel(skeleton, body.shape)
+        skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape, clouds, g, angles,
+                                                          max_distance_m=options.max_distance_m)
+        body = BodyModel(skeleton, shape)
         g = g.copy()
         g[:, 2] += dz[0]
         timings["proportions"] = time.perf_counter() - clock_p

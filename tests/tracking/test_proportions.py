@@ -1,0 +1,34 @@
+"""Segment lengths and girths of a person recovered from clouds with the poses held."""
+
+import numpy as np
+
+from tracking.body import BodyModel, BodyShape
+from tracking.proportions import SEGMENT_GROUPS, fit_proportions, regirth, rescale, sole_heights
+from tracking.skeleton import forward_kinematics, generic_skeleton
+
+
+def test_recovers_a_longer_thigh_and_thicker_limbs():
+    rng = np.random.default_rng(4)
+    generic = generic_skeleton(1.4)
+    names = list(SEGMENT_GROUPS)
+    truth_scales = np.zeros(len(names))
+    truth_scales[names.index("thigh")] = np.log(1.08)
+    true_skeleton = rescale(generic, truth_scales)
+    true_shape = regirth(BodyShape.default(), 0.0, np.log(1.15))
+    body = BodyModel(true_skeleton, true_shape)
+    t_count = 6
+    g = np.zeros((t_count, 6))
+    g[:, 0] = np.linspace(0, 1, t_count)
+    angles = np.zeros((t_count, generic.n_joints, 3))
+    knee = generic.index("LeftLeg")
+    angles[:, knee, generic.orders[knee].index("X")] = np.linspace(0.1, 0.9, t_count)
+    # stand on the floor
+    g[:, 2] = -sole_heights(body, g, angles).min()
+    clouds = [body.sample_skin(g[t], angles[t], 1500, rng)[0] for t in range(t_count)]
+    skeleton, shape, log_scales, dz = fit_proportions(generic, BodyShape.default(), clouds, g, angles,
+                                                      frames=t_count, max_iterations=10)
+    assert abs(np.exp(log_scales[names.index("thigh")]) - 1.08) < 0.03
+    assert abs(shape.thigh_radius / BodyShape.default().thigh_radius - 1.15) < 0.05
+    _, p_fit = forward_kinematics(skeleton, g + [0, 0, dz[0], 0, 0, 0], angles)
+    _, p_true = forward_kinematics(true_skeleton, g, angles)
+    assert np.abs(p_fit - p_true).max() < 0.02
