@@ -179,6 +179,7 @@ def process_capture(capture: Capture, results_dir: Path, job: TrackJob, settings
     worker = f"{socket.gethostname()}:{os.getpid()}"
     out = None
     try:
+        _malloc_tuning()
         with _thread_limits(threads):
             out = OutputFolder(Path(results_dir) / capture.name, overwrite=True)
             track = run_track(replace(job, input_dir=capture.input_dir, output_dir=out.tmp, overwrite=True,
@@ -210,6 +211,25 @@ def process_capture(capture: Capture, results_dir: Path, job: TrackJob, settings
         if out is not None:
             out.abort()
         raise
+
+
+def _malloc_tuning() -> None:
+    """Undo the glibc side effect of Dask's default worker environment, where it is in force.
+
+    Setting MALLOC_TRIM_THRESHOLD_ (Dask's default ``distributed.nanny.pre-spawn-environ``) also freezes
+    glibc's mmap threshold at 128 KiB, so every large numpy temporary of the tracker is a fresh mmap, page
+    faults and an munmap: tracking ran 2–3× slower in such a worker than in `strider track`. A fixed 32 MiB
+    mmap threshold (glibc's own dynamic ceiling) brings it back to the same speed.
+    """
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+        return
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if name:
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(name).mallopt(-3, 32 * 1024 * 1024)  # M_MMAP_THRESHOLD
 
 
 def _peak_rss_mb() -> float:
@@ -310,19 +330,17 @@ def run_batch(job: BatchJob, *, on_result: Callable[[CaptureResult], None] | Non
     results_dir.mkdir(parents=True, exist_ok=True)
     settings = settings_digest(job.track)
     results: dict[str, CaptureResult] = {}
-    todo = []
-    for capture in captures:
-        done = completed_result(results_dir / capture.name, capture, settings)
-        if done is None:
-            todo.append(capture)
-            results[capture.name] = CaptureResult(capture=capture.name, status="pending")
-        else:
-            results[capture.name] = done
 
     def summarise() -> None:
         write_summary(results_dir / SUMMARY, [results[c.name] for c in captures])
 
     with _results_lock(results_dir):
+        todo = []
+        for capture in captures:
+            done = completed_result(results_dir / capture.name, capture, settings)
+            if done is None:
+                todo.append(capture)
+            results[capture.name] = done or CaptureResult(capture=capture.name, status="pending")
         summarise()
         if todo:
             with open_client(job) as client:
@@ -383,8 +401,12 @@ def blas_environment(threads: int) -> dict[str, str]:
 
 
 def local_cluster_config(threads: int, retries: int) -> dict:
-    """Dask settings of the local cluster: BLAS threads before spawn, deaths allowed, one task per thread."""
-    return {"distributed.nanny.pre-spawn-environ": {"MALLOC_TRIM_THRESHOLD_": 65536, **blas_environment(threads)},
+    """Dask settings of the local cluster: BLAS threads before spawn, deaths allowed, one task per thread.
+
+    The pre-spawn environment replaces Dask's default, which also sets MALLOC_TRIM_THRESHOLD_ (see
+    :func:`_malloc_tuning` for why that slows the tracker down).
+    """
+    return {"distributed.nanny.pre-spawn-environ": blas_environment(threads),
             "distributed.scheduler.allowed-failures": retries,
             "distributed.scheduler.worker-saturation": 1.0}
 

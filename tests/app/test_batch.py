@@ -236,6 +236,7 @@ def _thread_report() -> dict:
 
         cv_threads = cv2.getNumThreads()
     return {"env": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
+            "malloc_trim": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
             "blas": [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"], "cv": cv_threads}
 
 
@@ -252,6 +253,7 @@ def test_local_cluster_workers_use_one_blas_thread_each(tmp_path):
         assert report["env"] == dict.fromkeys(report["env"], "1")
         assert report["blas"] and set(report["blas"]) == {1}
         assert report["cv"] == 1
+        assert report["malloc_trim"] is None  # Dask's default would slow numpy down (app.batch._malloc_tuning)
 
 
 # ----------------------------------------------------------------------------------------------- the CLI
@@ -273,3 +275,14 @@ def test_cli_bad_input_is_one_line_and_exit_2(args, message, tmp_path, captures,
     err = capsys.readouterr().err.strip()
     assert err.startswith("strider: error: ") and "\n" not in err and message in err, err
     assert not (tmp_path / "out" / "broken").exists()
+
+
+def test_one_batch_at_a_time_per_results_folder(captures, tmp_path):
+    from app.batch import _results_lock
+
+    root = subset(captures, tmp_path, ("broken",))
+    results = tmp_path / "results"
+    results.mkdir()
+    job = BatchJob(captures_dir=root, results_dir=results, track=TRACK, quiet=True)
+    with _results_lock(results), pytest.raises(InputError, match="another strider batch is writing here"):
+        run_batch(job)
