@@ -18,10 +18,10 @@ whoever looks at the printed face). Square (i, j) is black when i + j is even (O
 corner ``id = (j − 1)·(COLS − 1) + (i − 1)`` sits at ``(i·SQUARE_M, j·SQUARE_M, 0)`` for i = 1 … COLS − 1,
 j = 1 … ROWS − 1 — the same numbering as ``CharucoBoard.getChessboardCorners``.
 
-Detection (:func:`detect_corners`): ``cv2.aruco.CharucoDetector`` (markers refined to sub-pixel, corners
-interpolated by local homographies and refined with ``cornerSubPix``) or ``cv2.findChessboardCorners`` +
-``cornerSubPix``; both then get one more ``cornerSubPix`` pass with a window of a third of the local corner
-spacing (at most 11 px), the usual saddle-point refinement.
+Detection (:class:`CornerDetector`): ``cv2.aruco.CharucoDetector`` (markers refined to sub-pixel, corners
+interpolated by local homographies and refined), then each corner refined again by ``cornerSubPix`` with the
+largest window that stays clear of the markers (:func:`refine_charuco`); or ``cv2.findChessboardCorners`` +
+``cornerSubPix`` with a window of a third of the corner spacing (:func:`refine_corners`).
 """
 
 from __future__ import annotations
