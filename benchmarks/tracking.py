@@ -6,7 +6,8 @@ Sequences: sample_data/walk, run, walk_to_run, and two more rendered here with `
 shipped clips, another texture seed, heading and distance (cached under benchmarks/.cache/). Stereo
 runs once per sequence; each method then tracks the same clouds. Prints one line per (sequence, method):
 lower-body MPJPE (mm), knee-flexion RMSE (deg), leg swaps, the largest LM iteration count of any stage,
-tracking ms per frame (amortised over the sequence, stereo excluded), and for transitions the frame
+tracking ms per frame, wall and CPU (amortised over the sequence, stereo excluded; CPU time is less
+sensitive to other work on a shared machine), and for transitions the frame
 where the activity switches against the truth's. Writes the table into benchmarks/README.md between the
 markers ``<!-- tracking-table -->``.
 """
@@ -83,20 +84,23 @@ def main() -> int:
         true_switch = switch_frame(meta.get("activity", []))
         viewpoint = tuple(rig.cameras[0].center_world)
         for method, options in METHODS.items():
-            clock = time.perf_counter()
+            clock, cpu = time.perf_counter(), time.process_time()
             track = track_sequence(clouds, rig.fps, model, replace(options, viewpoint=viewpoint))
             ms = (time.perf_counter() - clock) * 1000 / len(clouds)
+            cpu_ms = (time.process_time() - cpu) * 1000 / len(clouds)
             ev = evaluate(track.joint_positions, track.skeleton.names, truth, truth_names)
             found = switch_frame(track.activity)
             switch = "" if true_switch is None else f"{found} (truth {true_switch})"
             row = (name, method, ev.mpjpe_lower * 1000, np.rad2deg(ev.knee_rmse), ev.swaps,
-                   max(track.iterations.values()), ms, switch)
+                   max(track.iterations.values()), ms, cpu_ms, switch)
             rows.append(row)
             print(f"{name:18s} {method:9s} MPJPE-lower {row[2]:6.1f} mm  knee-RMSE {row[3]:5.2f} deg  "
-                  f"swaps {row[4]:2d}  iterations {row[5]:3d}  {row[6]:7.1f} ms/frame  {switch}", flush=True)
-    table = ["| sequence | method | MPJPE-lower (mm) | knee RMSE (°) | swaps | LM iterations (max) | ms/frame | "
-             "walk→run switch |", "|---|---|---:|---:|---:|---:|---:|---|"]
-    table += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.2f} | {r[4]} | {r[5]} | {r[6]:.0f} | {r[7]} |" for r in rows]
+                  f"swaps {row[4]:2d}  iterations {row[5]:3d}  {row[6]:7.1f} ms/frame wall  {row[7]:7.1f} CPU  "
+                  f"{switch}", flush=True)
+    table = ["| sequence | method | MPJPE-lower (mm) | knee RMSE (°) | swaps | LM iterations (max) | ms/frame wall | "
+             "ms/frame CPU | walk→run switch |", "|---|---|---:|---:|---:|---:|---:|---:|---|"]
+    table += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.2f} | {r[4]} | {r[5]} | {r[6]:.0f} | {r[7]:.0f} | {r[8]} |"
+              for r in rows]
     text = "\n".join(table)
     print(text)
     if not args.no_readme and not args.quick:
