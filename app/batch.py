@@ -8,7 +8,7 @@ and renamed to ``RESULTS_DIR/<capture>/`` only when complete, with ``batch.json`
 marker — written last, just before the rename. A worker killed mid-capture therefore leaves no folder
 under a final name.
 
-Completeness: ``RESULTS_DIR/<capture>/batch.json`` exists, records the same input fingerprint (the
+Completeness (app.batch_records): ``RESULTS_DIR/<capture>/batch.json`` exists, records the same input fingerprint (the
 capture's files: relative names, sizes and modification times) and the same settings digest (every
 TrackJob setting that changes the results), and every file it lists still exists. A rerun skips such
 captures and processes the rest (failed, missing, stale or changed ones).
@@ -29,16 +29,10 @@ the same. N workers then use N cores, not N × cores.
 from __future__ import annotations
 
 import contextlib
-import csv
-import dataclasses
-import hashlib
-import io
-import json
 import logging
 import math
 import os
 import re
-import shutil
 import socket
 import time
 import uuid
@@ -48,45 +42,25 @@ from pathlib import Path
 
 import numpy as np
 
-from app.atomic import write_text_atomic
+from app.batch_records import (
+    SUMMARY,
+    Capture,
+    CaptureResult,
+    completed_result,
+    find_captures,
+    one_line,
+    remove_partials,
+    settings_digest,
+    write_marker,
+    write_summary,
+)
 from app.pipeline import OutputFolder, TrackJob
 from app.progress import Progress
 from stereo.errors import InputError
 
 log = logging.getLogger(__name__)
 
-MARKER = "batch.json"
-SUMMARY = "summary.csv"
-SUMMARY_COLUMNS = ("capture", "status", "frames", "frames_flagged", "seconds", "residual_mm",
-                   "mpjpe_lower_mm", "knee_rmse_deg", "peak_rss_mb", "worker", "reason")
 _SCHEDULER_ADDRESS = re.compile(r"^(tcp|tls)://[^\s/:]+:\d{1,5}$")
-
-
-@dataclass(frozen=True)
-class Capture:
-    """One input folder of the batch: ``input_dir`` (absolute), its truth folder if any, its fingerprint."""
-
-    name: str
-    input_dir: Path
-    truth_dir: Path | None
-    fingerprint: str
-
-
-@dataclass(frozen=True)
-class CaptureResult:
-    """One row of summary.csv. status: done / failed / skipped (done by an earlier run) / pending."""
-
-    capture: str
-    status: str
-    frames: int | None = None
-    frames_flagged: int | None = None
-    seconds: float | None = None          # wall time of the capture's task on its worker
-    residual_mm: float | None = None      # mean over frames of the RMS point-to-skin distance
-    mpjpe_lower_mm: float | None = None   # against CAPTURE/truth/joints.csv, when it exists
-    knee_rmse_deg: float | None = None
-    peak_rss_mb: float | None = None      # the worker process's peak resident memory so far (≥ this capture's)
-    worker: str = ""                      # host:pid of the worker process that did it
-    reason: str = ""                      # one line, why it failed (or why truth could not be used)
 
 
 @dataclass(frozen=True)
@@ -102,66 +76,6 @@ class BatchJob:
     threads: int = 1                       # BLAS / OpenMP / OpenCV threads per worker
     connect_timeout_s: float = 10.0
     quiet: bool = False
-
-
-# ---------------------------------------------------------------------------------------------- captures
-
-def find_captures(captures_dir: Path) -> tuple[Capture, ...]:
-    """The subfolders of ``captures_dir`` holding a rig.yaml, by name. InputError when there are none."""
-    root = Path(captures_dir)
-    if not root.is_dir():
-        raise InputError(f"{root}: no such captures folder")
-    if (root / "rig.yaml").is_file():
-        raise InputError(f"{root}: is itself a capture (has rig.yaml); pass the folder that holds the captures")
-    captures = []
-    for sub in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        if not (sub / "rig.yaml").is_file():
-            log.info("%s: no rig.yaml, not a capture", sub)
-            continue
-        truth = sub / "truth"
-        captures.append(Capture(name=sub.name, input_dir=sub.resolve(),
-                                truth_dir=truth.resolve() if (truth / "joints.csv").is_file() else None,
-                                fingerprint=input_fingerprint(sub)))
-    if not captures:
-        raise InputError(f"{root}: no captures found (expected subfolders holding a rig.yaml)")
-    return tuple(captures)
-
-
-def input_fingerprint(folder: Path) -> str:
-    """sha256 of the sorted (relative name, size, mtime in ns) of every non-hidden file under ``folder``."""
-    digest = hashlib.sha256()
-    for path in sorted(folder.rglob("*")):
-        rel = path.relative_to(folder)
-        if path.is_file() and not any(part.startswith(".") for part in rel.parts):
-            st = path.stat()
-            digest.update(f"{rel.as_posix()}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-    return digest.hexdigest()
-
-
-def settings_record(job: TrackJob) -> dict:
-    """Every setting of ``job`` that changes the results (not its folders, overwrite or quiet), as JSON."""
-    skip = {"input_dir", "output_dir", "overwrite", "quiet"}
-    return {f.name: _canonical(getattr(job, f.name)) for f in dataclasses.fields(job) if f.name not in skip}
-
-
-def settings_digest(job: TrackJob) -> str:
-    return hashlib.sha256(json.dumps(settings_record(job), sort_keys=True).encode()).hexdigest()
-
-
-def _canonical(value):
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, np.ndarray):
-        return {"shape": list(value.shape), "sha256": hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()}
-    if isinstance(value, list | tuple):
-        return [_canonical(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): _canonical(v) for k, v in value.items()}
-    if isinstance(value, np.generic):
-        return value.item()
-    if value is None or isinstance(value, bool | int | float | str):
-        return value
-    return str(value)
 
 
 # ------------------------------------------------------------------------------------ the task (a worker)
@@ -199,14 +113,14 @@ def process_capture(capture: Capture, results_dir: Path, job: TrackJob, settings
                 residual_mm=float(residual.mean() * 1000.0) if residual.size else None,
                 mpjpe_lower_mm=mpjpe, knee_rmse_deg=knee, peak_rss_mb=_peak_rss_mb(), worker=worker,
                 reason=reason)
-            _write_marker(out.tmp, capture, job, settings, result)
+            write_marker(out.tmp, capture, job, settings, result)
             out.commit()
             return result
     except InputError as e:
         if out is not None:
             out.abort()
         return CaptureResult(capture=capture.name, status="failed", seconds=time.perf_counter() - start,
-                             worker=worker, reason=_one_line(str(e)))
+                             worker=worker, reason=one_line(str(e)))
     except BaseException:
         if out is not None:
             out.abort()
@@ -253,63 +167,6 @@ def _thread_limits(threads: int) -> Iterator[None]:
         cv2.setNumThreads(before)
 
 
-def _write_marker(folder: Path, capture: Capture, job: TrackJob, settings: str, result: CaptureResult) -> None:
-    files = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
-    doc = {"format": "strider-batch", "version": 1, "capture": capture.name, "input": str(capture.input_dir),
-           "input_fingerprint": capture.fingerprint, "settings_digest": settings,
-           "settings": settings_record(job), "files": files, "result": dataclasses.asdict(result),
-           "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    write_text_atomic(folder / MARKER, json.dumps(doc, indent=1))
-
-
-def completed_result(folder: Path, capture: Capture, settings: str) -> CaptureResult | None:
-    """The recorded result if ``folder`` holds complete results of ``capture`` with ``settings``, else None."""
-    try:
-        doc = json.loads((folder / MARKER).read_text(encoding="utf-8"))
-        if (doc.get("format") != "strider-batch" or doc.get("input_fingerprint") != capture.fingerprint
-                or doc.get("settings_digest") != settings):
-            return None
-        if not all((folder / name).is_file() for name in doc["files"]):
-            return None
-        recorded = {k: v for k, v in doc["result"].items() if k in {f.name for f in dataclasses.fields(CaptureResult)}}
-        return replace(CaptureResult(**recorded), status="skipped")
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-# ------------------------------------------------------------------------------------- summary and cleanup
-
-def write_summary(path: Path, results: list[CaptureResult]) -> None:
-    """summary.csv, one row per capture (columns SUMMARY_COLUMNS; empty cells where not applicable)."""
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(SUMMARY_COLUMNS)
-    for r in results:
-        row = dataclasses.asdict(r)
-        writer.writerow([_cell(row[c], c) for c in SUMMARY_COLUMNS])
-    write_text_atomic(path, buf.getvalue())
-
-
-def _cell(value, column: str) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return f"{value:.{2 if column == 'knee_rmse_deg' else 1}f}"
-    return str(value)
-
-
-def remove_partials(results_dir: Path, names: list[str]) -> None:
-    """Delete what dead workers left under hidden temporary names (``.<capture>.partial-*`` and the like)."""
-    for name in names:
-        for pattern in (f".{name}.partial-*", f"..{name}.partial-*", f".{name}.old-*"):
-            for leftover in results_dir.glob(pattern):
-                shutil.rmtree(leftover, ignore_errors=True)
-
-
-def _one_line(text: str) -> str:
-    return " ".join(text.split())
-
-
 # ------------------------------------------------------------------------------------------- the driver
 
 def run_batch(job: BatchJob, *, on_result: Callable[[CaptureResult], None] | None = None
@@ -327,6 +184,7 @@ def run_batch(job: BatchJob, *, on_result: Callable[[CaptureResult], None] | Non
     results_dir = Path(job.results_dir).resolve()
     if results_dir.exists() and not results_dir.is_dir():
         raise InputError(f"{results_dir}: exists and is not a folder")
+    _check_layout(results_dir, Path(job.captures_dir).resolve(), captures)
     results_dir.mkdir(parents=True, exist_ok=True)
     settings = settings_digest(job.track)
     results: dict[str, CaptureResult] = {}
@@ -354,6 +212,20 @@ def run_batch(job: BatchJob, *, on_result: Callable[[CaptureResult], None] | Non
     return tuple(results[c.name] for c in captures)
 
 
+def _check_layout(results_dir: Path, captures_dir: Path, captures: tuple[Capture, ...]) -> None:
+    """Results outside the captures, and no capture's results folder may be or hold an input (it is replaced
+    when the capture is redone)."""
+    for capture in captures:
+        if results_dir.is_relative_to(capture.input_dir):
+            raise InputError(f"{results_dir}: is inside the capture {capture.input_dir}; choose a RESULTS_DIR "
+                             "outside the captures")
+        out = results_dir / capture.name
+        for inp in (captures_dir, capture.input_dir):
+            if inp == out or inp.is_relative_to(out):
+                raise InputError(f"{results_dir}: results of {capture.name!r} would replace the input "
+                                 f"{inp}; choose a RESULTS_DIR outside CAPTURES_DIR's captures")
+
+
 @contextlib.contextmanager
 def _results_lock(results_dir: Path) -> Iterator[None]:
     """One batch at a time per RESULTS_DIR (an advisory lock, released when the process ends)."""
@@ -378,7 +250,7 @@ def open_client(job: BatchJob) -> Iterator:
             client = Client(job.scheduler, timeout=job.connect_timeout_s)
         except (OSError, TimeoutError, ValueError) as e:
             raise InputError(f"--scheduler: cannot reach a Dask scheduler at {job.scheduler} "
-                             f"({_one_line(str(e))})") from e
+                             f"({one_line(str(e))})") from e
         with client:
             if not client.nthreads():
                 log.warning("%s: no workers yet; the captures wait for some to join", job.scheduler)
@@ -450,7 +322,7 @@ def _outcome(future, capture: Capture) -> CaptureResult:
                   f"limit); last worker {e.last_worker.address}")
     except Exception as e:  # a bug in one capture must not lose the others; the traceback goes to the log
         log.error("%s: %s", capture.name, e, exc_info=e)
-        reason = _one_line(f"{type(e).__name__}: {e}")
+        reason = one_line(f"{type(e).__name__}: {e}")
     finally:
         future.release()
     return CaptureResult(capture=capture.name, status="failed", reason=reason)

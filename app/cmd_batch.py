@@ -19,15 +19,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("captures_dir", type=Path, metavar="CAPTURES_DIR", help="folder of input folders")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="RESULTS_DIR", help="results folder")
     g = p.add_argument_group("cluster")
-    g.add_argument("--workers", type=int, default=2,
+    g.add_argument("--workers", type=int, metavar="N", default=2,
                    help="worker processes of the local cluster, one capture at a time each (default 2)")
     g.add_argument("--scheduler", metavar="ADDRESS",
                    help="use the Dask scheduler at ADDRESS (tcp://host:8786) instead of a local cluster")
-    g.add_argument("--retries", type=int, default=2,
+    g.add_argument("--retries", type=int, metavar="K", default=2,
                    help="extra attempts of a capture whose task raised an unexpected error or whose worker "
                    "died (default 2; with --scheduler, worker deaths follow that scheduler's "
                    "distributed.scheduler.allowed-failures)")
-    g.add_argument("--threads", type=int, default=1,
+    g.add_argument("--threads", type=int, metavar="T", default=1,
                    help="BLAS / OpenMP / OpenCV threads per worker (default 1)")
     g.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for the --scheduler (default 10)")

@@ -1,6 +1,6 @@
-"""Tests of `strider batch` (app.batch): captures, completeness markers, the summary, and real loopback Dask
-clusters — four small synthetic captures plus a broken one, a rerun that skips, a worker killed mid-capture,
-a capture whose worker always dies, and the workers' BLAS threads."""
+"""Tests of `strider batch` (app.batch, app.batch_records): captures, completeness markers, the summary, and
+real loopback Dask clusters — four small synthetic captures plus a broken one, a rerun that skips, a worker
+killed mid-capture, a capture whose worker always dies, and the workers' BLAS threads."""
 
 from __future__ import annotations
 
@@ -17,15 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from app.batch import (
-    MARKER,
-    BatchJob,
-    completed_result,
-    find_captures,
-    open_client,
-    run_batch,
-    settings_digest,
-)
+from app.batch import BatchJob, open_client, run_batch
+from app.batch_records import MARKER, completed_result, find_captures, settings_digest
 from app.cli import main
 from app.pipeline import TrackJob
 from stereo.errors import InputError
@@ -264,6 +257,8 @@ def test_local_cluster_workers_use_one_blas_thread_each(tmp_path):
     (["{captures}", "-o", "{tmp}/out", "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"],
      "--scheduler: cannot reach a Dask scheduler at tcp://127.0.0.1:9"),
     (["{captures}", "-o", "{tmp}/out", "--workers", "0"], "--workers: must be at least 1"),
+    (["{captures}", "-o", "{captures}"], "would replace the input"),
+    (["{captures}", "-o", "{captures}/broken/out"], "is inside the capture"),
     (["{captures}", "-o", "{tmp}/out", "--model", "{tmp}/none.npz"], "none.npz"),
 ])
 def test_cli_bad_input_is_one_line_and_exit_2(args, message, tmp_path, captures, capsys):
@@ -275,6 +270,8 @@ def test_cli_bad_input_is_one_line_and_exit_2(args, message, tmp_path, captures,
     err = capsys.readouterr().err.strip()
     assert err.startswith("strider: error: ") and "\n" not in err and message in err, err
     assert not (tmp_path / "out" / "broken").exists()
+    if root.exists():
+        assert (root / "broken" / "rig.yaml").is_file() and (root / "broken" / "cam0").is_dir()  # input untouched
 
 
 def test_one_batch_at_a_time_per_results_folder(captures, tmp_path):
