@@ -105,7 +105,7 @@ def process_capture(capture: Capture, results_dir: Path, job: TrackJob, settings
                     ev = evaluate_folders(out.tmp, capture.truth_dir)
                     mpjpe, knee = ev.mpjpe_lower * 1000.0, math.degrees(ev.knee_rmse)
                 except InputError as e:
-                    reason = f"truth not used: {e}"
+                    reason = one_line(f"truth not used: {e}")
             residual = track.residual_rms[np.isfinite(track.residual_rms)]
             result = CaptureResult(
                 capture=capture.name, status="done", frames=track.n_frames,
@@ -138,12 +138,9 @@ def _malloc_tuning() -> None:
     if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
         return
     import ctypes
-    import ctypes.util
 
-    name = ctypes.util.find_library("c")
-    if name:
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(name).mallopt(-3, 32 * 1024 * 1024)  # M_MMAP_THRESHOLD
+    with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to undo
+        ctypes.CDLL(None).mallopt(-3, 32 * 1024 * 1024)  # M_MMAP_THRESHOLD
 
 
 def _peak_rss_mb() -> float:
