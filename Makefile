@@ -35,7 +35,7 @@ test: setup
 	$(VENV)/bin/python -m pytest
 
 bench: setup
-	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) -P $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) out
