@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
 
 from app import __version__
 from stereo.errors import InputError
@@ -58,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    # SIGTERM (kill, timeout, a job scheduler) unwinds like Ctrl-C, so temporary outputs are removed
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
     try:
         result = args.func(args)
     except InputError as e:
@@ -66,7 +71,21 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("strider: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("strider: terminated", file=sys.stderr)
+        return 143
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
     return int(result or 0)
+
+
+class Terminated(BaseException):
+    """Raised by SIGTERM while a command runs (a BaseException, like KeyboardInterrupt, so cleanups run)."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated
 
 
 if __name__ == "__main__":

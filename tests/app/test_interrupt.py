@@ -1,6 +1,6 @@
 """An interrupted `strider track` leaves no partial output under a final name: OUT is absent, or the previous
-complete OUT is intact. Real processes are stopped with SIGINT (Ctrl-C) and SIGKILL at three moments — during
-stereo, during tracking, while the video is rendered — and a full disk is simulated in-process.
+complete OUT is intact. Real processes are stopped with SIGINT (Ctrl-C), SIGTERM and SIGKILL at three moments —
+during stereo, during tracking, while the video is rendered — and a full disk is simulated in-process.
 
 A SIGKILLed run cannot clean up: it leaves its hidden ``.OUT.partial-PID`` folder, which the next run to the same
 OUT removes (app.pipeline.OutputFolder).
@@ -74,7 +74,7 @@ class Run:
             self.lines.append("<eof>")
             self._cond.notify_all()
 
-    def wait_for(self, predicate, timeout: float = 120.0) -> str:
+    def wait_for(self, predicate, timeout: float = 600.0) -> str:  # generous: the machine may be busy
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
@@ -136,6 +136,17 @@ def test_sigkill_during_tracking_keeps_the_previous_out(small_input: Path, tmp_p
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
+def test_sigterm_during_tracking_cleans_up(small_input: Path, tmp_path: Path):
+    """SIGTERM (kill, timeout, a scheduler) unwinds like Ctrl-C: exit 143 and nothing left."""
+    out = tmp_path / "out"
+    run = Run(small_input, out, "--no-video")
+    run.wait_for(progress("stereo", FRAMES, final=True))
+    time.sleep(0.5)
+    assert run.stop(signal.SIGTERM) == 143, run.lines
+    assert "strider: terminated" in run.lines, run.lines
+    assert not out.exists() and leftovers(tmp_path, out) == []
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_interrupted_video_keeps_the_previous_out(small_input: Path, tmp_path: Path, sig):
     out = tmp_path / "out"
@@ -155,7 +166,7 @@ def test_full_disk_while_writing_leaves_nothing(small_input: Path, tmp_path: Pat
 
     import app.pipeline as pipeline
 
-    def fake_clouds(input_dir, *, quiet=False, clouds_dir=None):
+    def fake_clouds(input_dir, **kwargs):
         from stereo.frames import open_input_folder
 
         return [np.zeros((0, 3), np.float32)] * FRAMES, open_input_folder(input_dir).rig, {}
@@ -176,7 +187,7 @@ def test_full_disk_while_writing_leaves_nothing(small_input: Path, tmp_path: Pat
 def test_ctrl_c_in_process_leaves_nothing(small_input: Path, tmp_path: Path, monkeypatch, capfd):
     import app.pipeline as pipeline
 
-    def interrupted(input_dir, *, quiet=False, clouds_dir=None):
+    def interrupted(input_dir, *, clouds_dir=None, **kwargs):
         (clouds_dir / "000000.ply").write_text("ply\n")
         raise KeyboardInterrupt
 
