@@ -97,9 +97,15 @@ def _process_alive(pid: int) -> bool:
     return True
 
 
-def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None
-                   ) -> tuple[list[np.ndarray], Rig, dict]:
-    """Stereo for every frame of ``input_dir`` → (clouds (T × (N_t, 3) float32, world m), rig, summary)."""
+def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None,
+                   max_points: int | None = None, seed: int = 0) -> tuple[list[np.ndarray], Rig, dict]:
+    """Stereo for every frame of ``input_dir`` → (clouds (T × (N_t, 3) float32, world m), rig, summary).
+
+    With ``max_points``, each cloud is cut as it is produced to the seeded random subset the tracker would
+    take (:func:`tracking.tracker.subsample` with the same ``seed``: same points, same results), so that the
+    clouds kept for the whole sequence cost at most ``max_points`` points a frame. ``clouds_dir`` PLYs and the
+    summary's point counts are of the full clouds.
+    """
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
     from stereo.pipeline import StereoProcessor
@@ -107,17 +113,23 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     folder = open_input_folder(input_dir)
     processor = StereoProcessor.for_folder(folder)
     clouds: list[np.ndarray] = []
+    counts: list[int] = []
+    rng = np.random.default_rng(seed)
     stage_ms: dict[str, list[float]] = {}
     with Progress("stereo", folder.n_frames, quiet=quiet) as progress:
         for index, images in iter_frames(folder):
             cloud = processor.process(images, frame=index)
-            clouds.append(np.asarray(cloud.points, dtype=np.float32))
+            points = np.asarray(cloud.points, dtype=np.float32).reshape(-1, 3)
+            counts.append(len(points))
+            if max_points is not None and len(points) > max_points:  # as tracking.tracker.subsample
+                points = points[np.sort(rng.choice(len(points), max_points, replace=False))]
+            clouds.append(points)
             for k, v in cloud.timings_ms.items():
                 stage_ms.setdefault(k, []).append(v)
             if clouds_dir is not None:
                 write_cloud_ply(clouds_dir / f"{index:06d}.ply", cloud)
             progress.step(note=f"{len(cloud.points)} points")
-    summary = {"points_per_frame": [len(c) for c in clouds],
+    summary = {"points_per_frame": counts,
                "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
     processor.close()
     return clouds, folder.rig, summary
@@ -157,7 +169,8 @@ def run_track(job: TrackJob) -> Track:
         clouds_dir = out.tmp / "clouds" if job.save_clouds else None
         if clouds_dir is not None:
             clouds_dir.mkdir()
-        clouds, rig, stereo_summary = compute_clouds(job.input_dir, quiet=job.quiet, clouds_dir=clouds_dir)
+        clouds, rig, stereo_summary = compute_clouds(job.input_dir, quiet=job.quiet, clouds_dir=clouds_dir,
+                                                     max_points=job.options.max_points, seed=job.options.seed)
         fps = rig.fps
         stereo_s = time.perf_counter() - clock
         clock = time.perf_counter()
