@@ -135,6 +135,17 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     return clouds, folder.rig, summary
 
 
+def tracker_input(clouds: list[np.ndarray]) -> list[np.ndarray]:
+    """The clouds as the tracker holds them: float64 (N, 3), converted in place one at a time.
+
+    tracking.tracker.subsample copies float32 clouds to float64 but keeps float64 ones as they are, so this
+    keeps the sequence in memory once rather than twice (the list is also what the video is drawn from).
+    """
+    for i, c in enumerate(clouds):
+        clouds[i] = np.asarray(c, dtype=np.float64).reshape(-1, 3)
+    return clouds
+
+
 def track_clouds(clouds: list[np.ndarray], fps: float, model: MotionModel, job: TrackJob) -> Track:
     """The tracking method asked for, on clouds."""
     if job.method == "deterministic":
@@ -176,7 +187,7 @@ def run_track(job: TrackJob) -> Track:
         clock = time.perf_counter()
         if job.options.viewpoint is None:
             job = replace(job, options=replace(job.options, viewpoint=tuple(rig.cameras[0].center_world)))
-        track = track_clouds(clouds, fps, model, job)
+        track = track_clouds(tracker_input(clouds), fps, model, job)
         tracking_s = time.perf_counter() - clock
         extra = {"input": str(job.input_dir), "model": job.model, "fps": fps,
                  "timings_stage_s": {"stereo": stereo_s, "tracking": tracking_s},
