@@ -10,8 +10,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import shutil
 from pathlib import Path
 
 
@@ -52,7 +50,7 @@ def _frame_range(text: str | None, n: int) -> range:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.atomic import write_text_atomic
+    from app.atomic import OutputFolder, write_text_atomic
     from app.progress import Progress
     from stereo.errors import InputError
     from stereo.frames import open_input_folder, read_frame
@@ -68,17 +66,13 @@ def run(args: argparse.Namespace) -> int:
     final = Path(args.output)
     if final.exists() and not args.overwrite:
         raise InputError(f"{final}: output folder exists (use --overwrite to replace it)")
-    if final.exists() and not final.is_dir():
-        raise InputError(f"{final}: exists and is not a folder")
     folder = open_input_folder(args.input_dir)
     frames = _frame_range(args.frames, folder.n_frames)
     config = StereoConfig(min_depth_m=args.min_depth, max_depth_m=args.max_depth, block_size=args.block,
                           mode=args.mode, use_roi=not args.full_frame, clean=CleanParams(voxel_m=args.voxel))
 
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.with_name(f".{final.name}.partial-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
+    out = OutputFolder(final, overwrite=args.overwrite)
+    tmp = out.tmp
     try:
         points, raw, stage_ms = [], [], {}
         with StereoProcessor.for_folder(folder, config) as proc, \
@@ -100,15 +94,9 @@ def run(args: argparse.Namespace) -> int:
             "config": dataclasses.asdict(config),
         }
         write_text_atomic(tmp / "summary.json", json.dumps(summary, indent=1) + "\n")
-        old = None
-        if final.exists():
-            old = final.with_name(f".{final.name}.old-{os.getpid()}")
-            os.replace(final, old)
-        os.replace(tmp, final)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        out.commit()
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        out.abort()
     if not args.quiet:
         mean = summary["ms_mean"].get("total", 0.0)
         print(f"wrote {len(frames)} clouds to {final} ({mean:.0f} ms per frame)")

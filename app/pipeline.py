@@ -9,8 +9,6 @@ beside its final place and renamed when complete, so an interrupted run leaves n
 from __future__ import annotations
 
 import logging
-import os
-import shutil
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -18,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.atomic import OutputFolder
 from app.progress import Progress
 from stereo.errors import InputError
 from stereo.rig import Rig
@@ -43,58 +42,6 @@ class TrackJob:
     save_clouds: bool = False
     overwrite: bool = False
     quiet: bool = False
-
-
-class OutputFolder:
-    """A folder filled under a temporary name and renamed to its final name by :meth:`commit`."""
-
-    def __init__(self, final: Path, *, overwrite: bool) -> None:
-        self.final = Path(final)
-        self._clean_stale()
-        if self.final.exists() and not overwrite:
-            raise InputError(f"{self.final}: output folder exists (use --overwrite to replace it)")
-        if self.final.exists() and not self.final.is_dir():
-            raise InputError(f"{self.final}: exists and is not a folder")
-        self.final.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.final.with_name(f".{self.final.name}.partial-{os.getpid()}")
-        if self.tmp.exists():
-            shutil.rmtree(self.tmp)
-        self.tmp.mkdir()
-
-    def _clean_stale(self) -> None:
-        """Remove what killed runs (SIGKILL, power loss) left beside OUT: their partial folders, and their
-        previous OUT parked during :meth:`commit` (put back if OUT itself is missing)."""
-        for kind in ("partial", "old"):
-            for stale in self.final.parent.glob(f".{self.final.name}.{kind}-*"):
-                pid = stale.name.rsplit("-", 1)[1]
-                if not pid.isdigit() or _process_alive(int(pid)):
-                    continue
-                if kind == "old" and not self.final.exists():
-                    os.replace(stale, self.final)
-                else:
-                    shutil.rmtree(stale, ignore_errors=True)
-
-    def commit(self) -> None:
-        old = None
-        if self.final.exists():
-            old = self.final.with_name(f".{self.final.name}.old-{os.getpid()}")
-            os.replace(self.final, old)
-        os.replace(self.tmp, self.final)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-
-    def abort(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
-
-
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | None = None,
