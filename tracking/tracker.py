@@ -365,18 +365,23 @@ def _chunks(t_count: int, size: int, overlap: int) -> list[tuple[int, int, int, 
         start += step
 
 
+def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions
+            ) -> tuple[list[np.ndarray], Initialisation, BodyModel, dict[str, float]]:
+    """What every tracking method starts from: the seeded point subsets, the initialisation (step 1), the
+    body dressed on its skeleton, and the timings dict with the initialisation's seconds."""
+    clock = time.perf_counter()
+    clouds = subsample(clouds, options.max_points, options.seed)
+    init = initialise(clouds, fps, model, options)
+    return clouds, init, BodyModel(init.skeleton), {"initialise": time.perf_counter() - clock}
+
+
 def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
                    options: TrackerOptions | None = None) -> Track:
     """Track a sequence of clouds (T × (N_t, 3) world metres) at ``fps`` Hz with the motion model (§4)."""
     options = options or TrackerOptions()
     if not options.use_motion_model:
         return track_without_model(clouds, fps, model, options)
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-    clouds = subsample(clouds, options.max_points, options.seed)
-    init = initialise(clouds, fps, model, options)
-    body = BodyModel(init.skeleton)
-    timings["initialise"] = time.perf_counter() - clock
+    clouds, init, body, timings = prepare(clouds, fps, model, options)
     clock = time.perf_counter()
     transitions = options.style == "variable" and len(model.activities) > 1
     if transitions:
@@ -541,12 +546,7 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
 def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel,
                         options: TrackerOptions) -> Track:
     """The §4.1 baseline: each frame fitted over G_t and all joint angles from frame t−1's result."""
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-    clouds = subsample(clouds, options.max_points, options.seed)
-    init = initialise(clouds, fps, model, options)
-    body = BodyModel(init.skeleton)
-    timings["initialise"] = time.perf_counter() - clock
+    clouds, init, body, timings = prepare(clouds, fps, model, options)
     clock = time.perf_counter()
     t_count = len(clouds)
     theta0 = model.theta(init.phases[:1], init.coefficients)[0]
