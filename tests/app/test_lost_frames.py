@@ -6,10 +6,15 @@ Tolerance: lower-body MPJPE (hips, knees, ankles; ``strider eval``'s metric) of 
 max(1.25 × that of frames 0–11, frames 0–11 + 10 mm), and below 45 mm; no swapped legs after the gap.
 Measured when written: 30.6 mm before, 28.2 mm after (26.8 mm on the same frames without the gap), 63.5 mm on
 the bridged frames themselves.
+
+A longer stretch, on clouds: the walker of ``benchmarks/long_sequence.py`` vanishes for 10 frames and comes back a
+quarter of a gait cycle ahead and 0.3 m further on (they sped up unseen). The tracker must pick the walk up again
+rather than drag the bridged pose along: frames after the gap within 10 mm of the frames before.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -66,3 +71,33 @@ def test_lost_frames_flagged_summarised_and_recovered(tracked, capsys):
     assert after.mpjpe_lower < 0.045, report
     assert after.swaps == 0, report
     assert bridged.mpjpe_lower < 0.12, report  # the priors carry the legs through: no collapse
+
+
+def test_walk_is_picked_up_after_a_long_lost_stretch():
+    spec = importlib.util.spec_from_file_location("long_sequence", ROOT / "benchmarks" / "long_sequence.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    from tracking.motion_model import load_motion_model
+    from tracking.tracker import TrackerOptions, track_sequence
+
+    frames, gap, jump, ahead_m = 70, range(30, 40), 4, 0.3  # jump: poses of 16 per cycle
+    walk = bench.WalkingClouds(points=500)
+    clouds, truth = [], []
+    for t in range(frames):
+        k = (t + (jump if t >= gap.stop else 0)) % bench.PERIOD
+        shift = walk.shift(t) + ([ahead_m, 0.0, 0.0] if t >= gap.stop else 0.0)
+        noise = walk.rng.normal(scale=0.01, size=walk.local[k].shape)
+        clouds.append(np.zeros((0, 3)) if t in gap else walk.local[k] + shift + noise)
+        truth.append(walk._joints[k] + shift)
+    track = track_sequence(clouds, bench.FPS, load_motion_model("multi"),
+                           TrackerOptions(max_points=500, max_iterations=8))
+    assert [t for t, f in enumerate(track.flags) if f] == list(gap)
+    assert all(track.flags[t] == ("lost",) for t in gap)
+    names = track.skeleton.names
+    before = evaluate(track.joint_positions, names, np.array(truth), walk.skeleton.names, frames=np.arange(gap.start))
+    after = evaluate(track.joint_positions, names, np.array(truth), walk.skeleton.names,
+                     frames=np.arange(gap.stop, frames))
+    report = f"before {before.summary_line()} | after {after.summary_line()}"
+    print(report)
+    assert after.mpjpe_lower <= before.mpjpe_lower + 0.010 and after.mpjpe_lower < 0.030, report
+    assert after.swaps == 0, report
