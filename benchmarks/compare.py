@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import json
 import os
 import sys
 import tempfile
@@ -59,9 +60,11 @@ from tracking.tracker import Track, TrackerOptions, track_sequence  # noqa: E402
 README = ROOT / "benchmarks" / "README.md"
 PLOT = ROOT / "docs" / "img" / "compare.png"
 BEGIN, END = "<!-- compare:begin -->", "<!-- compare:end -->"
-SYNTH = (  # name, clip, extra strider synth arguments
-    ("synth 08_03 walk", "tracking/data/mocap/08/08_03.bvh", ["--seed", "4", "--heading", "-45", "--distance", "4"]),
-    ("synth 16_35 run", "tracking/data/mocap/16/16_35.bvh", ["--seed", "5", "--heading", "-20", "--distance", "5"]),
+SYNTH = (  # name, clip, frames (16_35 supplies at most 19 at 14 Hz), extra strider synth arguments
+    ("synth 08_03 walk", "tracking/data/mocap/08/08_03.bvh", 20,
+     ["--seed", "4", "--heading", "-45", "--distance", "4"]),
+    ("synth 16_35 run", "tracking/data/mocap/16/16_35.bvh", 18,
+     ["--seed", "5", "--heading", "-20", "--distance", "5"]),
 )
 KINDS = ("attach", "F", "F+J(G)", "F+J(θ)")
 
@@ -173,7 +176,7 @@ def _load_sequence(name: str, folder: Path, cache: Path, frames: int | None) -> 
     """Clouds of ``folder`` (stereo once, cached as .npz in ``cache``) and its truth, first ``frames``."""
     from app.pipeline import compute_clouds
 
-    npz = cache / (name.replace(" ", "_") + ".npz")
+    npz = cache / (folder.name + ".npz")
     if npz.exists():
         data = np.load(npz)
         clouds = [data[f"cloud_{i}"] for i in range(int(data["count"]))]
@@ -190,13 +193,14 @@ def _load_sequence(name: str, folder: Path, cache: Path, frames: int | None) -> 
     return Sequence(name, clouds[:t], fps, viewpoint, truth[:t], names)
 
 
-def sequences(cache: Path, frames: int | None, synth_frames: int) -> list[Sequence]:
+def sequences(cache: Path, frames: int | None) -> list[Sequence]:
     from app.cli import main as strider
 
     out = [_load_sequence("walk", ROOT / "sample_data" / "walk", cache, frames),
            _load_sequence("run", ROOT / "sample_data" / "run", cache, frames)]
-    for name, clip, extra in SYNTH:
-        folder = cache / name.replace(" ", "_")
+    for name, clip, synth_frames, extra in SYNTH:
+        synth_frames = synth_frames if frames is None else min(frames, synth_frames)
+        folder = cache / f"{name.replace(' ', '_')}_{synth_frames}f"
         if not (folder / "truth" / "joints.csv").exists():
             clock = time.perf_counter()
             code = strider(["synth", str(ROOT / clip), "-o", str(folder), "--frames", str(synth_frames),
@@ -219,31 +223,35 @@ class Run:
     swaps: int
     evaluations: float
     counts: tuple[int, ...]
-    seconds: float
+    seconds: float         # wall
+    cpu_seconds: float     # this process's CPU time (less sensitive to the other jobs)
 
 
 def run_method(method: str, particles: int, layers: int, seq: Sequence, model: MotionModel,
                cost: CostModel | None) -> tuple[Run, Track, CallLog]:
     options = TrackerOptions(viewpoint=seq.viewpoint, seed=0)
     with CallLog() as log:
-        clock = time.perf_counter()
+        clock, cpu = time.perf_counter(), time.process_time()
         if method == "deterministic":
             track = track_sequence(seq.clouds, seq.fps, model, options)
         elif method == "condensation":
             track = track_condensation(seq.clouds, seq.fps, model, options, particles=particles)
         else:
             track = track_annealed(seq.clouds, seq.fps, model, options, particles=particles, layers=layers)
-        seconds = time.perf_counter() - clock
+        seconds, cpu = time.perf_counter() - clock, time.process_time() - cpu
     ev = evaluate(track.joint_positions, track.skeleton.names, seq.truth, seq.truth_names)
     setting = "" if method == "deterministic" else (f"{particles}" if method == "condensation"
                                                     else f"{particles}x{layers}")
     run = Run(method, setting, seq.name, 1e3 * ev.mpjpe_lower, float(np.rad2deg(ev.knee_rmse)), ev.swaps,
-              log.evaluations(cost) if cost is not None else np.nan, tuple(int(c) for c in log.counts()), seconds)
+              log.evaluations(cost) if cost is not None else np.nan, tuple(int(c) for c in log.counts()),
+              seconds, cpu)
     return run, track, log
 
 
 @dataclass(frozen=True)
 class Summary:
+    """One method and setting over all sequences: mean errors, summed costs."""
+
     method: str
     setting: str
     mpjpe_mm: float
@@ -251,6 +259,7 @@ class Summary:
     swaps: int
     evaluations: float
     seconds: float
+    cpu_seconds: float
     per_sequence_mm: tuple[float, ...]
 
 
@@ -263,23 +272,57 @@ def summarise(runs: list[Run], names: list[str]) -> list[Summary]:
         out.append(Summary(method, setting, float(np.mean([r.mpjpe_mm for r in sel])),
                            float(np.mean([r.knee_deg for r in sel])), sum(r.swaps for r in sel),
                            float(sum(r.evaluations for r in sel)), float(sum(r.seconds for r in sel)),
-                           tuple(r.mpjpe_mm for r in sel)))
+                           float(sum(r.cpu_seconds for r in sel)), tuple(r.mpjpe_mm for r in sel)))
     return out
 
 
-def cost_ratio_line(summary: list[Summary]) -> str:
-    det = next(s for s in summary if s.method == "deterministic")
-    filters = [s for s in summary if s.method != "deterministic"]
-    e_ratio = np.array([s.evaluations / det.evaluations for s in filters])
-    w_ratio = np.array([s.seconds / det.seconds for s in filters])
-    matched = np.array([s.mpjpe_mm <= det.mpjpe_mm for s in filters]) & (w_ratio <= 100)
-    m = det.mpjpe_mm
+def _times(x: float) -> str:
+    return f"{x:.0f}×" if x >= 10 else f"{x:.1f}×"
+
+
+def _match(det, filters) -> tuple[float, float, float, float] | None:
+    """(evaluation ratio, time ratio) of the cheapest filters at or below det's error, each currency on its
+    own, within 100× det's time; else None. Also returns the largest ratios tried (for 'never within')."""
+    e_ratio = np.array([f.evaluations / det.evaluations for f in filters])
+    w_ratio = np.array([f.seconds / det.seconds for f in filters])
+    within = w_ratio <= 100.0
+    matched = within & np.array([f.mpjpe_mm <= det.mpjpe_mm for f in filters])
+    n_w = min(float(w_ratio.max()), 100.0)
+    n_e = float(e_ratio[within].max()) if np.any(within) else float(e_ratio.min())
     if np.any(matched):
-        return (f"cost-ratio evaluations {e_ratio[matched].min():.1f}  time {w_ratio[matched].min():.1f}  "
-                f"at matched error {m:.1f} mm")
-    n_e = min(e_ratio.max(), 100.0) if w_ratio.max() <= 100 else e_ratio[w_ratio <= 100].max(initial=0.0)
-    n_w = min(w_ratio.max(), 100.0)
-    return f"cost-ratio evaluations never within {n_e:.0f}×  time never within {n_w:.0f}×  at matched error {m:.1f} mm"
+        return float(e_ratio[matched].min()), float(w_ratio[matched].min()), n_e, n_w
+    return np.nan, np.nan, n_e, n_w
+
+
+def cost_ratio_line(summary: list[Summary]) -> str:
+    """The last line (module docstring), on the errors averaged over the sequences."""
+    det = next(s for s in summary if s.method == "deterministic")
+    e, w, n_e, n_w = _match(det, [s for s in summary if s.method != "deterministic"])
+    if np.isfinite(e):
+        return f"cost-ratio evaluations {e:.1f}  time {w:.1f}  at matched error {det.mpjpe_mm:.1f} mm"
+    return (f"cost-ratio evaluations never within {_times(n_e)}  time never within {_times(n_w)}  "
+            f"at matched error {det.mpjpe_mm:.1f} mm")
+
+
+def per_sequence_lines(runs: list[Run], names: list[str]) -> list[str]:
+    """The same match sequence by sequence, naming the cheapest setting (by evaluations) and the best."""
+    lines = []
+    for name in names:
+        rs = [r for r in runs if r.sequence == name]
+        det = next(r for r in rs if r.method == "deterministic")
+        filters = [r for r in rs if r.method != "deterministic"]
+        e, w, n_e, n_w = _match(det, filters)
+        best = min(filters, key=lambda r: r.mpjpe_mm)
+        if np.isfinite(e):
+            ok = [r for r in filters if r.mpjpe_mm <= det.mpjpe_mm and r.seconds <= 100 * det.seconds]
+            cheapest = min(ok, key=lambda r: r.evaluations)
+            text = (f"evaluations {e:.1f}  time {w:.1f} (cheapest: {cheapest.method} {cheapest.setting}, "
+                    f"{cheapest.mpjpe_mm:.1f} mm)")
+        else:
+            text = (f"never within {_times(n_e)} evaluations, {_times(n_w)} time (best: {best.method} "
+                    f"{best.setting}, {best.mpjpe_mm:.1f} mm)")
+        lines.append(f"{name}: deterministic {det.mpjpe_mm:.1f} mm; filters {text}")
+    return lines
 
 
 # ------------------------------------------------------------------ output
@@ -291,47 +334,80 @@ def _label(s: Summary) -> str:
 
 def summary_table(summary: list[Summary], names: list[str]) -> str:
     det = next(s for s in summary if s.method == "deterministic")
-    head = ("| method | evaluations | × det | time (s) | × det | lower-body MPJPE (mm) | knee RMSE (°) | swaps | "
-            + " | ".join(f"{n} (mm)" for n in names) + " |")
-    rule = "|---|" + "---:|" * (7 + len(names))
+    head = ("| method | evaluations | × det | wall (s) | × det | CPU (s) | lower-body MPJPE (mm) | knee RMSE (°) | "
+            "swaps | " + " | ".join(f"{n} (mm)" for n in names) + " |")
+    rule = "|---|" + "---:|" * (8 + len(names))
     rows = [head, rule]
     for s in summary:
         rows.append(f"| {_label(s)} | {s.evaluations:,.0f} | {s.evaluations / det.evaluations:.1f} | "
-                    f"{s.seconds:.0f} | {s.seconds / det.seconds:.1f} | {s.mpjpe_mm:.1f} | {s.knee_deg:.1f} | "
-                    f"{s.swaps} | " + " | ".join(f"{v:.1f}" for v in s.per_sequence_mm) + " |")
+                    f"{s.seconds:.0f} | {s.seconds / det.seconds:.1f} | {s.cpu_seconds:.0f} | {s.mpjpe_mm:.1f} | "
+                    f"{s.knee_deg:.1f} | {s.swaps} | " + " | ".join(f"{v:.1f}" for v in s.per_sequence_mm) + " |")
     return "\n".join(rows)
 
 
-def plot(summary: list[Summary], path: Path) -> None:
+STYLE = {"condensation": ("o-", "tab:blue"), "annealed": ("s-", "tab:orange")}
+
+
+def _panel(ax, points: dict[str, list[tuple[float, float, str]]], det: tuple[float, float], title: str,
+           annotate: bool) -> None:
+    from matplotlib.ticker import LogLocator, NullFormatter
+
+    for method, pts in points.items():
+        style, colour = STYLE[method]
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], style, color=colour, label=method, ms=5)
+        if annotate:
+            for x, y, setting in pts:
+                ax.annotate(setting, (x, y), textcoords="offset points", xytext=(3, 4), fontsize=7)
+    ax.plot([det[0]], [det[1]], "k*", markersize=13, label="deterministic")
+    ax.axhline(det[1], color="k", lw=0.8, ls="--")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_minor_locator(LogLocator(subs="all"))
+        axis.set_minor_formatter(NullFormatter())
+    low, high = ax.get_ylim()
+    ticks = [t for t in (20, 30, 40, 50, 70, 100, 150, 200, 300) if low <= t <= high]
+    ax.set_yticks(ticks, [str(t) for t in ticks])
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="major", alpha=0.4)
+    ax.grid(True, which="minor", alpha=0.12)
+
+
+def plot(runs: list[Run], summary: list[Summary], names: list[str], path: Path) -> None:
+    """Top: mean error against summed wall time and evaluations; bottom: each sequence against its time."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig = plt.figure(figsize=(13, 7.6))
+    grid = fig.add_gridspec(2, len(names))
     det = next(s for s in summary if s.method == "deterministic")
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
-    for ax, key, label in ((axes[0], "seconds", "wall time over the sequences (s, log)"),
-                           (axes[1], "evaluations", "evaluations of Eq. 4 over the sequences (log)")):
-        for method, style in (("condensation", "o-"), ("annealed", "s-")):
-            ss = [s for s in summary if s.method == method]
-            if not ss:
-                continue
-            xs = [getattr(s, key) for s in ss]
-            ax.plot(xs, [s.mpjpe_mm for s in ss], style, label=f"{method}")
-            for s, x in zip(ss, xs, strict=True):
-                ax.annotate(s.setting, (x, s.mpjpe_mm), textcoords="offset points", xytext=(4, 4), fontsize=8)
-        ax.plot([getattr(det, key)], [det.mpjpe_mm], "k*", markersize=14, label="deterministic")
-        ax.axhline(det.mpjpe_mm, color="k", lw=0.8, ls="--")
-        ax.set_xscale("log")
+    half = len(names) // 2
+    for k, (key, label) in enumerate((("seconds", "wall time, all sequences (s)"),
+                                      ("evaluations", "evaluations of Eq. 4, all sequences"))):
+        ax = fig.add_subplot(grid[0, k * half:(k + 1) * half])
+        pts = {m: [(getattr(s, key), s.mpjpe_mm, s.setting) for s in summary if s.method == m] for m in STYLE}
+        _panel(ax, pts, (getattr(det, key), det.mpjpe_mm), f"mean over the {len(names)} sequences", True)
         ax.set_xlabel(label)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("lower-body MPJPE, mean over sequences (mm)")
-    axes[0].legend()
-    fig.suptitle("Deterministic tracker vs particle filters on the same clouds and objective (Eq. 4)")
+        ax.set_ylabel("lower-body MPJPE (mm)")
+        if k == 0:
+            ax.legend(fontsize=8)
+    for j, name in enumerate(names):
+        ax = fig.add_subplot(grid[1, j])
+        rs = [r for r in runs if r.sequence == name]
+        d = next(r for r in rs if r.method == "deterministic")
+        pts = {m: [(r.seconds, r.mpjpe_mm, r.setting) for r in rs if r.method == m] for m in STYLE}
+        _panel(ax, pts, (d.seconds, d.mpjpe_mm), name, False)
+        ax.set_xlabel("wall time (s)")
+        if j == 0:
+            ax.set_ylabel("lower-body MPJPE (mm)")
+    fig.suptitle("Deterministic tracker against particle filters: same clouds, same objective (Eq. 4), "
+                 "same initialisation", fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(tmp, dpi=100)
     plt.close(fig)
     os.replace(tmp, path)
 
@@ -354,15 +430,50 @@ def _ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v.strip()]
 
 
+def report(runs: list[Run], meta: dict, *, write: bool) -> None:
+    """Print the table and the lines; with ``write``, the README block and the plot too."""
+    names = meta["sequences"]
+    summary = summarise(runs, names)
+    table = summary_table(summary, names)
+    per_sequence = per_sequence_lines(runs, names)
+    line = cost_ratio_line(summary)
+    print()
+    print(table)
+    print()
+    print("\n".join(per_sequence))
+    print(f"\nwhole run {meta['minutes']:.1f} min; load average {meta['load'][0]:.1f} at the start, "
+          f"{meta['load'][1]:.1f} at the end")
+    if write:
+        block = (f"Latest full run ({meta['date']}; {meta['minutes']:.0f} min in all; load average "
+                 f"{meta['load'][0]:.1f} → {meta['load'][1]:.1f}). Sequences: "
+                 + ", ".join(f"{n} ({f} frames)" for n, f in zip(names, meta["frames"], strict=True))
+                 + f". Cost per call in evaluations (one = attach + F at 1 500 points, {meta['unit_ms']:.2f} ms): "
+                 f"{meta['ratios']}. Errors are means over the sequences; evaluations and times are sums.\n\n"
+                 f"{table}\n\nSequence by sequence (the same rule):\n\n"
+                 + "\n".join(f"- {t}" for t in per_sequence)
+                 + f"\n\n![error against cost](../docs/img/compare.png)\n\n```\n{line}\n```")
+        write_readme(block)
+        plot(runs, summary, names, PLOT)
+        print(f"wrote {README.relative_to(ROOT)} and {PLOT.relative_to(ROOT)}")
+    print(line)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="smoke run: 8 frames per sequence, small counts")
-    parser.add_argument("--cache", type=Path, help="folder kept between runs (synth sequences, clouds)")
+    parser.add_argument("--cache", type=Path, help="folder kept between runs (synth sequences, clouds, results)")
     parser.add_argument("--no-write", action="store_true", help="print only (no README block, no plot)")
+    parser.add_argument("--replot", type=Path, metavar="JSON",
+                        help="only report the results saved by an earlier run (CACHE/compare_runs.json)")
     parser.add_argument("--condensation", type=_ints, help="CONDENSATION particle counts (comma-separated)")
     parser.add_argument("--annealed", type=_ints, help="annealed-filter particle counts (comma-separated)")
     parser.add_argument("--layers", type=int, default=5, help="annealing layers (default 5)")
     args = parser.parse_args()
+    write = not args.quick and not args.no_write
+    if args.replot is not None:
+        saved = json.loads(args.replot.read_text())
+        report([Run(**{**r, "counts": tuple(r["counts"])}) for r in saved["runs"]], saved["meta"], write=write)
+        return
     quick = args.quick
     cond = args.condensation or ([30, 100] if quick else [100, 300, 1000, 3000])
     ann = args.annealed or ([10, 30] if quick else [20, 60, 200, 600])
@@ -372,8 +483,7 @@ def main() -> None:
     with contextlib.ExitStack() as stack:
         cache = args.cache or Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="strider-compare-")))
         cache.mkdir(parents=True, exist_ok=True)
-        seqs = sequences(cache, 8 if quick else None, 8 if quick else 20)
-    names = [s.name for s in seqs]
+        seqs = sequences(cache, 8 if quick else None)
     model = load_motion_model("multi")
     print(f"sequences: {', '.join(f'{s.name} ({len(s.clouds)} frames)' for s in seqs)}", flush=True)
     runs: list[Run] = []
@@ -392,28 +502,16 @@ def main() -> None:
         for r in runs[-1 - len(jobs):]:
             print(f"  {seq.name:18s} {r.method:13s} {r.setting:>8s}  MPJPE-lower {r.mpjpe_mm:6.1f} mm  "
                   f"knee {r.knee_deg:5.1f}°  swaps {r.swaps:2d}  evaluations {r.evaluations:9.0f}  "
-                  f"calls {'/'.join(map(str, r.counts))}  {r.seconds:7.1f} s", flush=True)
-    summary = summarise(runs, names)
-    table = summary_table(summary, names)
-    line = cost_ratio_line(summary)
-    elapsed = time.perf_counter() - started
-    load = (load_start, os.getloadavg()[0])
-    print()
-    print(table)
-    print(f"\nwhole run {elapsed / 60:.1f} min; load average {load[0]:.1f} at the start, {load[1]:.1f} at the end")
-    if not quick and not args.no_write:
-        assert cost is not None
-        stamp = datetime.date.today().isoformat()
-        ratios = ", ".join(f"{k} {cost.ratio(i):.2f}" for i, k in enumerate(KINDS))
-        block = (f"Latest full run ({stamp}; {elapsed / 60:.0f} min in all; load average {load[0]:.1f} → "
-                 f"{load[1]:.1f}). Sequences: " + ", ".join(f"{s.name} ({len(s.clouds)} frames)" for s in seqs)
-                 + f". Cost per call in evaluations (one = attach + F at 1 500 points, {cost.unit_ms:.2f} ms): "
-                 f"{ratios}. Errors are means over the sequences, evaluations and times sums.\n\n{table}\n\n"
-                 f"![error against cost](../docs/img/compare.png)\n\n```\n{line}\n```")
-        write_readme(block)
-        plot(summary, PLOT)
-        print(f"wrote {README.relative_to(ROOT)} and {PLOT.relative_to(ROOT)}")
-    print(line)
+                  f"calls {'/'.join(map(str, r.counts))}  {r.seconds:7.1f} s  CPU {r.cpu_seconds:7.1f} s", flush=True)
+    assert cost is not None
+    meta = {"sequences": [s.name for s in seqs], "frames": [len(s.clouds) for s in seqs],
+            "date": datetime.date.today().isoformat(), "minutes": (time.perf_counter() - started) / 60,
+            "load": (load_start, os.getloadavg()[0]), "unit_ms": cost.unit_ms,
+            "ratios": ", ".join(f"{k} {cost.ratio(i):.2f}" for i, k in enumerate(KINDS))}
+    if args.cache is not None:
+        (args.cache / "compare_runs.json").write_text(
+            json.dumps({"meta": meta, "runs": [r.__dict__ for r in runs]}, indent=1))
+    report(runs, meta, write=write)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """Particle-filter baselines (§4.4), on the same objective Eq. 4 as the deterministic tracker.
 
-Both filters start from the deterministic tracker's initialisation (:func:`tracking.tracker.initialise`:
-scaled generic skeleton, G_t from the cloud's median, heading, μ_1, gait frequency f and the activity's
-mean style ᾱ) and know nothing else.
+Both filters start where the deterministic tracker does (:func:`tracking.tracker.prepare`): the seeded
+point subsets and the initialisation — the scaled generic skeleton, G_t from the cloud's median, the
+heading, μ_1, the gait frequency f and the activity's mean style ᾱ. They know nothing else; unlike the
+tracker they fit neither the segment lengths nor the body's girths.
 
 - :func:`track_condensation` — CONDENSATION (Isard & Blake, IJCV 1998) over the motion model's state
   s_t = (G_t, μ_t, f_t, α_t): the phase advances with the particle's gait frequency,
@@ -23,6 +24,13 @@ sample size 1/Σw² is a fixed fraction ``survival`` of the particles — Deutsc
 rate", which makes the likelihood free of the objective's scale; ``survival = 1`` gives uniform weights
 (the filter then ignores the data, which the tests use as a control).
 
+Defaults. The noise levels and survival rates were chosen on body-sampled clouds of CMU 07_03 (walk) and
+09_05 (run), 12 frames each, two seeds. None of these clips is among the benchmark's sequences. With 300
+CONDENSATION particles, survival 0.05 and the noise levels below gave 47 mm lower-body MPJPE on those
+clouds; survival 0.5 with half the noise gave 68 mm. For the annealed filter (200 × 5), 0.5 / 0.7 / 1×
+the per-frame motion beat the variants tried: shrink 0.5 or 0.8, noise 0.7× or 1.4×, survival 0.3 or 0.7,
+a constant-velocity prediction, and diffusion proportional to the particles' spread.
+
 Randomness: every draw comes from ``numpy.random.default_rng(options.seed)``, so a seeded run repeats
 exactly. One "evaluation" is F_t over one frame's points (attachment Eq. 3 included), counted in
 ``Track.iterations["evaluations"]``; initialisation and the final residuals of
@@ -39,7 +47,7 @@ import numpy as np
 from stereo.errors import InputError
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
-from tracking.tracker import Initialisation, Track, TrackerOptions, assemble_track, initialise, subsample
+from tracking.tracker import Track, TrackerOptions, assemble_track, prepare
 
 
 class FrameObjective:
@@ -126,14 +134,6 @@ def _validate(particles: int, layers: int, survival: float) -> None:
         raise InputError(f"survival: expected a fraction in (0, 1], found {survival}")
 
 
-def _start(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions
-           ) -> tuple[list[np.ndarray], Initialisation, BodyModel, FrameObjective]:
-    clouds = subsample(clouds, options.max_points, options.seed)
-    init = initialise(clouds, fps, model, options)
-    body = BodyModel(init.skeleton)
-    return clouds, init, body, FrameObjective(body, options.max_distance_m)
-
-
 def _spread_global(rng: np.random.Generator, g0: np.ndarray, particles: int, translation_m: float,
                    rotation_rad: float) -> np.ndarray:
     """(P, 6) global poses: g0 (6,) plus Gaussian noise (metres on tx, ty, tz; radians on θx, θy, θz)."""
@@ -157,9 +157,8 @@ def track_condensation(clouds: list[np.ndarray], fps: float, model: MotionModel,
     """
     _validate(particles, 1, survival)
     options = options or TrackerOptions()
-    clock = time.perf_counter()
-    clouds, init, body, objective = _start(clouds, fps, model, options)
-    timings = {"initialise": time.perf_counter() - clock}
+    clouds, init, body, timings = prepare(clouds, fps, model, options)
+    objective = FrameObjective(body, options.max_distance_m)
     clock = time.perf_counter()
     rng = np.random.default_rng(options.seed)
     m = model.n_components
@@ -207,9 +206,8 @@ def track_annealed(clouds: list[np.ndarray], fps: float, model: MotionModel, opt
     """
     _validate(particles, layers, survival)
     options = options or TrackerOptions()
-    clock = time.perf_counter()
-    clouds, init, body, objective = _start(clouds, fps, model, options)
-    timings = {"initialise": time.perf_counter() - clock}
+    clouds, init, body, timings = prepare(clouds, fps, model, options)
+    objective = FrameObjective(body, options.max_distance_m)
     clock = time.perf_counter()
     rng = np.random.default_rng(options.seed)
     ndof = model.n_dofs
