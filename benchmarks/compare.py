@@ -9,7 +9,9 @@ clips (CMU 08_03, a walk of subject 08; CMU 16_35, a run of subject 16) generate
 folder (or ``--cache DIR``, which also keeps the clouds for reruns). Each sequence's stereo clouds are
 computed once (``app.pipeline.compute_clouds``); every method then tracks the same clouds with the same
 ``TrackerOptions`` (viewpoint = camera 0's centre, 1 500 points per frame, seed 0). Errors are against
-truth/joints.csv: lower-body MPJPE (hips, knees, ankles) and knee-flexion RMSE (tracking.metrics).
+truth/joints.csv: lower-body MPJPE (hips, knees, ankles) and knee-flexion RMSE (tracking.metrics). Beside
+the tracker as shipped, one row runs it on the motion model alone (``fit_proportions=False``,
+``refine_stiffness=0``): the state CONDENSATION searches, (G_t, μ_t, α), on the generic skeleton.
 
 Counting evaluations. ``BodyModel.attach`` (Eq. 3), ``residuals`` (Eq. 4 with the attachment held) and
 ``residuals_and_jacobian`` are wrapped at class level, so every call of every method is recorded with
@@ -215,7 +217,7 @@ def sequences(cache: Path, frames: int | None) -> list[Sequence]:
 # ------------------------------------------------------------------ runs
 @dataclass(frozen=True)
 class Run:
-    method: str            # "deterministic", "condensation", "annealed"
+    method: str            # "deterministic", "deterministic-mm" (motion model only), "condensation", "annealed"
     setting: str           # "", "P", "PxK"
     sequence: str
     mpjpe_mm: float
@@ -234,13 +236,16 @@ def run_method(method: str, particles: int, layers: int, seq: Sequence, model: M
         clock, cpu = time.perf_counter(), time.process_time()
         if method == "deterministic":
             track = track_sequence(seq.clouds, seq.fps, model, options)
+        elif method == "deterministic-mm":
+            track = track_sequence(seq.clouds, seq.fps, model,
+                                   replace(options, fit_proportions=False, refine_stiffness=0.0))
         elif method == "condensation":
             track = track_condensation(seq.clouds, seq.fps, model, options, particles=particles)
         else:
             track = track_annealed(seq.clouds, seq.fps, model, options, particles=particles, layers=layers)
         seconds, cpu = time.perf_counter() - clock, time.process_time() - cpu
     ev = evaluate(track.joint_positions, track.skeleton.names, seq.truth, seq.truth_names)
-    setting = "" if method == "deterministic" else (f"{particles}" if method == "condensation"
+    setting = "" if method.startswith("deterministic") else (f"{particles}" if method == "condensation"
                                                     else f"{particles}x{layers}")
     run = Run(method, setting, seq.name, 1e3 * ev.mpjpe_lower, float(np.rad2deg(ev.knee_rmse)), ev.swaps,
               log.evaluations(cost) if cost is not None else np.nan, tuple(int(c) for c in log.counts()),
@@ -297,7 +302,7 @@ def _match(det, filters) -> tuple[float, float, float, float] | None:
 def cost_ratio_line(summary: list[Summary]) -> str:
     """The last line (module docstring), on the errors averaged over the sequences."""
     det = next(s for s in summary if s.method == "deterministic")
-    e, w, n_e, n_w = _match(det, [s for s in summary if s.method != "deterministic"])
+    e, w, n_e, n_w = _match(det, [s for s in summary if s.method in FILTERS])
     if np.isfinite(e):
         return f"cost-ratio evaluations {e:.1f}  time {w:.1f}  at matched error {det.mpjpe_mm:.1f} mm"
     return (f"cost-ratio evaluations never within {_times(n_e)}  time never within {_times(n_w)}  "
@@ -310,7 +315,7 @@ def per_sequence_lines(runs: list[Run], names: list[str]) -> list[str]:
     for name in names:
         rs = [r for r in runs if r.sequence == name]
         det = next(r for r in rs if r.method == "deterministic")
-        filters = [r for r in rs if r.method != "deterministic"]
+        filters = [r for r in rs if r.method in FILTERS]
         e, w, n_e, n_w = _match(det, filters)
         best = min(filters, key=lambda r: r.mpjpe_mm)
         if np.isfinite(e):
@@ -329,6 +334,8 @@ def per_sequence_lines(runs: list[Run], names: list[str]) -> list[str]:
 def _label(s: Summary) -> str:
     if s.method == "deterministic":
         return "deterministic (variable style)"
+    if s.method == "deterministic-mm":
+        return "deterministic, motion model only (no proportions, no refinement)"
     return f"{s.method} {s.setting}" + (" particles" if s.method == "condensation" else " particles × layers")
 
 
@@ -346,10 +353,11 @@ def summary_table(summary: list[Summary], names: list[str]) -> str:
 
 
 STYLE = {"condensation": ("o-", "tab:blue"), "annealed": ("s-", "tab:orange")}
+FILTERS = tuple(STYLE)
 
 
-def _panel(ax, points: dict[str, list[tuple[float, float, str]]], det: tuple[float, float], title: str,
-           annotate: bool) -> None:
+def _panel(ax, points: dict[str, list[tuple[float, float, str]]], det: tuple[float, float],
+           det_mm: tuple[float, float] | None, title: str, annotate: bool) -> None:
     from matplotlib.ticker import LogLocator, NullFormatter
 
     for method, pts in points.items():
@@ -359,6 +367,8 @@ def _panel(ax, points: dict[str, list[tuple[float, float, str]]], det: tuple[flo
             for x, y, setting in pts:
                 ax.annotate(setting, (x, y), textcoords="offset points", xytext=(3, 4), fontsize=7)
     ax.plot([det[0]], [det[1]], "k*", markersize=13, label="deterministic")
+    if det_mm is not None:
+        ax.plot([det_mm[0]], [det_mm[1]], "*", color="0.55", markersize=10, label="deterministic, motion model only")
     ax.axhline(det[1], color="k", lw=0.8, ls="--")
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -388,7 +398,9 @@ def plot(runs: list[Run], summary: list[Summary], names: list[str], path: Path) 
                                       ("evaluations", "evaluations of Eq. 4, all sequences"))):
         ax = fig.add_subplot(grid[0, k * half:(k + 1) * half])
         pts = {m: [(getattr(s, key), s.mpjpe_mm, s.setting) for s in summary if s.method == m] for m in STYLE}
-        _panel(ax, pts, (getattr(det, key), det.mpjpe_mm), f"mean over the {len(names)} sequences", True)
+        mm = next((s for s in summary if s.method == "deterministic-mm"), None)
+        _panel(ax, pts, (getattr(det, key), det.mpjpe_mm), None if mm is None else (getattr(mm, key), mm.mpjpe_mm),
+               f"mean over the {len(names)} sequences", True)
         ax.set_xlabel(label)
         ax.set_ylabel("lower-body MPJPE (mm)")
         if k == 0:
@@ -398,7 +410,8 @@ def plot(runs: list[Run], summary: list[Summary], names: list[str], path: Path) 
         rs = [r for r in runs if r.sequence == name]
         d = next(r for r in rs if r.method == "deterministic")
         pts = {m: [(r.seconds, r.mpjpe_mm, r.setting) for r in rs if r.method == m] for m in STYLE}
-        _panel(ax, pts, (d.seconds, d.mpjpe_mm), name, False)
+        dm = next((r for r in rs if r.method == "deterministic-mm"), None)
+        _panel(ax, pts, (d.seconds, d.mpjpe_mm), None if dm is None else (dm.seconds, dm.mpjpe_mm), name, False)
         ax.set_xlabel("wall time (s)")
         if j == 0:
             ax.set_ylabel("lower-body MPJPE (mm)")
@@ -496,7 +509,8 @@ def main() -> None:
                   f"{cost.unit_ms:.2f} ms): " + ", ".join(f"{k} {cost.ratio(i):.2f}" for i, k in enumerate(KINDS)),
                   flush=True)
         runs.append(replace(run, evaluations=log.evaluations(cost)))
-        jobs = [("condensation", p, 1) for p in cond] + [("annealed", p, layers) for p in ann]
+        jobs = ([("deterministic-mm", 0, 0)] + [("condensation", p, 1) for p in cond]
+                + [("annealed", p, layers) for p in ann])
         for method, p, k in jobs:
             runs.append(run_method(method, p, k, seq, model, cost)[0])
         for r in runs[-1 - len(jobs):]:

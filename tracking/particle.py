@@ -27,9 +27,10 @@ rate", which makes the likelihood free of the objective's scale; ``survival = 1`
 Defaults. The noise levels and survival rates were chosen on body-sampled clouds of CMU 07_03 (walk) and
 09_05 (run), 12 frames each, two seeds. None of these clips is among the benchmark's sequences. With 300
 CONDENSATION particles, survival 0.05 and the noise levels below gave 47 mm lower-body MPJPE on those
-clouds; survival 0.5 with half the noise gave 68 mm. For the annealed filter (200 × 5), 0.5 / 0.7 / 1×
-the per-frame motion beat the variants tried: shrink 0.5 or 0.8, noise 0.7× or 1.4×, survival 0.3 or 0.7,
-a constant-velocity prediction, and diffusion proportional to the particles' spread.
+clouds; survival 0.5 with half the noise gave 68 mm. For the annealed filter (200 × 5), survival 0.5,
+shrink 0.7 and a diffusion of 1× the per-frame motion (81 mm; the run clip is the hard one) beat the
+variants tried: shrink 0.5 or 0.8, diffusion 0.7× or 1.4×, survival 0.3 or 0.7, 10 layers of 100,
+a constant-velocity prediction, and diffusion proportional to the particles' spread (86–170 mm).
 
 Randomness: every draw comes from ``numpy.random.default_rng(options.seed)``, so a seeded run repeats
 exactly. One "evaluation" is F_t over one frame's points (attachment Eq. 3 included), counted in
