@@ -8,6 +8,7 @@ the mean objective F_t; the same filter with uniform weights (survival = 1: the 
 so the property fails for a filter whose weighting is broken.
 """
 
+import body_clouds
 import numpy as np
 import pytest
 
@@ -35,13 +36,8 @@ OPTIONS = TrackerOptions(viewpoint=tuple(VIEWPOINT), max_points=300, seed=3)
 
 
 def visible_cloud(body, g, angles, rng, n=600, noise_m=0.01):
-    """Skin points whose outward normal faces VIEWPOINT (a crude visibility test), with noise."""
-    pts, part = body.sample_skin(g, angles, 2 * n, rng)
-    _, grad = body.field_and_gradient(g, angles, pts, part)
-    normals = -grad / np.linalg.norm(grad, axis=1, keepdims=True)
-    facing = np.sum(normals * (VIEWPOINT - pts), axis=1) > 0
-    pts = pts[facing][:n]
-    return pts + rng.normal(scale=noise_m, size=pts.shape)
+    """Skin points facing VIEWPOINT with noise (tests/tracking/body_clouds.py)."""
+    return body_clouds.visible_cloud(body, g, angles, rng, VIEWPOINT, n=n, noise_m=noise_m)
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ with the subject's own skeleton; the tracker starts from the generic skeleton an
 Points are sampled on the half of the skin that faces a sensor, with 1 cm noise, like a stereo cloud.
 """
 
+import body_clouds
 import numpy as np
 import pytest
 
@@ -20,13 +21,8 @@ VIEWPOINT = np.array([2.0, -3.5, 1.3])
 
 
 def visible_cloud(body, g, angles, rng, n=2500, noise_m=0.01):
-    """Skin points whose outward normal faces VIEWPOINT (a crude visibility test), with noise."""
-    pts, part = body.sample_skin(g, angles, 2 * n, rng)
-    _, grad = body.field_and_gradient(g, angles, pts, part)
-    normals = -grad / np.linalg.norm(grad, axis=1, keepdims=True)
-    facing = np.sum(normals * (VIEWPOINT - pts), axis=1) > 0
-    pts = pts[facing][:n]
-    return pts + rng.normal(scale=noise_m, size=pts.shape)
+    """Skin points facing VIEWPOINT with noise (tests/tracking/body_clouds.py)."""
+    return body_clouds.visible_cloud(body, g, angles, rng, VIEWPOINT, n=n, noise_m=noise_m)
 
 
 @pytest.fixture(scope="module")
