@@ -11,7 +11,7 @@ not hide the other's), with tracemalloc on from the start (the input counts) and
   the walker, 1 cm noise, cut to the tracker's 1 500 points as `strider track` keeps them. Nothing is
   cached: every frame's cloud is drawn afresh, then handed to the tracker as `strider track` does
   (app.pipeline.tracker_input). Prints lower-body MPJPE over the first and the last 100 frames
-  (drift).
+  (a third of the sequence when shorter): drift.
 - **stereo**: :func:`app.pipeline.compute_clouds` over an input folder whose frames are symlinks into
   ``sample_data/walk`` played back and forth (0…27, 26…1, 0…), i.e. the image side of `strider track`
   (clouds cut as they are produced to the tracker's 1 500 points, as `strider track` does).
@@ -131,7 +131,7 @@ def run_tracker(n_frames: int, options: dict | None = None) -> dict:
     out = _usage(cpu, wall)
     tracemalloc.stop()
     truth = walk.truth(n_frames)
-    window = min(100, n_frames)
+    window = max(1, min(100, n_frames // 3))  # first and last third, at most 100 frames each
     for name, frames in (("first", np.arange(window)), ("last", np.arange(n_frames - window, n_frames))):
         ev = evaluate(track.joint_positions, track.skeleton.names, truth, walk.skeleton.names, frames=frames)
         out[f"mpjpe_lower_{name}_mm"] = ev.mpjpe_lower * 1000
@@ -181,7 +181,8 @@ def main() -> None:
         runs = {}
         for n in (args.base, args.frames):
             r = runs[n] = child(part, n)
-            extra = (f"MPJPE-lower first/last 100 {r['mpjpe_lower_first_mm']:.1f}/{r['mpjpe_lower_last_mm']:.1f} mm, "
+            extra = (f"MPJPE-lower first/last {min(100, n // 3)} frames {r['mpjpe_lower_first_mm']:.1f}/"
+                     f"{r['mpjpe_lower_last_mm']:.1f} mm, "
                      f"swaps {r['swaps_first']}/{r['swaps_last']}, flagged {r['flagged']}, "
                      f"input clouds {r['input_mb']:.1f} MB" if part == "tracker" else
                      f"clouds kept {r['kept_mb']:.1f} MB ({r['points_mean']:.0f} points/frame)")

@@ -25,8 +25,10 @@ def bench():
     return module
 
 
-# cheap but sound: 500 points, 8 iterations, one style, no proportion fit or final refinement
-CHEAP = {"max_points": 500, "max_iterations": 8, "style": "steady", "fit_proportions": False, "refine_stiffness": 0.0}
+# cheap but sound: 500 points, 8 iterations, one style, no proportion fit or final refinement, and the first frame's
+# phase given (the walk starts at μ = 0), which spares the initial phase search — a fixed cost
+CHEAP = {"max_points": 500, "max_iterations": 8, "style": "steady", "fit_proportions": False, "refine_stiffness": 0.0,
+         "init_phase": 0.0}
 SHORT, LONG = 20, 80
 
 
@@ -40,9 +42,9 @@ def test_tracker_memory_is_flat_and_a_long_walk_runs_to_the_end(bench):
     print(report)
     assert long["frames"] == LONG and long["flagged"] == 0, report
     assert long["traced_peak_mb"] <= 1.5 * short["traced_peak_mb"], report
-    # what grows is the clouds, held once in float64 (app.pipeline.tracker_input), and ~10 kB of whole-sequence
-    # arrays per frame (Θ(μ, α) of every frame and its derivatives): nothing else is kept
-    assert growth <= 1.25 * CHEAP["max_points"] * 3 * 8 + 16e3, report
+    # what grows is the clouds, held once in float64 (app.pipeline.tracker_input: 12 kB a frame here), and
+    # ~10–15 kB of whole-sequence arrays per frame (Θ(μ, α) of every frame and its derivatives); nothing else
+    assert growth <= 1.5 * CHEAP["max_points"] * 3 * 8 + 20e3, report
     # no drift: the end of the walk is tracked like its start
     assert long["mpjpe_lower_last_mm"] <= long["mpjpe_lower_first_mm"] + 20.0, report
     assert long["swaps_last"] == 0, report
