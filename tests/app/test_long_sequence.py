@@ -61,4 +61,7 @@ def test_stereo_memory_is_flat(bench):
     assert long["frames"] == 112
     assert long["kept_mb"] <= 112 * 1500 * 3 * 4 / 1e6 + 1e-9  # cut to the tracker's points as produced
     assert long["traced_peak_mb"] <= 1.5 * short["traced_peak_mb"], report
-    assert growth <= 1.25 * 1500 * 3 * 4, report
+    # a leak of per-frame data grows by ≥ 0.9 MB a frame (one 640×480 image); the traced peak itself
+    # moves by a few MB between runs on a busy machine (≈ 35 kB a frame over 84 frames seen), so the
+    # bound sits well above that noise and far below an image; the clouds kept are bounded just above
+    assert growth <= 100e3, report
