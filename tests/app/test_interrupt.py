@@ -112,7 +112,9 @@ def leftovers(parent: Path, out: Path) -> list[str]:
 def test_ctrl_c_during_stereo_leaves_nothing(small_input: Path, tmp_path: Path):
     out = tmp_path / "out"
     run = Run(small_input, out, "--no-video")
-    run.wait_for(progress("stereo", 2))
+    # the first progress line (stereo prints at most every 0.2 s, and an idle machine does 8 frames in
+    # ~0.3 s, so "2/8" may never be printed); if stereo is over when the signal lands, tracking takes it
+    run.wait_for(progress("stereo", 1))
     code = run.stop(signal.SIGINT)
     assert code == 130, run.lines
     assert "strider: interrupted" in run.lines, run.lines
