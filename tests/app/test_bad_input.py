@@ -15,13 +15,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from sample_input import cut_sample
 
 from app.cli import main
 from tracking.model_files import MOCAP_DIR, generic_skeleton_path
 from tracking.motion_model import load_motion_model, save_motion_model
 
-ROOT = Path(__file__).resolve().parents[2]
-SAMPLE = ROOT / "sample_data" / "walk"
 CLIP = MOCAP_DIR / "07" / "07_01.bvh"
 FRAMES = 4
 
@@ -30,14 +29,7 @@ FRAMES = 4
 def small_input(tmp_path_factory) -> Path:
     """A 4-frame input folder (rig, background, cam0–cam2, truth) cut from sample_data/walk."""
     root = tmp_path_factory.mktemp("bad-input") / "walk4"
-    root.mkdir()
-    shutil.copy(SAMPLE / "rig.yaml", root / "rig.yaml")
-    shutil.copytree(SAMPLE / "background", root / "background")
-    for cam in ("cam0", "cam1", "cam2"):
-        (root / cam).mkdir()
-        for p in sorted((SAMPLE / cam).iterdir())[:FRAMES]:
-            shutil.copy(p, root / cam / p.name)
-    return root
+    return cut_sample(root, FRAMES)
 
 
 @pytest.fixture

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import errno
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -19,12 +18,12 @@ import time
 from pathlib import Path
 
 import pytest
+from sample_input import cut_sample
 
 from app.cli import main
 from app.pipeline import OutputFolder
 
 ROOT = Path(__file__).resolve().parents[2]
-SAMPLE = ROOT / "sample_data" / "walk"
 FRAMES = 8
 FAST = ["--iterations", "2", "--max-points", "200", "--style", "steady"]  # reach the video quickly
 
@@ -32,14 +31,7 @@ FAST = ["--iterations", "2", "--max-points", "200", "--style", "steady"]  # reac
 @pytest.fixture(scope="module")
 def small_input(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("interrupt") / "walk8"
-    root.mkdir()
-    shutil.copy(SAMPLE / "rig.yaml", root / "rig.yaml")
-    shutil.copytree(SAMPLE / "background", root / "background")
-    for cam in ("cam0", "cam1", "cam2"):
-        (root / cam).mkdir()
-        for p in sorted((SAMPLE / cam).iterdir())[:FRAMES]:
-            shutil.copy(p, root / cam / p.name)
-    return root
+    return cut_sample(root, FRAMES)
 
 
 def previous_out(out: Path) -> dict[str, bytes]:
