@@ -125,6 +125,10 @@ class BodyModel:
         self._slots = slots
         self._part_of_prim = np.zeros((n_prim, n_parts))
         self._part_of_prim[np.arange(n_prim), prims.part] = 1.0
+        # attachment: ρ_i² = (X − o_i)ᵀ M_i (X − o_i) with M_i = R_j A_i diag(1/r_i²) A_iᵀ R_jᵀ
+        self._metric_bone = (prims.axes / radii[:, None, :] ** 2) @ prims.axes.transpose(0, 2, 1)
+        self._r_max = radii.max(axis=1)
+        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # kinematics: only the joints that carry parts and their ancestors
         n_joints = skeleton.n_joints
         anc = skeleton.ancestors_mask()
@@ -251,6 +255,95 @@ class BodyModel:
         rot, pos, _, _ = self._kinematics(g, a)
         return self._fields_and_distances(x, rot, pos)[0]
 
+    def _attach_constants(self, max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose-independent parts of :meth:`_attach_form` for one ``max_distance_m``: the factors (P, 6) of
+        M_i's entries (−a_i, doubled off the diagonal), the constant terms a_i + s_i (P,) and the part
+        weights b_i exp(−s_i) (P, B). Kept for the last few distances."""
+        hit = self._attach_cache.get(max_distance_m)
+        if hit is not None:
+            return hit
+        a = self._a[:-1]
+        t_in = (1.0 + max_distance_m / self._r_max) ** 2 * (1.0 - 1e-9)
+        shift = np.minimum(a * (t_in - 1.0), 30.0)
+        out = (-a[:, None] * np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0]), a + shift,
+               (self._b[:-1] * np.exp(-shift))[:, None] * self._part_of_prim)
+        if len(self._attach_cache) >= 8:
+            self._attach_cache.pop(next(iter(self._attach_cache)))
+        self._attach_cache[max_distance_m] = out
+        return out
+
+    def _attach_form(self, rot: np.ndarray, pos: np.ndarray,
+                     max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The exponents of Eq. 2 as one linear map of quadratic features of the point, for :meth:`_attach_points`.
+
+        With Y = X − p_root and d_i = o_i − p_root (o_i the primitive's world centre), ρ_i² = |u_i|² =
+        (Y − d_i)ᵀ M_i (Y − d_i), M_i = R_j A_i diag(1/r_i²) A_iᵀ R_jᵀ, is a quadratic polynomial in Y, so
+        every primitive's shifted exponent E'_i = −a_i (ρ_i² − 1) + s_i is ``coef (P, 10) @ φ(Y)`` with
+        φ = (y₀², y₁², y₂², y₀y₁, y₀y₂, y₁y₂, y₀, y₁, y₂, 1). The shift s_i = min(a_i (T_i − 1), 30),
+        T_i = (1 + max_distance_m / r_max,i)², makes E'_i ≥ 0 a sufficient test for "within the outlier
+        distance of primitive i": it implies ρ_i² ≤ T_i, so the radial distance |q_i| (1 − 1/ρ_i) ≤
+        r_max,i (ρ_i − 1) ≤ max_distance_m. The part weights (P, B) carry exp(−s_i) so that
+        exp(E')ᵀ @ weights = f^b. (The expansion costs accuracy: E' is exact to about 1e-12, against 1e-14
+        for the per-primitive evaluation of :meth:`_fields_and_distances`.)
+
+        Returns coef (P, 10), weights (P, B) and the root position p_root (3,).
+        """
+        factors, const, weights = self._attach_constants(max_distance_m)
+        pj = self.primitives.joint
+        rj = rot[pj]
+        root = pos[0]
+        d = pos[pj] - root + (rj @ self.primitives.centres[:, :, None])[:, :, 0]
+        m = rj @ self._metric_bone @ rj.transpose(0, 2, 1)  # (P, 3, 3) world metric
+        md = (m @ d[:, :, None])[:, :, 0]
+        coef = np.empty((self._n_prim, 10))
+        np.multiply(m.reshape(-1, 9)[:, [0, 4, 8, 1, 2, 5]], factors, out=coef[:, :6])
+        np.multiply(md, -2.0 * factors[:, :3], out=coef[:, 6:9])
+        coef[:, 9] = const + factors[:, 0] * (d * md).sum(axis=1)
+        return coef, weights, root
+
+    def _attach_points(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray, max_distance_m: float,
+                       chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 3 for points x (N, 3): the part (N,) (−1 for outliers) and f^b (N,) of the part nearest C.
+
+        Every primitive's exponent comes from one (P, 10) @ (10, n) product (:meth:`_attach_form`), then
+        one exp and one (n, P) @ (P, B) product give the fields; no per-primitive temporaries. The outlier
+        test needs the radial distance only for the points that are not within ``max_distance_m`` of some
+        primitive by the sufficient test E'_i ≥ 0; those (few) are evaluated exactly by
+        :meth:`_fields_and_distances`.
+        """
+        coef, weights, root = self._attach_form(rot, pos, max_distance_m)
+        n, n_parts = len(x), weights.shape[1]
+        part = np.empty(n, dtype=np.intp)
+        f_part = np.empty(n)
+        near = np.empty(n, dtype=bool)
+        yt = (x - root).T
+        phi = np.empty((10, min(chunk, n)))
+        phi[9] = 1.0
+        row = np.arange(min(chunk, n)) * n_parts
+        for i in range(0, n, chunk):
+            y = yt[:, i:i + chunk]
+            m = y.shape[1]
+            ph = phi[:, :m]
+            np.multiply(y, y, out=ph[:3])
+            np.multiply(y[0], y[1:], out=ph[3:5])
+            np.multiply(y[1], y[2], out=ph[5])
+            ph[6:9] = y
+            e = coef @ ph  # (P, m): E'_i
+            np.greater_equal(e.max(axis=0), 0.0, out=near[i:i + m])
+            np.maximum(e, -600.0, out=e)  # exp is several times slower where it underflows
+            np.exp(e, out=e)
+            f = e.T @ weights  # (m, B): f^b
+            dev = np.subtract(f, self.level)
+            np.abs(dev, out=dev)
+            p = np.argmin(dev, axis=1)
+            part[i:i + m] = p
+            np.take(f, row[:m] + p, out=f_part[i:i + m])
+        far = np.flatnonzero(~near)
+        if len(far):
+            dist = self._fields_and_distances(x[far], rot, pos)[1]
+            part[far[dist > max_distance_m]] = -1
+        return part, f_part
+
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
                               chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
         """Every part's field (N, B) and the radial distance (N,) to the nearest primitive (metres,
@@ -286,9 +379,19 @@ class BodyModel:
             raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
         g, a, x = self._check(global_pose, joint_angles, points)
         rot, pos, _, _ = self._kinematics(g, a)
-        fields, dist = self._fields_and_distances(x, rot, pos)
-        part = np.argmin(np.abs(fields - self.level), axis=1)
-        return np.where(dist > max_distance_m, -1, part)
+        return self._attach_points(x, rot, pos, max_distance_m)[0]
+
+    def attach_and_residuals(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray, *,
+                             max_distance_m: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+        """The attachment (N,) of :meth:`attach` (Eq. 3) and the residuals f^b(X) − C (n,) of Eq. 4 over the
+        attached points in their order, as ``residuals(…, attach(…))`` but from one field evaluation: the
+        field of the chosen part is the one Eq. 3 compared with C."""
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        g, a, x = self._check(global_pose, joint_angles, points)
+        rot, pos, _, _ = self._kinematics(g, a)
+        part, f_part = self._attach_points(x, rot, pos, max_distance_m)
+        return part, f_part[part >= 0] - self.level
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _attached_field(self, x, att, s, so, gradient: bool):

@@ -1,0 +1,97 @@
+"""The body model's fast kernels against direct evaluations: attachment (Eq. 3), the fused attachment and
+residuals (Eq. 4), forward kinematics."""
+
+import numpy as np
+import pytest
+
+from tracking.body import BodyModel
+from tracking.bvh import read_bvh
+from tracking.model_files import MOCAP_DIR
+from tracking.skeleton import forward_kinematics, generic_skeleton
+
+
+@pytest.fixture(scope="module")
+def walk():
+    motion = read_bvh(MOCAP_DIR / "07" / "07_01.bvh")
+    return motion, BodyModel(motion.skeleton)
+
+
+def _scene(motion, body, rng, n=800):
+    """A perturbed mocap pose anywhere in a 4 m room and a cloud of noisy skin points plus 15 % strays."""
+    t = rng.integers(len(motion.rotations))
+    g = motion.global_poses()[t].copy()
+    g[:3] += rng.uniform(-2.0, 2.0, size=3)
+    a = motion.rotations[t] + rng.normal(scale=0.1, size=motion.rotations[t].shape)
+    skin, _ = body.sample_skin(g, a, n, rng)
+    cloud = skin + rng.normal(scale=rng.choice([0.003, 0.02, 0.05]), size=skin.shape)
+    strays = skin[: n // 6] + rng.normal(scale=0.2, size=(n // 6, 3))
+    return g, a, np.vstack([cloud, strays])
+
+
+def _reference_attach(body, g, a, x, max_distance_m):
+    """Eq. 3 written out per primitive: argmin_b |f^b − C|, outlier beyond ``max_distance_m`` of every
+    ellipsoid by the radial estimate |q_i| (1 − 1/|u_i|) (see :mod:`tracking.body`)."""
+    rot, pos = forward_kinematics(body.skeleton, g, a)
+    prims = body.primitives
+    fields = body.part_fields(g, a, x)
+    dist = np.full(len(x), np.inf)
+    for i in range(len(prims.part)):
+        j = prims.joint[i]
+        q = ((x - pos[j]) @ rot[j] - prims.centres[i]) @ prims.axes[i]  # primitive frame, metres
+        rho = np.linalg.norm(q / prims.radii[i], axis=1)
+        radial = np.where(rho > 1e-9, np.linalg.norm(q, axis=1) * (1.0 - 1.0 / np.maximum(rho, 1e-9)),
+                          -prims.radii[i].min())
+        dist = np.minimum(dist, radial)
+    part = np.argmin(np.abs(fields - body.level), axis=1)
+    return np.where(dist > max_distance_m, -1, part), fields
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_attach_agrees_with_direct_evaluation(walk, seed):
+    motion, body = walk
+    rng = np.random.default_rng(seed)
+    g, a, x = _scene(motion, body, rng)
+    max_distance_m = [0.05, 0.1, 0.2][seed % 3]
+    att = body.attach(g, a, x, max_distance_m=max_distance_m)
+    ref, fields = _reference_attach(body, g, a, x, max_distance_m)
+    assert 0 < np.count_nonzero(ref < 0) < len(x)
+    same = att == ref
+    assert same.mean() >= 0.999
+    r = body.residuals(g, a, x, att)
+    keep = same[att >= 0]
+    np.testing.assert_allclose(r[keep], fields[same & (att >= 0), att[same & (att >= 0)]] - body.level,
+                               rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_attach_and_residuals_equals_the_two_calls(walk, seed):
+    motion, body = walk
+    rng = np.random.default_rng(100 + seed)
+    g, a, x = _scene(motion, body, rng)
+    max_distance_m = [0.05, 0.1, 0.2][seed % 3]
+    att, r = body.attach_and_residuals(g, a, x, max_distance_m=max_distance_m)
+    np.testing.assert_array_equal(att, body.attach(g, a, x, max_distance_m=max_distance_m))
+    assert r.shape == (np.count_nonzero(att >= 0),)
+    np.testing.assert_allclose(r, body.residuals(g, a, x, att), rtol=0, atol=1e-12)
+
+
+def test_attach_chunks_and_edge_cases():
+    body = BodyModel(generic_skeleton())
+    rng = np.random.default_rng(9)
+    g, a = np.zeros(6), rng.uniform(-0.3, 0.3, size=(body.skeleton.n_joints, 3))
+    x, _ = body.sample_skin(g, a, 700, rng)
+    x += rng.normal(scale=0.03, size=x.shape)
+    rot, pos, _, _ = body._kinematics(g, a)
+    whole = body._attach_points(x, rot, pos, 0.1)
+    for chunk in (1, 64, 699):
+        part, f = body._attach_points(x, rot, pos, 0.1, chunk=chunk)
+        np.testing.assert_array_equal(part, whole[0])
+        np.testing.assert_allclose(f, whole[1], rtol=0, atol=1e-12)
+    att, r = body.attach_and_residuals(g, a, np.zeros((0, 3)))
+    assert att.shape == (0,) and r.shape == (0,)
+    far = np.full((3, 3), 50.0, dtype=np.float32)  # every exponent underflows
+    att, r = body.attach_and_residuals(g, a, far)
+    assert np.all(att == -1) and r.shape == (0,)
+    att, r = body.attach_and_residuals(g, a, far, max_distance_m=1e3)  # too far for any field, not an outlier
+    assert np.all(att >= 0)
+    np.testing.assert_allclose(r, -body.level, atol=1e-12)
