@@ -136,17 +136,29 @@ class BodyModel:
         self._anc_part = anc[:, self.part_joint]  # (J, B): DOFs of joint j move part b
         anc_full = skeleton.ancestors_mask()
         needed = anc_full[:, self.part_joint].any(axis=1)
-        depth = np.zeros(n_joints, dtype=int)
-        for j in range(1, n_joints):
-            depth[j] = depth[skeleton.parents[j]] + 1
-        self._levels = [np.flatnonzero(needed & (depth == d)) for d in range(1, depth.max() + 1)]
-        self._levels = [js for js in self._levels if len(js)]
         self._needed_joints = np.flatnonzero(needed)
+        # forward kinematics by pointer jumping over the needed joints (compact indices 0..K−1, K = an
+        # identity): after step s, joint k holds the product of the 2^(s+1) transforms ending at it
+        n_needed = len(self._needed_joints)
+        compact = np.full(n_joints, n_needed)
+        compact[self._needed_joints] = np.arange(n_needed)
+        ptr = np.append(compact[np.maximum(skeleton.parents[self._needed_joints], 0)], n_needed)
+        ptr[compact[0]] = n_needed
+        self._fk_steps: list[np.ndarray] = []
+        while (ptr[:n_needed] != n_needed).any():
+            self._fk_steps.append(ptr)
+            ptr = ptr[ptr]
+        self._fk_template = np.zeros((n_needed + 1, 4, 4))  # local homogeneous transforms [R_local, offset]
+        self._fk_template[:, 3, 3] = 1.0
+        self._fk_template[n_needed, :3, :3] = np.eye(3)
+        self._fk_template[:n_needed, :3, 3] = skeleton.offsets[self._needed_joints]
         order_axes = np.array([["XYZ".index(c) for c in o] for o in skeleton.orders])  # (J, 3)
         self._order_axes = order_axes
         eye = np.eye(3)
         self._k1 = _skew(eye[order_axes])  # (J, 3 slots, 3, 3)
         self._k2 = self._k1 @ self._k1
+        self._rodrigues_base = eye + self._k2  # R = (I + K²) + sin θ K − cos θ K²
+        self._neg_k2 = -self._k2
         self._parent0 = np.maximum(skeleton.parents, 0)
 
     # ---------------------------------------------------------------- kinematics
@@ -161,7 +173,7 @@ class BodyModel:
         rotation factors, and the per-joint partial products needed for DOF axes.
 
         The last results are kept (keyed by the exact pose bytes): an optimiser evaluates one pose several
-        times (attachment, residuals, Jacobian), and forward kinematics is a Python loop over tree levels.
+        times (attachment, residuals, Jacobian).
         """
         key = global_pose.tobytes() + joint_angles.tobytes()
         hit = self._fk_cache.get(key)
@@ -174,30 +186,40 @@ class BodyModel:
         return out
 
     def _kinematics_uncached(self, global_pose: np.ndarray, joint_angles: np.ndarray):
+        """Forward kinematics of the needed joints (see :meth:`_kinematics`).
+
+        The root's rotation R_z R_y R_x and its factors come from scalar trigonometry; each joint slot's
+        rotation from Rodrigues' formula (I + K²) + sin θ K − cos θ K² with the slot's constant axis
+        matrix K; the world transforms by ⌈log₂ depth⌉ pointer-jumping steps over stacked 4×4 homogeneous
+        transforms (three steps for the CMU tree) instead of one step per tree level.
+        """
         g = global_pose
         cx, sx, cy, sy, cz, sz = (math.cos(g[3]), math.sin(g[3]), math.cos(g[4]), math.sin(g[4]),
                                   math.cos(g[5]), math.sin(g[5]))
-        rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-        ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-        rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
-        rzy = rz @ ry
-        s = np.sin(joint_angles)[:, :, None, None]
-        c = np.cos(joint_angles)[:, :, None, None]
-        e = np.eye(3) + s * self._k1 + (1.0 - c) * self._k2  # (J, 3, 3, 3): Rodrigues per slot
+        czy, szy = cz * sy, sz * sy
+        root = np.array([[[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]],  # R_z
+                         [[cz * cy, -sz, czy], [sz * cy, cz, szy], [-sy, 0.0, cy]],  # R_z R_y
+                         [[cz * cy, czy * sx - sz * cx, czy * cx + sz * sx],  # R_z R_y R_x
+                          [sz * cy, szy * sx + cz * cx, szy * cx - cz * sx],
+                          [-sy, cy * sx, cy * cx]]])
+        e = np.sin(joint_angles)[:, :, None, None] * self._k1  # (J, 3, 3, 3): Rodrigues per slot
+        e += np.cos(joint_angles)[:, :, None, None] * self._neg_k2
+        e += self._rodrigues_base
         e01 = e[:, 0] @ e[:, 1]
-        local = e01 @ e[:, 2]
+        needed = self._needed_joints
+        k = len(needed)
+        t = self._fk_template.copy()
+        np.matmul(e01[needed], e[needed, 2], out=t[:k, :3, :3])
+        t[0, :3, :3] = root[2]
+        t[0, :3, 3] = g[:3] + self.skeleton.offsets[0]
+        for ptr in self._fk_steps:
+            t = t[ptr] @ t
         n = self.skeleton.n_joints
         rot = np.zeros((n, 3, 3))
         pos = np.zeros((n, 3))
-        rot[0] = rzy @ rx
-        pos[0] = g[:3] + self.skeleton.offsets[0]
-        parents, offsets = self.skeleton.parents, self.skeleton.offsets
-        for js in self._levels:
-            ps = parents[js]
-            rp = rot[ps]
-            rot[js] = rp @ local[js]
-            pos[js] = pos[ps] + (rp @ offsets[js][:, :, None])[:, :, 0]
-        return rot, pos, (rz, rzy), (e[:, 0], e01)
+        rot[needed] = t[:k, :3, :3]
+        pos[needed] = t[:k, :3, 3]
+        return rot, pos, (root[0], root[1]), (e[:, 0], e01)
 
     def _dof_twists(self, rot, pos, factors, partial, dofs: np.ndarray) -> np.ndarray:
         """(6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``."""

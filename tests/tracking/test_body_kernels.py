@@ -95,3 +95,35 @@ def test_attach_chunks_and_edge_cases():
     att, r = body.attach_and_residuals(g, a, far, max_distance_m=1e3)  # too far for any field, not an outlier
     assert np.all(att >= 0)
     np.testing.assert_allclose(r, -body.level, atol=1e-12)
+
+
+def _axis_rotation(axis: int, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = (axis + 1) % 3, (axis + 2) % 3  # cyclic, so R_y[0, 2] = +sin
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+@pytest.mark.parametrize("which", ["cmu", "generic"])
+def test_kinematics_match_direct_products(walk, which):
+    body = walk[1] if which == "cmu" else BodyModel(generic_skeleton(1.6))
+    sk = body.skeleton
+    rng = np.random.default_rng(11)
+    for _ in range(4):
+        g = np.concatenate([rng.normal(scale=3.0, size=3), rng.uniform(-np.pi, np.pi, size=3)])
+        a = rng.uniform(-np.pi, np.pi, size=(sk.n_joints, 3))
+        rot, pos, (rz, rzy), (e0, e01) = body._kinematics_uncached(g, a)
+        rot_ref, pos_ref = forward_kinematics(sk, g, a)
+        needed = body._needed_joints
+        np.testing.assert_allclose(rot[needed], rot_ref[needed], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(pos[needed], pos_ref[needed], rtol=0, atol=1e-12)
+        assert not rot[np.setdiff1d(np.arange(sk.n_joints), needed)].any()
+        np.testing.assert_allclose(rz, _axis_rotation(2, g[5]), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(rzy, rz @ _axis_rotation(1, g[4]), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(rzy @ _axis_rotation(0, g[3]), rot[0], rtol=0, atol=1e-15)
+        for j in range(sk.n_joints):
+            axes = ["XYZ".index(c) for c in sk.orders[j]]
+            ref0 = _axis_rotation(axes[0], a[j, 0])
+            np.testing.assert_allclose(e0[j], ref0, rtol=0, atol=1e-15)
+            np.testing.assert_allclose(e01[j], ref0 @ _axis_rotation(axes[1], a[j, 1]), rtol=0, atol=1e-15)
