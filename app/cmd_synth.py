@@ -54,6 +54,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--body-shape", type=Path, default=None, metavar="JSON",
                    help="girths of the body: a JSON object of BodyShape parameters (or another sequence's "
                    "truth/body.json); missing parameters take the defaults")
+    g.add_argument("--body-model", choices=("soft", "capsules"), default=D.body_model,
+                   help="the person rendered: soft = the tracker's own soft-object body (in-model); capsules = "
+                   "a differently built surface on the same skeleton (tapered capsule limbs, rounded-box trunk "
+                   "and feet, smooth-min blends; app.synth_capsule_body), to measure model mismatch "
+                   "(default %(default)s; --body-shape is for soft only)")
     g.add_argument("--blend", type=Path, default=None, metavar="OTHER.bvh",
                    help="move into this second clip (e.g. walk → run), phase-matched at the heel strikes")
     g.add_argument("--blend-at", type=int, default=None, metavar="S", help="output frame where the blend starts")
@@ -91,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     opts = SynthOptions(
         clip=args.clip, output=args.output, fps=args.fps, frames=args.frames, start_s=args.start,
         distance_m=args.distance, heading_deg=args.heading, seed=args.seed, texture_seed=args.texture_seed,
-        height_m=args.height, body_shape=args.body_shape, rig_yaml=args.rig_yaml,
+        height_m=args.height, body_shape=args.body_shape, body_model=args.body_model, rig_yaml=args.rig_yaml,
         camera_height_m=args.camera_height, baseline_m=args.baseline,
         width=args.size[0], height=args.size[1], hfov_deg=args.hfov, blend=args.blend, blend_at=args.blend_at,
         blend_frames=args.blend_frames, exposure=args.exposure, noise=args.noise, image_format=args.format,

@@ -1,9 +1,10 @@
 """``strider synth``: a synthetic trinocular sequence with ground truth, in the input-folder layout.
 
-A mocap clip poses the soft-object body (:mod:`tracking.body`); the motion is resampled to the camera
-rate, optionally blended into a second clip, and placed so that the person crosses in front of the rig
-(:mod:`app.synth_motion`); three cameras of a Digiclops-like rig render it in a textured room
-(:mod:`app.synth_scene`, :mod:`app.synth_texture`). Output folder (the input-folder contract)::
+A mocap clip poses the soft-object body (:mod:`tracking.body`), or with ``body_model="capsules"`` a body
+built differently on the same skeleton (:mod:`app.synth_capsule_body`: the tracker off its own model); the
+motion is resampled to the camera rate, optionally blended into a second clip, and placed so that the
+person crosses in front of the rig (:mod:`app.synth_motion`); three cameras of a Digiclops-like rig render
+it in a textured room (:mod:`app.synth_scene`, :mod:`app.synth_texture`). Output folder (the input-folder contract)::
 
     DIR/rig.yaml                    fps and cameras (stereo.rig.write_rig_yaml), camera 0 the reference
     DIR/<camera>/000000.jpg …       one image per frame and camera (JPEG, quality ≥ 90, or PNG)
@@ -32,6 +33,7 @@ import cv2
 import numpy as np
 
 from app.progress import Progress
+from app.synth_capsule_body import CapsuleBody
 from app.synth_motion import Clip, SynthMotion, load_clip, place_motion, synth_motion
 from app.synth_scene import (
     CameraView,
@@ -56,6 +58,7 @@ from tracking.skeleton import forward_kinematics
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
+BODY_MODELS = ("soft", "capsules")
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,7 @@ class SynthOptions:
     texture_seed: int | None = None  # None: the seed
     height_m: float | None = None  # body height (skin, rest pose); None: the clip subject's
     body_shape: Path | None = None  # JSON file of BodyShape parameters (missing ones take the defaults)
+    body_model: str = "soft"  # "soft": the tracker's soft-object body; "capsules": app.synth_capsule_body
     rig_yaml: Path | None = None
     camera_height_m: float = 1.3
     baseline_m: float = 0.10
@@ -122,10 +126,14 @@ def _check(opts: SynthOptions) -> None:
         (opts.blend is None or opts.blend_at is not None, "--blend-at", "a frame index with --blend", opts.blend_at),
         (opts.blend is not None or opts.blend_at is None, "--blend-at", "only with --blend", opts.blend_at),
         (opts.blend_frames >= 1, "--blend-frames", "at least 1", opts.blend_frames),
+        (opts.body_model in BODY_MODELS, "--body-model", " or ".join(BODY_MODELS), opts.body_model),
     ]
     for ok, name, expected, found in checks:
         if not ok:
             raise InputError(f"{name}: expected {expected}, found {found}")
+    if opts.body_shape is not None and opts.body_model != "soft":
+        raise InputError(f"--body-shape: sets the soft body's girths, so only with --body-model soft "
+                         f"(found --body-model {opts.body_model})")
 
 
 def _body_shape(path: Path | None) -> BodyShape:
@@ -166,11 +174,18 @@ def rest_skin_height(skeleton, shape: BodyShape) -> float:
     return float(np.ptp(skin.vertices[:, 2]))
 
 
+def _rest_height(skeleton, shape: BodyShape, body_model: str) -> float:
+    """Rest-pose skin height (m) of the body model that is rendered."""
+    if body_model == "capsules":
+        return CapsuleBody(skeleton).rest_height()
+    return rest_skin_height(skeleton, shape)
+
+
 def _load_clips(opts: SynthOptions, shape: BodyShape) -> tuple[Clip, Clip | None, float]:
     """The clip(s), scaled to the body height asked for, and the scale factor."""
     scale = 1.0
     if opts.height_m is not None:
-        natural = rest_skin_height(read_bvh(opts.clip).skeleton, shape)
+        natural = _rest_height(read_bvh(opts.clip).skeleton, shape, opts.body_model)
         scale = opts.height_m / natural
     a = load_clip(opts.clip, scale=scale)
     b = load_clip(opts.blend, scale=scale) if opts.blend is not None else None
@@ -229,15 +244,19 @@ def render_frame(views: list[CameraView], room: Room, skin, albedo: np.ndarray, 
     return images
 
 
-def stand_on_floor(motion, shape: BodyShape):
+def stand_on_floor(motion, shape: BodyShape, body_model: str = "soft"):
     """The motion raised or lowered so the body's soles touch the floor z = 0 in stance.
 
     Mocap heights are those of the markers' skeleton, whose ankle height differs from the soft body's feet,
     so a body posed "as captured" floats or sinks by centimetres. The shift is minus the mean sole height
     (lowest point of the foot ellipsoids, :func:`tracking.proportions.sole_heights`) over the third of the
-    frames where it is lowest — the stance frames, in walking and running alike.
+    frames where it is lowest — the stance frames, in walking and running alike. With ``body_model
+    "capsules"`` the soles are those of the capsule body's foot boxes (:meth:`CapsuleBody.sole_heights`).
     """
-    soles = sole_heights(BodyModel(motion.skeleton, shape), motion.global_poses(), motion.rotations)
+    if body_model == "capsules":
+        soles = CapsuleBody(motion.skeleton).sole_heights(motion.global_poses(), motion.rotations)
+    else:
+        soles = sole_heights(BodyModel(motion.skeleton, shape), motion.global_poses(), motion.rotations)
     lowest = np.sort(soles)[: max(1, len(soles) // 3)]
     root = motion.root_positions.copy()
     root[:, 2] -= float(np.mean(lowest))
@@ -260,7 +279,7 @@ def synthesize(opts: SynthOptions) -> SynthResult:
                        blend_frames=opts.blend_frames)
     placed, placement = place_motion(seq.motion, rig.cameras[0], distance_m=opts.distance_m,
                                      heading_deg=opts.heading_deg)
-    placed = stand_on_floor(placed, shape)
+    placed = stand_on_floor(placed, shape, opts.body_model)
     tmp = _prepare_output(opts)
     try:
         seconds = _write_sequence(opts, tmp, rig, seq, placed, placement, shape, scale, texture_seed, a, b)
@@ -279,7 +298,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
     write_bvh(truth / "poses.bvh", placed)
     motion = read_bvh(truth / "poses.bvh")  # render exactly what the truth file says (rounded to its digits)
     write_rig_yaml(tmp / "rig.yaml", rig)
-    model = BodyModel(motion.skeleton, shape)
+    model = CapsuleBody(motion.skeleton) if opts.body_model == "capsules" else BodyModel(motion.skeleton, shape)
     room = room_for(rig.cameras[0], motion.root_positions, seed=texture_seed)
     reference_m = opts.distance_m
     views = [render_room(cam, room, reference_m) for cam in rig.cameras]
@@ -308,10 +327,14 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
             progress.step()
     seconds = (time.perf_counter() - start) / max(motion.n_frames, 1)
     (truth / "joints.csv").write_text(joints_csv_text(motion), encoding="utf-8")
-    height_m = rest_skin_height(motion.skeleton, shape)
+    height_m = _rest_height(motion.skeleton, shape, opts.body_model)
+    if opts.body_model == "capsules":  # no "shape": this skin is not a BodyModel's
+        body = {"model": "app.synth_capsule_body.CapsuleBody", "body_model": "capsules", "skeleton": "poses.bvh",
+                "capsules": model.to_dict()}
+    else:  # unchanged from before --body-model (the same bytes)
+        body = {"model": "tracking.body.BodyModel", "skeleton": "poses.bvh", "shape": shape.to_dict()}
     write_json(truth / "body.json", {
-        "model": "tracking.body.BodyModel", "skeleton": "poses.bvh", "shape": shape.to_dict(),
-        "voxel_m": opts.voxel_m, "height_m": round(height_m, 4), "skeleton_scale": round(scale, 6),
+        **body, "voxel_m": opts.voxel_m, "height_m": round(height_m, 4), "skeleton_scale": round(scale, 6),
         "texture_seed": texture_seed,
     })
     write_json(truth / "meta.json", _meta(opts, rig, seq, placement, texture_seed, height_m, scale, a, b, room,
@@ -343,6 +366,7 @@ def _r(x: float, nd: int = 6) -> float | None:
 def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_seed: int, height_m: float,
           scale: float, a: Clip, b: Clip | None, room: Room, in_view: np.ndarray) -> dict:
     n = seq.motion.n_frames
+    extra = {"body_model": opts.body_model} if opts.body_model != "soft" else {}  # soft: the same bytes as before
     return {
         "format": "strider-synth", "version": FORMAT_VERSION,
         "clip": _clip_info(a),
@@ -365,4 +389,5 @@ def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_see
         "phase": [_r(p, 4) for p in seq.phase],
         "clip_time_s": [[_r(t, 4) for t in row] for row in seq.clip_times_s],
         "in_view": [_r(v, 3) for v in in_view],
+        **extra,
     }
