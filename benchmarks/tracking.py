@@ -39,6 +39,11 @@ EXTRA = {
                          "--distance", "3.2", "--texture-seed", "5"],
     "synth-09_05-run": ["tracking/data/mocap/09/09_05.bvh", "--seed", "22", "--heading", "-50", "--distance", "4",
                         "--texture-seed", "6", "--camera-height", "1.2"],
+    # another body than the tracker's (app.synth_capsule_body): the model-mismatch error
+    "synth-08_02-walk-capsules": ["tracking/data/mocap/08/08_02.bvh", "--body-model", "capsules", "--frames", "24",
+                                  "--seed", "31", "--heading", "15", "--distance", "3.4", "--texture-seed", "7"],
+    "synth-09_05-run-capsules": ["tracking/data/mocap/09/09_05.bvh", "--body-model", "capsules", "--seed", "32",
+                                 "--heading", "-40", "--distance", "4", "--texture-seed", "8"],
 }
 METHODS = {
     "steady": TrackerOptions(style="steady"),
