@@ -128,6 +128,11 @@ class BodyModel:
         # attachment: ρ_i² = (X − o_i)ᵀ M_i (X − o_i) with M_i = R_j A_i diag(1/r_i²) A_iᵀ R_jᵀ
         self._metric_bone = (prims.axes / radii[:, None, :] ** 2) @ prims.axes.transpose(0, 2, 1)
         self._r_max = radii.max(axis=1)
+        # Eq. 2 per primitive as exp(a_i + ln b_i − |√a_i u_i|²) (ln 0 = −∞ for the dummy)
+        self._sqrt_a_scaled_axes = self._scaled_axes * np.sqrt(self._a[:-1])[:, None, None]
+        self._log_b_plus_a = np.full(n_prim + 1, -np.inf)
+        self._log_b_plus_a[:-1] = np.log(self._b[:-1]) + self._a[:-1]
+        self._dof_cache: dict[bytes, np.ndarray] = {}
         self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # kinematics: only the joints that carry parts and their ancestors
         n_joints = skeleton.n_joints
@@ -222,19 +227,35 @@ class BodyModel:
         return rot, pos, (root[0], root[1]), (e[:, 0], e01)
 
     def _dof_twists(self, rot, pos, factors, partial, dofs: np.ndarray) -> np.ndarray:
-        """(6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``."""
+        """(6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``.
+
+        Slot s of joint j turns about the world axis ω = R_parent · (E_0 ⋯ E_{s−1}) e_axis through the
+        joint's position c (:func:`tracking.skeleton.dof_axes`)."""
         rz, rzy = factors
         e0, e01 = partial
         j, slot = dofs[:, 0], dofs[:, 1]
         ax = self._order_axes[j, slot]
-        local = np.where((slot == 0)[:, None], np.eye(3)[ax], 0.0)
-        local = np.where((slot == 1)[:, None], e0[j, :, ax], local)
-        local = np.where((slot == 2)[:, None], e01[j, :, ax], local)
-        omega = (rot[self._parent0[j]] @ local[:, :, None])[:, :, 0]
-        centre = pos[j]
-        omega = np.vstack([rzy[:, 0], rz[:, 1], [0.0, 0.0, 1.0], omega])
-        centre = np.vstack([np.broadcast_to(pos[0], (3, 3)), centre])
-        return np.vstack([np.cross(omega, centre).T, -omega.T])
+        before = np.empty((len(e0), 3, 3, 3))  # (J, slot, 3, 3): the product of the slots before
+        before[:, 0] = np.eye(3)
+        before[:, 1] = e0
+        before[:, 2] = e01
+        k = len(dofs)
+        omega = np.empty((3 + k, 3))
+        omega[0], omega[1], omega[2] = rzy[:, 0], rz[:, 1], (0.0, 0.0, 1.0)
+        np.matmul(rot[self._parent0[j]], before[j, slot, :, ax][:, :, None], out=omega[3:, :, None])
+        centre = np.empty((3 + k, 3))
+        centre[:3] = pos[0]
+        centre[3:] = pos[j]
+        o, c = omega.T, centre.T
+        out = np.empty((6, 3 + k))
+        np.multiply(o[1], c[2], out=out[0])
+        out[0] -= o[2] * c[1]
+        np.multiply(o[2], c[0], out=out[1])
+        out[1] -= o[0] * c[2]
+        np.multiply(o[0], c[1], out=out[2])
+        out[2] -= o[1] * c[0]
+        np.negative(o, out=out[3:])
+        return out
 
     def _prim_transforms(self, rot: np.ndarray, pos: np.ndarray):
         """Per primitive (with the dummy last): S (P+1, 3, 3) world → scaled coordinates, and S·o (P+1, 3)."""
@@ -416,25 +437,64 @@ class BodyModel:
         return part, f_part[part >= 0] - self.level
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
-    def _attached_field(self, x, att, s, so, gradient: bool):
-        """f^b (n,) of each point in its own part, and ∇_X f^b as (3, n) if ``gradient``.
+    def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Per primitive (with the dummy last) the constants of Eq. 2 for :meth:`_attached_field`, (13, P+1):
+        rows 3m + k hold √a_i S_i[k, m], rows 9 + k √a_i (S_i o_i)_k and row 12 a_i + ln b_i, so that
+        f_i(X) = exp(row 12 − |√a_i (S_i X − S_i o_i)|²) (S_i, o_i as in :meth:`_prim_transforms`)."""
+        pj = self.primitives.joint
+        rj = rot[pj]
+        sa = self._sqrt_a_scaled_axes @ rj.transpose(0, 2, 1)  # √a_i S_i, (P, 3, 3)
+        origin = pos[pj] + (rj @ self.primitives.centres[:, :, None])[:, :, 0]
+        table = np.zeros((13, self._n_prim + 1))
+        table[:9, :-1] = sa.transpose(2, 1, 0).reshape(9, -1)
+        table[9:12, :-1] = (sa @ origin[:, :, None])[:, :, 0].T
+        table[12] = self._log_b_plus_a
+        return table
 
-        Only the primitives of the point's part are evaluated (``_slots``, padded with the dummy). Arrays
-        are component-major, (3, Pmax, n), so every step is an elementwise pass over contiguous rows.
+    def _attached_field(self, x: np.ndarray, att: np.ndarray, table: np.ndarray,
+                        gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """f^b (n,) of each point x (n, 3) in its own part att (n,) (Eq. 2), and ∇_X f^b as (3, n) if
+        ``gradient``: with v_i = √a_i u_i, ∇f_i = −2 f_i (√a_i S_i)ᵀ v_i.
+
+        Only the primitives of the point's part are evaluated (``_slots``, padded with the dummy), from one
+        gather of ``table`` (:meth:`_field_table`). Arrays are component-major, (3, Pmax, n), so every step
+        is an elementwise pass over contiguous rows.
         """
         idx = np.take(self._slots, att, axis=0).T  # (Pmax, n)
         xt = np.ascontiguousarray(x.T)
-        sg = np.take(s.transpose(1, 2, 0), idx, axis=2)  # (3 k, 3 m, Pmax, n): S_i[k, m]
-        u = sg[:, 0] * xt[0] + sg[:, 1] * xt[1] + sg[:, 2] * xt[2]
-        u -= np.take(so.T, idx, axis=1)  # u_i = S_i X − S_i o_i, (3, Pmax, n)
-        rho2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
-        a = np.take(self._a, idx)
-        f = np.take(self._b, idx) * np.exp(-a * (rho2 - 1.0))  # (Pmax, n)
+        tg = np.take(table, idx, axis=1)  # (13, Pmax, n)
+        v = tg[0:3] * xt[0]
+        v += tg[3:6] * xt[1]
+        v += tg[6:9] * xt[2]
+        v -= tg[9:12]  # √a_i u_i, (3, Pmax, n)
+        e = tg[12] - v[0] * v[0]
+        e -= v[1] * v[1]
+        e -= v[2] * v[2]
+        f = np.exp(e, out=e)  # (Pmax, n)
         if not gradient:
             return f.sum(axis=0), None
-        w = (-2.0 * a * f) * u  # ∂f_i/∂u_i, (3, Pmax, n)
-        grad = (sg * w[:, None]).sum(axis=(0, 2))  # Σ_i S_iᵀ ∂f_i/∂u_i, (3, n)
+        v *= -2.0 * f
+        grad = np.einsum("mkpn,kpn->mn", tg[:9].reshape(3, 3, *idx.shape), v)  # Σ_i Σ_k √a_i S_i[k, m] (−2 f_i v_ik)
         return f.sum(axis=0), grad
+
+    @staticmethod
+    def _select_attached(x: np.ndarray, att: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The attached points (n, 3), their parts (n,) and the mask (N,) att ≥ 0 (no copies if all are)."""
+        mask = att >= 0
+        if mask.all():
+            return x, att, mask
+        keep = np.flatnonzero(mask)
+        return x[keep], att[keep], mask
+
+    def _dof_part_mask(self, dofs: np.ndarray) -> np.ndarray:
+        """(B, K) 1.0 where DOF k = dofs[k] moves part b, else 0.0; kept for the last few DOF lists."""
+        key = dofs.tobytes()
+        hit = self._dof_cache.get(key)
+        if hit is None:
+            if len(self._dof_cache) >= 8:
+                self._dof_cache.pop(next(iter(self._dof_cache)))
+            hit = self._dof_cache[key] = self._anc_part[dofs[:, 0]].T.astype(float)
+        return hit
 
     def _weights(self, weights, att_mask, n):
         if weights is None:
@@ -453,10 +513,9 @@ class BodyModel:
         weights: optional multipliers, (N,) aligned with ``points`` or (n,) aligned with the residuals.
         """
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
-        mask = att >= 0
-        x, att = x[mask], att[mask]
+        x, att, mask = self._select_attached(x, att)
         rot, pos, _, _ = self._kinematics(g, a)
-        f, _ = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=False)
+        f, _ = self._attached_field(x, att, self._field_table(rot, pos), gradient=False)
         r = f - self.level
         w = self._weights(weights, mask, len(x))
         return r if w is None else r * w
@@ -473,10 +532,9 @@ class BodyModel:
                        or d[:, 1].min() < 0 or d[:, 1].max() > 2):
             raise InputError(f"dofs: expected (joint in [0, {self.skeleton.n_joints}), slot in 0..2) pairs, "
                              f"found {dofs!r}")
-        mask = att >= 0
-        x, att = x[mask], att[mask]
+        x, att, mask = self._select_attached(x, att)
         rot, pos, factors, partial = self._kinematics(g, a)
-        f, grad = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
+        f, grad = self._attached_field(x, att, self._field_table(rot, pos), gradient=True)
         r = f - self.level
         twists = self._dof_twists(rot, pos, factors, partial, d)
         xt = np.ascontiguousarray(x.T)
@@ -489,7 +547,7 @@ class BodyModel:
         j_global[:, :3] = -grad.T
         j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
         j_dofs = _thin_matmul(screw.T, twists[:, 3:])  # (n, K), zeroed where DOF k does not move the part
-        np.multiply(j_dofs, np.take(self._anc_part[d[:, 0]].T, att, axis=0), out=j_dofs)
+        np.multiply(j_dofs, np.take(self._dof_part_mask(d), att, axis=0), out=j_dofs)
         w = self._weights(weights, mask, len(x))
         if w is not None:
             r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
@@ -510,7 +568,7 @@ class BodyModel:
         if len(att) and att.min() < 0:
             raise InputError("part: expected part indices ≥ 0, found −1")
         rot, pos, _, _ = self._kinematics(g, a)
-        f, grad = self._attached_field(x, att, *self._prim_transforms(rot, pos), gradient=True)
+        f, grad = self._attached_field(x, att, self._field_table(rot, pos), gradient=True)
         return f, grad.T
 
     def bone_frames(self, global_pose: np.ndarray, joint_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
