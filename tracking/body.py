@@ -19,6 +19,9 @@ Attachment (Eq. 3): X goes to argmin_b |f^b(X) − C|. It is an outlier (−1) w
 ``max_distance_m`` outside every part. The metric distance to part b is estimated as the smallest radial
 distance to its ellipsoids, ``|q_i| (1 − 1/|u_i|)`` with q_i = r_i ⊙ u_i (exact for spheres and along
 principal axes, an overestimate elsewhere; negative inside), so points inside the body are never outliers.
+:meth:`BodyModel.attach` evaluates every primitive's exponent −a_i d_i as one quadratic polynomial of the
+point (one small matrix product per block of points), and needs the radial distance only for the points
+that are not provably within ``max_distance_m`` of some ellipsoid (see ``BodyModel._attach_form``).
 
 Jacobian
 --------
@@ -493,7 +496,7 @@ class BodyModel:
         if hit is None:
             if len(self._dof_cache) >= 8:
                 self._dof_cache.pop(next(iter(self._dof_cache)))
-            hit = self._dof_cache[key] = self._anc_part[dofs[:, 0]].T.astype(float)
+            hit = self._dof_cache[key] = np.ascontiguousarray(self._anc_part[dofs[:, 0]].T, dtype=float)
         return hit
 
     def _weights(self, weights, att_mask, n):
