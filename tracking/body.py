@@ -130,13 +130,13 @@ class BodyModel:
         self._part_of_prim[np.arange(n_prim), prims.part] = 1.0
         # attachment: ρ_i² = (X − o_i)ᵀ M_i (X − o_i) with M_i = R_j A_i diag(1/r_i²) A_iᵀ R_jᵀ
         self._metric_bone = (prims.axes / radii[:, None, :] ** 2) @ prims.axes.transpose(0, 2, 1)
-        self._r_max = radii.max(axis=1)
+        self._r_min, self._r_max = radii.min(axis=1), radii.max(axis=1)
         # Eq. 2 per primitive as exp(a_i + ln b_i − |√a_i u_i|²) (ln 0 = −∞ for the dummy)
         self._sqrt_a_scaled_axes = self._scaled_axes * np.sqrt(self._a[:-1])[:, None, None]
         self._log_b_plus_a = np.full(n_prim + 1, -np.inf)
         self._log_b_plus_a[:-1] = np.log(self._b[:-1]) + self._a[:-1]
         self._dof_cache: dict[bytes, np.ndarray] = {}
-        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         # kinematics: only the joints that carry parts and their ancestors
         n_joints = skeleton.n_joints
         anc = skeleton.ancestors_mask()
@@ -301,18 +301,20 @@ class BodyModel:
         rot, pos, _, _ = self._kinematics(g, a)
         return self._fields_and_distances(x, rot, pos)[0]
 
-    def _attach_constants(self, max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _attach_constants(self, max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Pose-independent parts of :meth:`_attach_form` for one ``max_distance_m``: the factors (P, 6) of
-        M_i's entries (−a_i, doubled off the diagonal), the constant terms a_i + s_i (P,) and the part
-        weights b_i exp(−s_i) (P, B). Kept for the last few distances."""
+        M_i's entries (−a_i, doubled off the diagonal), the constant terms a_i + s_i (P,), the part
+        weights b_i exp(−s_i) (P, B) and the outlier bounds a_i (1 − T'_i) + s_i (P,) (see
+        :meth:`_attach_points`). Kept for the last few distances."""
         hit = self._attach_cache.get(max_distance_m)
         if hit is not None:
             return hit
         a = self._a[:-1]
         t_in = (1.0 + max_distance_m / self._r_max) ** 2 * (1.0 - 1e-9)
+        t_out = (1.0 + max_distance_m / self._r_min) ** 2 * (1.0 + 1e-9)
         shift = np.minimum(a * (t_in - 1.0), 30.0)
         out = (-a[:, None] * np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0]), a + shift,
-               (self._b[:-1] * np.exp(-shift))[:, None] * self._part_of_prim)
+               (self._b[:-1] * np.exp(-shift))[:, None] * self._part_of_prim, a * (1.0 - t_out) + shift)
         if len(self._attach_cache) >= 8:
             self._attach_cache.pop(next(iter(self._attach_cache)))
         self._attach_cache[max_distance_m] = out
@@ -334,7 +336,7 @@ class BodyModel:
 
         Returns coef (P, 10), weights (P, B) and the root position p_root (3,).
         """
-        factors, const, weights = self._attach_constants(max_distance_m)
+        factors, const, weights, _ = self._attach_constants(max_distance_m)
         pj = self.primitives.joint
         rj = rot[pj]
         root = pos[0]
@@ -347,15 +349,25 @@ class BodyModel:
         coef[:, 9] = const + factors[:, 0] * (d * md).sum(axis=1)
         return coef, weights, root
 
+    @staticmethod
+    def _quadratic_features(y: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """φ(Y) (10, n) of :meth:`_attach_form` for y (3, n), written into ``out`` (10, n) (row 9 must hold 1)."""
+        np.multiply(y, y, out=out[:3])
+        np.multiply(y[0], y[1:], out=out[3:5])
+        np.multiply(y[1], y[2], out=out[5])
+        out[6:9] = y
+        return out
+
     def _attach_points(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray, max_distance_m: float,
                        chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 3 for points x (N, 3): the part (N,) (−1 for outliers) and f^b (N,) of the part nearest C.
 
         Every primitive's exponent comes from one (P, 10) @ (10, n) product (:meth:`_attach_form`), then
-        one exp and one (n, P) @ (P, B) product give the fields; no per-primitive temporaries. The outlier
-        test needs the radial distance only for the points that are not within ``max_distance_m`` of some
-        primitive by the sufficient test E'_i ≥ 0; those (few) are evaluated exactly by
-        :meth:`_fields_and_distances`.
+        one exp and one (n, P) @ (P, B) product give the fields; no per-primitive temporaries. Outliers:
+        a point is surely in if E'_i ≥ 0 for some i (:meth:`_attach_form`) and surely out if every ρ_i²
+        exceeds T'_i = (1 + max_distance_m / r_min,i)² (then every radial distance |q_i| (1 − 1/ρ_i) ≥
+        r_min,i (ρ_i − 1) exceeds max_distance_m); only the points in neither case get the radial distance,
+        by :meth:`_radial_distances`.
         """
         coef, weights, root = self._attach_form(rot, pos, max_distance_m)
         n, n_parts = len(x), weights.shape[1]
@@ -369,12 +381,7 @@ class BodyModel:
         for i in range(0, n, chunk):
             y = yt[:, i:i + chunk]
             m = y.shape[1]
-            ph = phi[:, :m]
-            np.multiply(y, y, out=ph[:3])
-            np.multiply(y[0], y[1:], out=ph[3:5])
-            np.multiply(y[1], y[2], out=ph[5])
-            ph[6:9] = y
-            e = coef @ ph  # (P, m): E'_i
+            e = coef @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
             np.greater_equal(e.max(axis=0), 0.0, out=near[i:i + m])
             np.maximum(e, -600.0, out=e)  # exp is several times slower where it underflows
             np.exp(e, out=e)
@@ -386,9 +393,36 @@ class BodyModel:
             np.take(f, row[:m] + p, out=f_part[i:i + m])
         far = np.flatnonzero(~near)
         if len(far):
-            dist = self._fields_and_distances(x[far], rot, pos)[1]
-            part[far[dist > max_distance_m]] = -1
+            lower = self._attach_constants(max_distance_m)[3]
+            ph = np.empty((10, len(far)))
+            ph[9] = 1.0
+            e = coef @ self._quadratic_features(yt[:, far], ph)
+            e -= lower[:, None]
+            unsure = e.max(axis=0) >= 0.0
+            part[far[~unsure]] = -1
+            far = far[unsure]
+            if len(far):
+                part[far[self._radial_distances(x[far], rot, pos) > max_distance_m]] = -1
         return part, f_part
+
+    def _radial_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray, chunk: int = 1024) -> np.ndarray:
+        """The radial distance (N,) of points x (N, 3) to the nearest primitive (metres, negative inside), as
+        :meth:`_fields_and_distances` computes it."""
+        pj = self.primitives.joint
+        world = rot[pj] @ self.primitives.axes  # (P, 3, 3) primitive → world
+        origin = pos[pj] + (rot[pj] @ self.primitives.centres[:, :, None])[:, :, 0]
+        t = world.transpose(1, 2, 0).reshape(3, -1)
+        offset = (world * origin[:, :, None]).sum(axis=1).T.reshape(-1)
+        inv_r2 = (1.0 / self.primitives.radii**2).T
+        dist = np.empty(len(x))
+        for i in range(0, len(x), chunk):
+            q = (x[i:i + chunk] @ t - offset).reshape(-1, 3, self._n_prim)  # metres, (n, 3, P)
+            q *= q
+            rho = np.sqrt(q[:, 0] * inv_r2[0] + q[:, 1] * inv_r2[1] + q[:, 2] * inv_r2[2])
+            norm = np.sqrt(q[:, 0] + q[:, 1] + q[:, 2])
+            radial = np.where(rho > 1e-9, norm - norm / np.maximum(rho, 1e-9), -self._r_min)
+            dist[i:i + chunk] = radial.min(axis=1)
+        return dist
 
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
                               chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
