@@ -130,13 +130,14 @@ class BodyModel:
         self._part_of_prim[np.arange(n_prim), prims.part] = 1.0
         # attachment: ρ_i² = (X − o_i)ᵀ M_i (X − o_i) with M_i = R_j A_i diag(1/r_i²) A_iᵀ R_jᵀ
         self._metric_bone = (prims.axes / radii[:, None, :] ** 2) @ prims.axes.transpose(0, 2, 1)
-        self._r_min, self._r_max = radii.min(axis=1), radii.max(axis=1)
+        self._r_max = radii.max(axis=1)
+        self._inv_a = 1.0 / self._a[:-1]
         # Eq. 2 per primitive as exp(a_i + ln b_i − |√a_i u_i|²) (ln 0 = −∞ for the dummy)
         self._sqrt_a_scaled_axes = self._scaled_axes * np.sqrt(self._a[:-1])[:, None, None]
         self._log_b_plus_a = np.full(n_prim + 1, -np.inf)
         self._log_b_plus_a[:-1] = np.log(self._b[:-1]) + self._a[:-1]
         self._dof_cache: dict[bytes, np.ndarray] = {}
-        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # kinematics: only the joints that carry parts and their ancestors
         n_joints = skeleton.n_joints
         anc = skeleton.ancestors_mask()
@@ -301,20 +302,18 @@ class BodyModel:
         rot, pos, _, _ = self._kinematics(g, a)
         return self._fields_and_distances(x, rot, pos)[0]
 
-    def _attach_constants(self, max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _attach_constants(self, max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pose-independent parts of :meth:`_attach_form` for one ``max_distance_m``: the factors (P, 6) of
-        M_i's entries (−a_i, doubled off the diagonal), the constant terms a_i + s_i (P,), the part
-        weights b_i exp(−s_i) (P, B) and the outlier bounds a_i (1 − T'_i) + s_i (P,) (see
-        :meth:`_attach_points`). Kept for the last few distances."""
+        M_i's entries (−a_i, doubled off the diagonal), the constant terms a_i + s_i (P,) and the part
+        weights b_i exp(−s_i) (P, B). Kept for the last few distances."""
         hit = self._attach_cache.get(max_distance_m)
         if hit is not None:
             return hit
         a = self._a[:-1]
         t_in = (1.0 + max_distance_m / self._r_max) ** 2 * (1.0 - 1e-9)
-        t_out = (1.0 + max_distance_m / self._r_min) ** 2 * (1.0 + 1e-9)
         shift = np.minimum(a * (t_in - 1.0), 30.0)
         out = (-a[:, None] * np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0]), a + shift,
-               (self._b[:-1] * np.exp(-shift))[:, None] * self._part_of_prim, a * (1.0 - t_out) + shift)
+               (self._b[:-1] * np.exp(-shift))[:, None] * self._part_of_prim)
         if len(self._attach_cache) >= 8:
             self._attach_cache.pop(next(iter(self._attach_cache)))
         self._attach_cache[max_distance_m] = out
@@ -334,9 +333,9 @@ class BodyModel:
         exp(E')ᵀ @ weights = f^b. (The expansion costs accuracy: E' is exact to about 1e-12, against 1e-14
         for the per-primitive evaluation of :meth:`_fields_and_distances`.)
 
-        Returns coef (P, 10), weights (P, B) and the root position p_root (3,).
+        Returns coef (P, 10), weights (P, B), the root position p_root (3,) and the centres d (P, 3).
         """
-        factors, const, weights, _ = self._attach_constants(max_distance_m)
+        factors, const, weights = self._attach_constants(max_distance_m)
         pj = self.primitives.joint
         rj = rot[pj]
         root = pos[0]
@@ -347,7 +346,7 @@ class BodyModel:
         np.multiply(m.reshape(-1, 9)[:, [0, 4, 8, 1, 2, 5]], factors, out=coef[:, :6])
         np.multiply(md, -2.0 * factors[:, :3], out=coef[:, 6:9])
         coef[:, 9] = const + factors[:, 0] * (d * md).sum(axis=1)
-        return coef, weights, root
+        return coef, weights, root, d
 
     @staticmethod
     def _quadratic_features(y: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -364,12 +363,11 @@ class BodyModel:
 
         Every primitive's exponent comes from one (P, 10) @ (10, n) product (:meth:`_attach_form`), then
         one exp and one (n, P) @ (P, B) product give the fields; no per-primitive temporaries. Outliers:
-        a point is surely in if E'_i ≥ 0 for some i (:meth:`_attach_form`) and surely out if every ρ_i²
-        exceeds T'_i = (1 + max_distance_m / r_min,i)² (then every radial distance |q_i| (1 − 1/ρ_i) ≥
-        r_min,i (ρ_i − 1) exceeds max_distance_m); only the points in neither case get the radial distance,
-        by :meth:`_radial_distances`.
+        a point with E'_i ≥ 0 for some i is within ``max_distance_m`` (:meth:`_attach_form`); for the others
+        (every ρ_i > 1) the radial distances |q_i| (1 − 1/ρ_i) come from the same features, with
+        ρ_i² = (a_i + s_i − E'_i) / a_i and |q_i|² = |Y − d_i|², the squared distance to the centre.
         """
-        coef, weights, root = self._attach_form(rot, pos, max_distance_m)
+        coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
         n, n_parts = len(x), weights.shape[1]
         part = np.empty(n, dtype=np.intp)
         f_part = np.empty(n)
@@ -393,36 +391,25 @@ class BodyModel:
             np.take(f, row[:m] + p, out=f_part[i:i + m])
         far = np.flatnonzero(~near)
         if len(far):
-            lower = self._attach_constants(max_distance_m)[3]
-            ph = np.empty((10, len(far)))
+            const = self._attach_constants(max_distance_m)[1][:, None]
+            d2 = (centres * centres).sum(axis=1)[:, None]
+        for i in range(0, len(far), chunk):
+            idx = far[i:i + chunk]
+            ph = np.empty((10, len(idx)))
             ph[9] = 1.0
-            e = coef @ self._quadratic_features(yt[:, far], ph)
-            e -= lower[:, None]
-            unsure = e.max(axis=0) >= 0.0
-            part[far[~unsure]] = -1
-            far = far[unsure]
-            if len(far):
-                part[far[self._radial_distances(x[far], rot, pos) > max_distance_m]] = -1
+            self._quadratic_features(yt[:, idx], ph)
+            rho2 = coef @ ph
+            np.subtract(const, rho2, out=rho2)
+            rho2 *= self._inv_a[:, None]
+            q2 = centres @ ph[6:9]
+            q2 *= -2.0
+            q2 += ph[0] + ph[1] + ph[2]
+            q2 += d2
+            np.maximum(q2, 0.0, out=q2)
+            radial = np.sqrt(q2, out=q2)
+            radial *= 1.0 - 1.0 / np.sqrt(rho2, out=rho2)
+            part[idx[radial.min(axis=0) > max_distance_m]] = -1
         return part, f_part
-
-    def _radial_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray, chunk: int = 1024) -> np.ndarray:
-        """The radial distance (N,) of points x (N, 3) to the nearest primitive (metres, negative inside), as
-        :meth:`_fields_and_distances` computes it."""
-        pj = self.primitives.joint
-        world = rot[pj] @ self.primitives.axes  # (P, 3, 3) primitive → world
-        origin = pos[pj] + (rot[pj] @ self.primitives.centres[:, :, None])[:, :, 0]
-        t = world.transpose(1, 2, 0).reshape(3, -1)
-        offset = (world * origin[:, :, None]).sum(axis=1).T.reshape(-1)
-        inv_r2 = (1.0 / self.primitives.radii**2).T
-        dist = np.empty(len(x))
-        for i in range(0, len(x), chunk):
-            q = (x[i:i + chunk] @ t - offset).reshape(-1, 3, self._n_prim)  # metres, (n, 3, P)
-            q *= q
-            rho = np.sqrt(q[:, 0] * inv_r2[0] + q[:, 1] * inv_r2[1] + q[:, 2] * inv_r2[2])
-            norm = np.sqrt(q[:, 0] + q[:, 1] + q[:, 2])
-            radial = np.where(rho > 1e-9, norm - norm / np.maximum(rho, 1e-9), -self._r_min)
-            dist[i:i + chunk] = radial.min(axis=1)
-        return dist
 
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
                               chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
