@@ -167,7 +167,7 @@ def track_condensation(clouds: list[np.ndarray], fps: float, model: MotionModel,
     g = _spread_global(rng, init.global_poses[0], particles, initial_translation_m, initial_rotation_rad)
     mu = init.phases[0] + rng.normal(scale=initial_phase, size=particles)
     freq = init.frequency_hz * np.exp(rng.normal(scale=initial_frequency, size=particles))
-    alpha = init.coefficients + rng.normal(size=(particles, m)) * sd_alpha * initial_style
+    alpha = init.coefficients[0] + rng.normal(size=(particles, m)) * sd_alpha * initial_style
     t_count = len(clouds)
     est_g, est_mu, est_alpha = np.zeros((t_count, 6)), np.zeros(t_count), np.zeros((t_count, m))
     for t in range(t_count):
@@ -214,7 +214,7 @@ def track_annealed(clouds: list[np.ndarray], fps: float, model: MotionModel, opt
     ndof = model.n_dofs
     motion = np.maximum(per_frame_motion(model, init.frequency_hz / fps), 0.005)
     low, high = angle_limits(model, limit_margin)
-    theta0 = model.theta(init.phases[:1], init.coefficients)[0]
+    theta0 = model.theta(init.phases[:1], init.coefficients[:1])[0]
     g = _spread_global(rng, init.global_poses[0], particles, initial_translation_m, initial_rotation_rad)
     theta = np.clip(theta0 + rng.normal(size=(particles, ndof)) * motion * initial_angle, low, high)
     state = np.hstack([g, theta])

@@ -41,7 +41,8 @@ def model_dofs(model: MotionModel, skeleton) -> list[tuple[int, int]]:
 class PriorWeights:
     """Weights of the soft terms of :class:`SequenceProblem` (dimensionless, relative to a frame's F_t).
 
-    coefficients: α_i/√λ_i (keeps the style within the learnt distribution).
+    coefficients: (α_i − ᾱ_i)/√λ_i (keeps the style within the learnt distribution; ᾱ = 0, the mean
+    style, or the mean style of the frame's activity when the tracker knows it).
     style_smoothness: (α^{w+1} − α^w)/√λ_i between neighbouring windows (variable style).
     phase_acceleration: μ_{t+1} − 2μ_t + μ_{t−1} (cycles per frame²).
     translation_acceleration: per metre of second difference of the root position.
@@ -129,7 +130,7 @@ class SequenceProblem:
 
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
                  *, priors: PriorWeights | None = None, max_distance_m: float = 0.1,
-                 reattach_tolerance_m: float = 0.003) -> None:
+                 reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None) -> None:
         self.body = body
         self.model = model
         self.clouds = [np.asarray(c, dtype=float) for c in clouds]
@@ -145,6 +146,12 @@ class SequenceProblem:
         self.reattach_tolerance_m = reattach_tolerance_m
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
         self._prior_matrix = self._build_prior_matrix()
+        # the α prior pulls each window towards coefficient_means (W, m) (e.g. its activity's mean style)
+        self._prior_offset = np.zeros(self._prior_matrix.shape[0])
+        if coefficient_means is not None:
+            means = np.broadcast_to(np.asarray(coefficient_means, dtype=float), (self.n_windows, self.m))
+            self._prior_offset[: self.n_windows * self.m] = (
+                np.sqrt(self.priors.coefficients) * means * self.inv_sqrt_eig).ravel()
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).toarray()
 
     # -- parameter layout ------------------------------------------------------------------------------
@@ -220,7 +227,7 @@ class SequenceProblem:
         scales = self._scales()
         parts = [self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t]) * scales[t]
                  for t in range(self.n_frames)]
-        parts.append(self._prior_matrix @ x)
+        parts.append(self._prior_matrix @ x - self._prior_offset)
         return np.concatenate(parts)
 
     def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
@@ -251,7 +258,7 @@ class SequenceProblem:
              (np.concatenate(rows) if rows else np.zeros(0, int), np.concatenate(cols) if cols else np.zeros(0, int))),
             shape=(offset, self.n_parameters),
         )
-        residual_parts.append(self._prior_matrix @ x)
+        residual_parts.append(self._prior_matrix @ x - self._prior_offset)
         return np.concatenate(residual_parts), sp.vstack([data_j, self._prior_matrix]).tocsr()
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -264,7 +271,7 @@ class SequenceProblem:
         scales = self._scales()
         n = self.n_parameters
         jtj = self._prior_normal.copy()
-        prior_r = self._prior_matrix @ x
+        prior_r = self._prior_matrix @ x - self._prior_offset
         jtr = self._prior_matrix.T @ prior_r
         parts = []
         for t in range(t_count):

@@ -4,17 +4,19 @@ Steps (:func:`track_sequence`):
 
 1. **Initialisation without a hand** (:func:`initialise`). Stature from the clouds (ground at z = 0) →
    the generic skeleton's scale; root position per frame from the cloud's median; heading from the
-   cloud's motion over the sequence (the person faces where they go); initial phases μ_t = μ_1 + f·t/fps
-   by a search over μ_1, the gait frequency f and the activity's mean style (the paper placed frame 1
-   by hand and interpolated μ linearly between hand-set ends).
+   cloud's motion over the sequence (the person faces where they go); phases μ_t and the activity of
+   every frame by a dynamic programme over (activity, phase, cadence) scored by every frame against the
+   activities' mean styles (:mod:`tracking.phase_search`; the paper placed frame 1 by hand and
+   interpolated μ linearly between hand-set ends); the root's depth behind the visible surface.
 2. **Recursive global pose** (§4): G_t fitted by Levenberg–Marquardt with Θ(μ_t) held, started from
-   G_{t−1} moved by the cloud's displacement.
-3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8); then the person's segment
-   lengths are fitted with the poses held (:mod:`tracking.proportions`) and the steady fit repeated;
-   then, for ``style="variable"``,
-   one α per window of frames (Eq. 10) started from the steady solution. Both refine G_t and μ_t; points
-   are re-attached (Eq. 3) after every accepted step. Long sequences are fitted in overlapping chunks,
-   so memory and time grow linearly with length.
+   G_{t−1}; then the phase search again with the fitted G_t, and G_t again.
+3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8; skipped when the activity
+   changes); then the person's segment lengths are fitted with the poses held
+   (:mod:`tracking.proportions`) and the steady fit repeated; then, for ``style="variable"``, one α per
+   window of frames (Eq. 10) started from the steady solution. Both refine G_t and μ_t; each window's α
+   is pulled towards its activity's mean style; points are re-attached (Eq. 3) after every accepted step.
+   Long sequences are fitted in overlapping chunks, so memory and time grow linearly with length.
+4. **Refinement** of every angle about Θ(μ_t, α_t) per frame (:func:`refine_frames`).
 
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
@@ -30,6 +32,7 @@ import numpy as np
 
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
+from tracking.phase_search import PhasePath, best_phase_path, frame_cost, phase_cost_table
 from tracking.problem import (
     FramePoseProblem,
     GlobalPoseProblem,
@@ -41,6 +44,10 @@ from tracking.skeleton import Skeleton, forward_kinematics, generic_skeleton
 from tracking.solver import levenberg_marquardt
 
 log = logging.getLogger(__name__)
+
+PHASE_POINTS = 200     # points a frame for the phase search
+PHASE_SAMPLES = 24     # phases per cycle in the phase search's cost table
+SPEED_SCALE = 0.5      # leg-normalised speed (1/s) outside an activity's range that costs one table spread
 
 
 @dataclass(frozen=True)
@@ -104,8 +111,9 @@ class Track:
 
 @dataclass(frozen=True)
 class Initialisation:
-    """Result of :func:`initialise`: scaled skeleton, per-frame G_t, μ_t, the style α ((m,) or per frame
-    (T, m) after the segment search), the gait frequency and the lost frames."""
+    """Result of :func:`initialise`: scaled skeleton, per-frame G_t, μ_t, the style α_t (T, m) (the mean
+    style of each frame's activity), the most frequent activity, the median gait frequency and the lost
+    frames."""
 
     skeleton: Skeleton
     height_m: float
@@ -193,49 +201,66 @@ def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options
     g[:, :2] = centres
     g[:, 2] = root_z
     g[:, 5] = heading
-    mu1, f, activity = _search_phase(body, model, clouds, g, lost, fps, speed, options)
+    path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options)
+    activities = model.activities or ("walk",)
+    alpha = np.array([_activity_mean(model, activities[a]) for a in path.activity])
     if options.viewpoint is not None:
-        g = _search_depth(body, model, clouds, g, lost, mu1 + f * np.arange(t_count) / fps,
-                          _activity_mean(model, activity), np.asarray(options.viewpoint, dtype=float), height, options)
+        g = _search_depth(body, model, clouds, g, lost, path.phases, alpha, np.asarray(options.viewpoint, dtype=float),
+                          height, options)
+        path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options)  # at the new depth
+        alpha = np.array([_activity_mean(model, activities[a]) for a in path.activity])
+    counts = np.bincount(path.activity, minlength=len(activities))
+    activity = activities[int(np.argmax(counts))]
+    frequency = float(np.median(path.rate)) * fps
     log.info("initial phase %.2f, frequency %.2f Hz, activity %s, heading %.2f rad, stature %.2f m",
-             mu1, f, activity, heading, height)
-    return Initialisation(skeleton=skeleton, height_m=height, global_poses=g,
-                          phases=mu1 + f * np.arange(t_count) / fps,
-                          coefficients=_activity_mean(model, activity), activity=activity, frequency_hz=f,
-                          lost=lost)
+             path.phases[0] % 1.0, frequency, activity, heading, height)
+    return Initialisation(skeleton=skeleton, height_m=height, global_poses=g, phases=path.phases,
+                          coefficients=alpha, activity=activity, frequency_hz=frequency, lost=lost)
 
 
-def _search_phase(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, lost: np.ndarray,
-                  fps: float, speed: float, options: TrackerOptions) -> tuple[float, float, str]:
-    """Grid search of (μ_1, gait frequency, activity) minimising Σ_t F_t(G_t, Θ(μ_1 + f·t/fps, ᾱ_activity)).
-
-    ᾱ_activity is the mean style of the activity's training cycles and f is searched around the frequency
-    of training cycles of similar leg-normalised speed (−20 % … +25 %). Evaluated on at most 16 frames spread
-    over the sequence (so a wrong frequency shows), 300 points each (a seeded subset).
-    """
-    valid = np.flatnonzero(~lost)
-    search_frames = valid[np.unique(np.linspace(0, len(valid) - 1, min(len(valid), 16)).astype(int))]
-    small = subsample([clouds[t] for t in search_frames], 300, options.seed + 1)
+def _search_phases(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray,
+                   centres: np.ndarray, lost: np.ndarray, fps: float, speed: float, options: TrackerOptions
+                   ) -> PhasePath:
+    """Phases μ_t and activity per frame (:mod:`tracking.phase_search`) from every frame's cost against
+    each activity's mean style at ``PHASE_SAMPLES`` phases (200 points a frame, G_t from the cloud), the
+    cadence range of training cycles of similar leg-normalised speed (−25 % … +35 %), and the local
+    walking speed as a cue to the activity (its leg-normalised value against the activity's training
+    cycles)."""
+    activities = model.activities or ("walk",)
+    small = subsample(clouds, PHASE_POINTS, options.seed + 1)
     leg = _leg_length(body.skeleton)
-    best = (np.inf, 0.0, 0.0, model.activities[0] if model.activities else "walk")
-    phases_1 = ([options.init_phase] if options.init_phase is not None
-                else np.linspace(0.0, 1.0, 16, endpoint=False))
-    for activity in (model.activities or ("walk",)):
-        alpha = _activity_mean(model, activity)
-        f0 = _frequency_prior(model, activity, speed, leg)
-        for f in f0 * np.array([0.8, 0.87, 0.93, 1.0, 1.07, 1.15, 1.25]):
-            for mu1 in phases_1:
-                theta = model.theta(mu1 + f * search_frames / fps, alpha)
-                angles = model.joint_angles(theta, body.skeleton)
-                cost = 0.0
-                for k, t in enumerate(search_frames):
-                    att = body.attach(g[t], angles[k], small[k], max_distance_m=2 * options.max_distance_m)
-                    r = body.residuals(g[t], angles[k], small[k], att)
-                    outliers = len(small[k]) - len(r)
-                    cost += (float(r @ r) + outliers * _outlier_cost(body)) / max(len(small[k]), 1)
-                if cost < best[0]:
-                    best = (cost, float(mu1), float(f), activity)
-    return best[1], best[2], best[3]
+    table = phase_cost_table(body, model, small, g, lost, [_activity_mean(model, a) for a in activities],
+                             PHASE_SAMPLES, 2 * options.max_distance_m)
+    spread = float(np.nanmedian(np.nanmax(table, axis=2) - np.nanmin(table, axis=2)))
+    local = _local_speed(centres, ~lost, fps) / leg
+    for a, activity in enumerate(activities):
+        lo, hi = _speed_range(model, activity)
+        outside = np.maximum(0.0, np.maximum(lo - local, local - hi)) / SPEED_SCALE
+        table[a] += spread * outside[:, None] ** 2
+    rates = [(0.75 * f / fps, 1.35 * f / fps)
+             for f in (_frequency_prior(model, a, speed, leg) for a in activities)]
+    return best_phase_path(table, rates, rate_penalty=0.05 * spread, switch_penalty=2.0 * spread,
+                           first_phase=options.init_phase)
+
+
+def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
+    """(T,) horizontal speed (m/s) of the root track (T, 2): a straight-line fit over ±``half_window_s``."""
+    t_count = len(centres)
+    half = max(2, int(round(half_window_s * fps)))
+    out = np.zeros(t_count)
+    for t in range(t_count):
+        lo, hi = max(0, t - half), min(t_count, t + half + 1)
+        out[t] = heading_from_track(centres[lo:hi], valid[lo:hi], fps)[1]
+    return out
+
+
+def _speed_range(model: MotionModel, activity: str) -> tuple[float, float]:
+    """10th–90th percentile of the leg-normalised speed (1/s) of the activity's training cycles."""
+    sel = np.array([a == activity for a in model.cycle_activity])
+    if not np.any(sel):
+        return 0.0, np.inf
+    v = model.cycle_speed_mps[sel] / model.cycle_leg_length_m[sel]
+    return float(np.percentile(v, 10)), float(np.percentile(v, 90))
 
 
 def _search_depth(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, lost: np.ndarray,
@@ -251,26 +276,21 @@ def _search_depth(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     sight /= np.maximum(np.linalg.norm(sight, axis=1, keepdims=True), 1e-9)
     frames = np.flatnonzero(~lost)[:12]
     small = subsample([clouds[t] for t in frames], 400, options.seed + 2)
-    angles = model.joint_angles(model.theta(phases[frames], alpha), body.skeleton)
+    alpha = np.asarray(alpha, dtype=float)
+    angles = model.joint_angles(model.theta(phases[frames], alpha[frames] if alpha.ndim == 2 else alpha),
+                                body.skeleton)
     best = (np.inf, 0.0)
     for offset in np.linspace(0.0, 0.2, 9) * height:
         cost = 0.0
         for k, t in enumerate(frames):
             gt = g[t].copy()
             gt[:2] += offset * sight[t]
-            att = body.attach(gt, angles[k], small[k], max_distance_m=2 * options.max_distance_m)
-            r = body.residuals(gt, angles[k], small[k], att)
-            cost += (float(r @ r) + (len(small[k]) - len(r)) * _outlier_cost(body)) / max(len(small[k]), 1)
+            cost += frame_cost(body, gt, angles[k], small[k], 2 * options.max_distance_m)
         if cost < best[0]:
             best = (cost, float(offset))
     out = g.copy()
     out[:, :2] += best[1] * sight
     return out
-
-
-def _outlier_cost(body: BodyModel) -> float:
-    """Squared residual charged to a point attached to no part during the phase search."""
-    return float(body.level) ** 2
 
 
 def _leg_length(skeleton: Skeleton) -> float:
@@ -323,20 +343,29 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
     return g, iterations
 
 
-def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
+def _windows(t_count: int, style: str, window_frames: int, segments: np.ndarray | None = None) -> np.ndarray:
+    """α block of each frame: one for the steady style (one per activity segment if ``segments`` (T,)
+    labels them), else windows of ``window_frames`` frames."""
     if style == "steady":
-        return np.zeros(t_count, dtype=int)
+        if segments is None:
+            return np.zeros(t_count, dtype=int)
+        return np.unique(np.asarray(segments), return_inverse=True)[1].astype(int)
     return np.arange(t_count) // max(1, window_frames)
 
 
 def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
-              phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions
+              phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions,
+              segments: np.ndarray | None = None, prior_coefficients: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start. Returns G, μ, α (T, m), iters."""
+    """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start; prior_coefficients (T, m):
+    the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters."""
     t_count = len(clouds)
-    window = _windows(t_count, style, options.window_frames)
+    window = _windows(t_count, style, options.window_frames, segments)
+    means = None
+    if prior_coefficients is not None:
+        means = np.array([prior_coefficients[window == w].mean(axis=0) for w in range(int(window.max()) + 1)])
     problem = SequenceProblem(body, model, clouds, window, priors=options.priors,
-                              max_distance_m=options.max_distance_m)
+                              max_distance_m=options.max_distance_m, coefficient_means=means)
     coefficients = np.asarray(coefficients, dtype=float)
     if coefficients.ndim == 1:
         alpha_w = np.tile(coefficients, (problem.n_windows, 1))
@@ -383,21 +412,27 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
         return track_without_model(clouds, fps, model, options)
     clouds, init, body, timings = prepare(clouds, fps, model, options)
     clock = time.perf_counter()
-    transitions = options.style == "variable" and len(model.activities) > 1
-    if transitions:
-        mu0, alpha0 = _segment_search(body, model, clouds, init.global_poses, init.phases,
-                                      np.tile(init.coefficients, (len(clouds), 1)), init.lost, fps, options)
-        init = replace(init, phases=mu0, coefficients=alpha0)
     g, it_recursive = recursive_global_pose(body, model, clouds, init, options)
+    # the phases again, now scored with the fitted G_t (root height, lean, heading of each frame), then G_t
+    # again from there: the cost table is sharper with the body where it is
+    speed = heading_from_track(g[:, :2], ~init.lost, fps)[1]
+    path = _search_phases(body, model, clouds, g, g[:, :2], init.lost, fps, speed, options)
+    activities = model.activities or ("walk",)
+    init = replace(init, phases=path.phases, global_poses=g,
+                   coefficients=np.array([_activity_mean(model, activities[a]) for a in path.activity]))
+    g, it_recursive_2 = recursive_global_pose(body, model, clouds, init, options)
+    it_recursive = max(it_recursive, it_recursive_2)
     timings["recursive_global_pose"] = time.perf_counter() - clock
     clock = time.perf_counter()
     t_count = len(clouds)
     mu = init.phases.copy()
     alpha = np.broadcast_to(init.coefficients, (t_count, model.n_components)).copy()
     iterations = {"recursive": it_recursive, "steady": 0, "variable": 0}
+    prior_alpha = alpha.copy()
     one_activity = len(set(model.classify(alpha))) == 1
     if one_activity:
-        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
+        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
+                                   prior_coefficients=prior_alpha)
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
         angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
@@ -409,9 +444,11 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
         timings["proportions"] = time.perf_counter() - clock_p
         log.info("segment scales %s", np.round(np.exp(log_scales), 3))
         if one_activity:
-            g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations)
+            g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
+                                       prior_coefficients=prior_alpha)
     if options.style == "variable":
-        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations)
+        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
+                                   prior_coefficients=prior_alpha)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
     if options.refine_stiffness > 0:
@@ -424,91 +461,19 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
                           iterations, timings, options, fps)
 
 
-def _frame_cost(body: BodyModel, angles: np.ndarray, g: np.ndarray, points: np.ndarray,
-                max_distance_m: float) -> float:
-    """F_t / n_t with outliers charged C² (a cost that cannot be lowered by dropping points)."""
-    if len(points) == 0:
-        return 0.0
-    att = body.attach(g, angles, points, max_distance_m=max_distance_m)
-    r = body.residuals(g, angles, points, att)
-    return (float(r @ r) + (len(points) - len(r)) * _outlier_cost(body)) / len(points)
-
-
-def _segment_search(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
-                    alpha: np.ndarray, lost: np.ndarray, fps: float, options: TrackerOptions,
-                    segment_frames: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """Let the style and cadence change along the sequence before the variable-style fit (walk ↔ run).
-
-    Segment by segment (``segment_frames`` frames): every activity's mean style at its cadence (±15 %) and
-    at phases within ±0.3 cycle of continuity with the previous segment is scored by Σ F_t with the
-    current G_t (300 points a frame); the three best are re-scored with G_t re-fitted to each (a runner
-    leans and sits lower) and the cheapest is kept. Continuing the current μ_t, α_t is always a candidate
-    and wins ties (a change must lower the cost by 3 %), so a steady motion is left as it is.
-    Returns μ (T,), α (T, m).
-    """
-    small = subsample(clouds, 300, options.seed + 3)
-    mu, alpha = mu.copy(), alpha.copy()
-    t_count = len(clouds)
-
-    def cost_of(frames, mu_c, alpha_c, refit: bool) -> float:
-        angles = model.joint_angles(model.theta(mu_c, alpha_c), body.skeleton)
-        total = 0.0
-        for k, t in enumerate(frames):
-            if lost[t]:
-                continue
-            pose = g[t]
-            if refit:
-                problem = GlobalPoseProblem(body, small[t], angles[k], max_distance_m=options.max_distance_m)
-                problem.reattach(pose)
-                pose = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, pose,
-                                           max_iterations=4, on_accept=problem.reattach).x
-            total += _frame_cost(body, angles[k], pose, small[t], options.max_distance_m)
-        return total
-
-    for start in range(0, t_count, segment_frames):
-        frames = np.arange(start, min(start + segment_frames, t_count))
-        if np.all(lost[frames]):
-            continue
-        origin = 2 * mu[start - 1] - mu[start - 2] if start >= 2 else mu[start]
-        candidates = [(mu[frames], alpha[frames])]
-        for activity in model.activities:
-            a = np.tile(_activity_mean(model, activity), (len(frames), 1))
-            rate = _activity_rate(model, activity, fps)
-            for k in (0.85, 1.0, 1.15):
-                for shift in np.linspace(-0.3, 0.3, 7):
-                    candidates.append((origin + shift + k * rate * (frames - start), a))
-        coarse = np.array([cost_of(frames, mu_c, a_c, refit=False) for mu_c, a_c in candidates])
-        shortlist = [0] + [int(i) for i in np.argsort(coarse) if i != 0][:3]
-        fine = {i: cost_of(frames, *candidates[i], refit=True) for i in shortlist}
-        best = min(shortlist[1:], key=fine.get)
-        if fine[best] >= 0.97 * fine[0]:
-            best = 0
-        log.debug("segment %d: candidate %d, cost %.3f (kept %.3f)", start, best, fine[best], fine[0])
-        mu[frames], alpha[frames] = candidates[best]
-        if best and frames[-1] + 1 < t_count:   # later frames continue at the chosen cadence and style
-            rest = np.arange(frames[-1] + 1, t_count)
-            rate = (mu[frames[-1]] - mu[frames[0]]) / max(len(frames) - 1, 1)
-            mu[rest] = mu[frames[-1]] + rate * (rest - frames[-1])
-            alpha[rest] = alpha[frames[-1]]
-    return mu, alpha
-
-
-def _activity_rate(model: MotionModel, activity: str, fps: float) -> float:
-    """Phase advance per frame (cycles) of ``activity``: the median cadence of its training cycles."""
-    sel = np.array([a == activity for a in model.cycle_activity])
-    duration = np.median(model.cycle_duration_s[sel] if np.any(sel) else model.cycle_duration_s)
-    return float(1.0 / duration / fps)
-
-
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
-                alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int]
+                alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
+                segments: np.ndarray | None = None, prior_coefficients: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m)."""
+    """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m).
+    segments (T,): labels of the frames that share one α in the steady style (default: all);
+    prior_coefficients (T, m): see :func:`batch_fit`."""
     g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
         sl = slice(start, stop)
-        start_alpha = alpha[sl].mean(axis=0) if style == "steady" else alpha[sl]
-        g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], start_alpha, style, options)
+        g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], alpha[sl], style, options,
+                                        None if segments is None else segments[sl],
+                                        None if prior_coefficients is None else prior_coefficients[sl])
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
         # keep phases continuous across chunks: shift the chunk by whole cycles to match
@@ -549,7 +514,7 @@ def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel
     clouds, init, body, timings = prepare(clouds, fps, model, options)
     clock = time.perf_counter()
     t_count = len(clouds)
-    theta0 = model.theta(init.phases[:1], init.coefficients)[0]
+    theta0 = model.theta(init.phases[:1], init.coefficients[:1])[0]
     x = np.concatenate([init.global_poses[0], theta0])
     thetas = np.zeros((t_count, model.n_dofs))
     g = init.global_poses.copy()
@@ -586,8 +551,7 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
         if lost[t]:
             f.append("lost")
         elif len(clouds[t]):
-            att = body.attach(g[t], angles[t], clouds[t], max_distance_m=options.max_distance_m)
-            r = body.residuals(g[t], angles[t], clouds[t], att)
+            _, r = body.attach_and_residuals(g[t], angles[t], clouds[t], max_distance_m=options.max_distance_m)
             attached[t] = len(r)
             # near the skin (f − C)/(C·sharpness) is the distance in metres (tracking.body)
             to_m = 1.0 / (body.level * body.shape.field_sharpness_per_m)

@@ -3,10 +3,13 @@
 The truth is 8 frames of CMU 07_03 (walking) at 14 Hz dressed in the soft-object body with the subject's
 skeleton; points are sampled on the half of the skin that faces a sensor, with 1 cm noise. Each filter
 starts from the tracker's initialisation, so "its initial guess" is that initialisation propagated (G_t
-from the cloud's median, Θ(μ_1 + f·t/fps, ᾱ)). A filter must beat it clearly in lower-body MPJPE and in
-the mean objective F_t; the same filter with uniform weights (survival = 1: the data ignored) must not,
-so the property fails for a filter whose weighting is broken.
+from the cloud's median, Θ(μ_t, ᾱ_t) from the phase search); the annealed filter starts with μ_1 set
+0.15 cycle off (from the phase search's start it has nothing to correct). A filter must beat its start
+clearly in lower-body MPJPE and in the mean objective F_t; the same filter with uniform weights
+(survival = 1: the data ignored) must not, so the property fails for a filter whose weighting is broken.
 """
+
+from dataclasses import replace
 
 import body_clouds
 import numpy as np
@@ -56,12 +59,26 @@ def walk(model):
     rng = np.random.default_rng(11)
     clouds = [visible_cloud(body, g[t], angles[t], rng) for t in range(m.n_frames)]
     _, truth = forward_kinematics(m.skeleton, g, angles)
-    small = subsample(clouds, OPTIONS.max_points, OPTIONS.seed)
-    init = initialise(small, FPS, model, OPTIONS)
+    return (clouds, truth, m.skeleton.names) + initial_guess(clouds, model, OPTIONS)[1:]
+
+
+def initial_guess(clouds, model, options):
+    """The initialisation under ``options``: (its μ_1, its joints, joint names, its mean F_t)."""
+    small = subsample(clouds, options.max_points, options.seed)
+    init = initialise(small, FPS, model, options)
     init_angles = model.joint_angles(model.theta(init.phases, init.coefficients), init.skeleton)
     _, init_joints = forward_kinematics(init.skeleton, init.global_poses, init_angles)
     init_cost = mean_cost(init.skeleton, init.global_poses, init_angles, small)
-    return clouds, truth, m.skeleton.names, init_joints, init.skeleton.names, init_cost
+    return float(init.phases[0]), init_joints, init.skeleton.names, init_cost
+
+
+@pytest.fixture(scope="module")
+def walk_off_phase(walk, model):
+    """The same clouds with the initial phase set 0.15 cycles off the one the tracker finds: a start the
+    annealed filter (which fits the joint angles freely, not along the motion model) has to correct."""
+    found = initial_guess(walk[0], model, OPTIONS)[0]
+    options = replace(OPTIONS, init_phase=found + 0.15)
+    return options, walk[:3] + initial_guess(walk[0], model, options)[1:]
 
 
 def mean_cost(skeleton, global_poses, angles, clouds):
@@ -94,21 +111,24 @@ def test_condensation_improves_on_its_initial_guess(walk, model):
     assert set(track.activity) == {"walk"}
 
 
-def test_annealed_improves_on_its_initial_guess(walk, model):
-    track = track_annealed(walk[0], FPS, model, OPTIONS, particles=40, layers=4)
+def test_annealed_improves_on_its_initial_guess(walk_off_phase, model):
+    options, walk = walk_off_phase
+    track = track_annealed(walk[0], FPS, model, options, particles=40, layers=4)
     assert improves(track, walk), improvement(track, walk)
     assert track.iterations["evaluations"] == 40 * 4 * 8
     assert track.method == "annealed-40x4"
 
 
 @pytest.mark.parametrize("method", ["condensation", "annealed"])
-def test_uniform_weights_do_not_improve(walk, model, method):
+def test_uniform_weights_do_not_improve(walk, walk_off_phase, model, method):
     """The control: survival = 1 makes every weight 1/P, so the filter ignores the data and fails."""
     if method == "condensation":
         track = track_condensation(walk[0], FPS, model, OPTIONS, particles=150, survival=1.0)
+        assert not improves(track, walk), improvement(track, walk)
     else:
-        track = track_annealed(walk[0], FPS, model, OPTIONS, particles=40, layers=4, survival=1.0)
-    assert not improves(track, walk), improvement(track, walk)
+        options, walk = walk_off_phase
+        track = track_annealed(walk[0], FPS, model, options, particles=40, layers=4, survival=1.0)
+        assert not improves(track, walk), improvement(track, walk)
 
 
 @pytest.mark.parametrize("method", ["condensation", "annealed"])
@@ -190,7 +210,7 @@ def test_frame_objective_charges_outliers(walk, model):
     clouds = walk[0]
     init = initialise(subsample(clouds, 200, 0), FPS, model, OPTIONS)
     body = BodyModel(init.skeleton)
-    angles = model.joint_angles(model.theta(init.phases[:1], init.coefficients), init.skeleton)[0]
+    angles = model.joint_angles(model.theta(init.phases[:1], init.coefficients[:1]), init.skeleton)[0]
     objective = FrameObjective(body, 0.1)
     near = objective(init.global_poses[0], angles, clouds[0])
     far = init.global_poses[0].copy()

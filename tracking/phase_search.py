@@ -1,0 +1,195 @@
+"""Initial phases μ_t and activity per frame, found over the whole sequence at once (beyond the paper).
+
+The paper placed frame 1 by hand and interpolated μ_t linearly. Here every frame is scored against the
+motion model's mean pose of each activity at K phases (:func:`phase_cost_table`: F_t / n_t of Eq. 4,
+outliers charged C², with the frame's initial global pose G_t), and a dynamic programme
+(:func:`best_phase_path`, Viterbi) picks the sequence of (activity, phase, phase rate) that minimises
+
+    Σ_t c_t(a_t, μ_t)  +  κ_rate · Σ_t |r_t − r_{t−1}|  +  κ_switch · #{t : a_t ≠ a_{t−1}}
+
+with μ_t = μ_{t−1} + r_t (cycles), r_t within the activity's cadence range (from the training cycles of
+similar leg-normalised speed). Phases are states on a fine grid (``resolution`` per cycle) with the
+table interpolated periodically between its K samples. Because both activities' cycles start at the left
+heel strike (:mod:`tracking.cycles`), a switch keeps the phase and changes the rate: walk ↔ run
+transitions are found where they happen, and a steady motion is one activity at a near-constant rate.
+The whole sequence votes for the phase, so the left/right ambiguity (μ vs μ + ½) is settled by every
+frame together, not by the first one. Costs: A·K·T evaluations of Eq. 4 on a small point subset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracking.body import BodyModel
+from tracking.motion_model import MotionModel
+from tracking.skeleton import forward_kinematics
+
+
+@dataclass(frozen=True)
+class PhasePath:
+    """Result of :func:`best_phase_path`: phases (T,) unwrapped cycles, activity index (T,) into the
+    activities given, rate (T,) cycles per frame, cost of the path."""
+
+    phases: np.ndarray
+    activity: np.ndarray
+    rate: np.ndarray
+    cost: float
+
+
+def frame_cost(body: BodyModel, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+               max_distance_m: float) -> float:
+    """F_t / n_t of Eq. 4 with outliers charged C² (so a pose cannot lower its cost by losing points)."""
+    if len(points) == 0:
+        return 0.0
+    _, r = body.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
+    return (float(r @ r) + (len(points) - len(r)) * float(body.level) ** 2) / len(points)
+
+
+def pose_costs(body: BodyModel, global_poses: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+               max_distance_m: float) -> np.ndarray:
+    """:func:`frame_cost` of one frame's points (n, 3) under K poses at once: (K,).
+
+    global_poses (K, 6) or (6,); joint_angles (K, J, 3). The attached part of a point is the part whose
+    field is nearest C (Eq. 3), so its squared residual is min_b (f^b − C)²: the cost needs every part's
+    field (Eq. 2), computed for all poses, points and primitives in one pass, and the radial distance
+    to the nearest primitive for the outlier test (as :meth:`BodyModel.attach`).
+    """
+    x = np.asarray(points, dtype=float)
+    angles = np.asarray(joint_angles, dtype=float)
+    g = np.broadcast_to(np.asarray(global_poses, dtype=float), (len(angles), 6))
+    if len(x) == 0:
+        return np.zeros(len(angles))
+    prims = body.primitives
+    k_count, p_count = len(angles), len(prims.part)
+    rot, pos = forward_kinematics(body.skeleton, g, angles)            # (K, J, 3, 3), (K, J, 3)
+    world = rot[:, prims.joint] @ prims.axes                            # (K, P, 3, 3) primitive → world
+    origin = pos[:, prims.joint] + (rot[:, prims.joint] @ prims.centres[:, :, None])[..., 0]
+    offset = (origin[:, :, None, :] @ world)[:, :, 0, :]               # (K, P, 3)
+    # q[k, n, l, p] = (X_n − o_kp) · axis l of primitive p, by batched 3 × 3P products (threaded BLAS on
+    # thin 2-D products is slow, see tracking/body.py)
+    q = x[None] @ world.transpose(0, 2, 3, 1).reshape(k_count, 3, 3 * p_count)
+    q = q.reshape(k_count, len(x), 3, p_count) - offset.transpose(0, 2, 1)[:, None]
+    q *= q
+    inv_r2 = 1.0 / prims.radii.T**2                                     # (3, P)
+    norm2 = q[:, :, 0] + q[:, :, 1] + q[:, :, 2]                        # (K, n, P) metres²
+    rho2 = q[:, :, 0] * inv_r2[0] + q[:, :, 1] * inv_r2[1] + q[:, :, 2] * inv_r2[2]
+    radii = prims.radii
+    rbar = 0.5 * np.sort(radii, axis=1)[:, :2].sum(axis=1)
+    a = 0.5 * body.shape.field_sharpness_per_m * rbar
+    f_prim = body.level * np.exp(-a * (rho2 - 1.0))                      # (K, n, P)
+    member = np.zeros((p_count, len(body.part_names)))
+    member[np.arange(p_count), prims.part] = 1.0
+    fields = f_prim @ member                                            # (K, n, B) Eq. 2
+    residual2 = np.min((fields - body.level) ** 2, axis=2)             # (K, n)
+    rho = np.sqrt(rho2)
+    norm = np.sqrt(norm2)
+    radial = np.where(rho > 1e-9, norm - norm / np.maximum(rho, 1e-9), -radii.min(axis=1))
+    outlier = radial.min(axis=2) > max_distance_m                       # (K, n)
+    charged = np.where(outlier, float(body.level) ** 2, residual2)
+    return charged.mean(axis=1)
+
+
+def phase_cost_table(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
+                     lost: np.ndarray, coefficients: list[np.ndarray], n_phases: int, max_distance_m: float
+                     ) -> np.ndarray:
+    """c[a, t, k] (A, T, K): frame t's cost with the pose Θ(k/K, α_a) at G_t; NaN for lost frames.
+
+    clouds: T × (N_t, 3) (a small subset is enough); coefficients: one α (m,) per activity.
+    """
+    t_count, n_act = len(clouds), len(coefficients)
+    phases = np.arange(n_phases) / n_phases
+    angles = np.concatenate([model.joint_angles(model.theta(phases, alpha), body.skeleton)
+                             for alpha in coefficients])              # (A·K, J, 3)
+    table = np.full((n_act, t_count, n_phases), np.nan)
+    for t in np.flatnonzero(~lost):
+        table[:, t] = pose_costs(body, global_poses[t], angles, clouds[t], max_distance_m).reshape(n_act, n_phases)
+    return table
+
+
+def _interpolate_periodic(table: np.ndarray, resolution: int) -> np.ndarray:
+    """(..., K) samples of a periodic function → (..., resolution) by linear interpolation."""
+    k = table.shape[-1]
+    x = np.arange(resolution) * k / resolution
+    lo = np.floor(x).astype(int) % k
+    hi = (lo + 1) % k
+    w = x - np.floor(x)
+    return table[..., lo] * (1 - w) + table[..., hi] * w
+
+
+def best_phase_path(table: np.ndarray, rate_ranges: list[tuple[float, float]], *, resolution: int = 128,
+                    rate_penalty: float, switch_penalty: float, first_phase: float | None = None) -> PhasePath:
+    """Viterbi over (activity, phase, rate) states (module docstring).
+
+    table (A, T, K) frame costs (NaN rows = no evidence); rate_ranges: per activity the (min, max) phase
+    advance per frame (cycles); rate_penalty per fine bin of rate change (cost units); switch_penalty per
+    change of activity; first_phase: μ_1 forced (cycles) if given.
+    """
+    n_act, t_count, _ = table.shape
+    n = resolution
+    cost = np.nan_to_num(_interpolate_periodic(table, n), nan=0.0)  # (A, T, N)
+    rates = [np.arange(max(1, int(np.floor(lo * n))), max(1, int(np.ceil(hi * n))) + 1) for lo, hi in rate_ranges]
+    n_rate = max(len(r) for r in rates)
+    rate_of = np.zeros((n_act, n_rate), dtype=int)
+    valid = np.zeros((n_act, n_rate), dtype=bool)
+    for a, r in enumerate(rates):
+        rate_of[a, : len(r)] = r
+        valid[a, : len(r)] = True
+    inf = np.inf
+    d = np.where(valid[:, :, None], cost[:, None, 0, :], inf)  # (A, R, N)
+    if first_phase is not None:
+        start = int(round((first_phase % 1.0) * n)) % n
+        allowed = np.full(n, inf)
+        allowed[start] = 0.0
+        d = d + allowed
+    back = np.zeros((t_count, n_act, n_rate, n, 3), dtype=np.int32)  # predecessor (a', r', n')
+    phase_index = np.arange(n)
+    for t in range(1, t_count):
+        new = np.full((n_act, n_rate, n), inf)
+        arg = np.zeros((n_act, n_rate, n, 3), dtype=np.int32)
+        best_any = d.min(axis=1)                    # (A, N): best over rates, per activity
+        best_any_r = d.argmin(axis=1)
+        for a in range(n_act):
+            for ri in np.flatnonzero(valid[a]):
+                r = rate_of[a, ri]
+                # same activity: rate index within ±1
+                cands, sources = [], []
+                for dr in (-1, 0, 1):
+                    rj = ri + dr
+                    if 0 <= rj < n_rate and valid[a, rj]:
+                        cands.append(d[a, rj] + rate_penalty * abs(rate_of[a, rj] - r))
+                        sources.append((a, rj))
+                for b in range(n_act):
+                    if b != a:
+                        cands.append(best_any[b] + switch_penalty)
+                        sources.append((b, -1))
+                stack = np.stack(cands)                 # (S, N) over previous phase n'
+                pick = stack.argmin(axis=0)
+                prev_best = stack[pick, phase_index]
+                src_a = np.array([s[0] for s in sources])[pick]
+                src_r = np.array([s[1] for s in sources])[pick]
+                src_r = np.where(src_r < 0, best_any_r[src_a, phase_index], src_r)
+                # arriving at phase n from n' = n − r
+                target = (phase_index + r) % n
+                new[a, ri, target] = prev_best + cost[a, t, target]
+                arg[a, ri, target, 0] = src_a
+                arg[a, ri, target, 1] = src_r
+                arg[a, ri, target, 2] = phase_index
+        d = new
+        back[t] = arg
+    a, ri, k = np.unravel_index(int(np.argmin(d)), d.shape)
+    total = float(d[a, ri, k])
+    acts = np.zeros(t_count, dtype=int)
+    bins = np.zeros(t_count, dtype=int)
+    rate = np.zeros(t_count)
+    for t in range(t_count - 1, -1, -1):
+        acts[t], bins[t], rate[t] = a, k, rate_of[a, ri] / n
+        if t:
+            a, ri, k = back[t, a, ri, k]
+    steps = np.diff(bins) % n
+    phases = (bins[0] + np.concatenate([[0], np.cumsum(steps)])) / n
+    rate[0] = rate[1] if t_count > 1 else rate[0]
+    if first_phase is not None:   # the grid holds it to half a bin: start exactly there
+        phases = phases + (first_phase - phases[0])
+    return PhasePath(phases=phases, activity=acts, rate=rate, cost=total)
