@@ -129,7 +129,10 @@ class BodyModel:
         self._part_of_prim = np.zeros((n_prim, n_parts))
         self._part_of_prim[np.arange(n_prim), prims.part] = 1.0
         # attachment: ρ_i² = (X − o_i)ᵀ M_i (X − o_i) with M_i = R_j A_i diag(1/r_i²) A_iᵀ R_jᵀ
-        self._metric_bone = (prims.axes / radii[:, None, :] ** 2) @ prims.axes.transpose(0, 2, 1)
+        metric_bone = (prims.axes / radii[:, None, :] ** 2) @ prims.axes.transpose(0, 2, 1)
+        self._metric_bone_a = -self._a[:-1, None, None] * metric_bone  # −a_i A_i diag(1/r_i²) A_iᵀ
+        self._upper = np.array([0, 4, 8, 1, 2, 5])  # (0,0), (1,1), (2,2), (0,1), (0,2), (1,2) of a 3×3
+        self._upper_factor = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])
         self._r_max = radii.max(axis=1)
         self._inv_a = 1.0 / self._a[:-1]
         # Eq. 2 per primitive as exp(a_i + ln b_i − |√a_i u_i|²) (ln 0 = −∞ for the dummy)
@@ -137,7 +140,7 @@ class BodyModel:
         self._log_b_plus_a = np.full(n_prim + 1, -np.inf)
         self._log_b_plus_a[:-1] = np.log(self._b[:-1]) + self._a[:-1]
         self._dof_cache: dict[bytes, np.ndarray] = {}
-        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         # kinematics: only the joints that carry parts and their ancestors
         n_joints = skeleton.n_joints
         anc = skeleton.ancestors_mask()
@@ -302,18 +305,16 @@ class BodyModel:
         rot, pos, _, _ = self._kinematics(g, a)
         return self._fields_and_distances(x, rot, pos)[0]
 
-    def _attach_constants(self, max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pose-independent parts of :meth:`_attach_form` for one ``max_distance_m``: the factors (P, 6) of
-        M_i's entries (−a_i, doubled off the diagonal), the constant terms a_i + s_i (P,) and the part
-        weights b_i exp(−s_i) (P, B). Kept for the last few distances."""
+    def _attach_constants(self, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pose-independent parts of :meth:`_attach_form` for one ``max_distance_m``: the constant terms
+        a_i + s_i (P,) and the part weights b_i exp(−s_i) (P, B). Kept for the last few distances."""
         hit = self._attach_cache.get(max_distance_m)
         if hit is not None:
             return hit
         a = self._a[:-1]
         t_in = (1.0 + max_distance_m / self._r_max) ** 2 * (1.0 - 1e-9)
         shift = np.minimum(a * (t_in - 1.0), 30.0)
-        out = (-a[:, None] * np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0]), a + shift,
-               (self._b[:-1] * np.exp(-shift))[:, None] * self._part_of_prim)
+        out = (a + shift, (self._b[:-1] * np.exp(-shift))[:, None] * self._part_of_prim)
         if len(self._attach_cache) >= 8:
             self._attach_cache.pop(next(iter(self._attach_cache)))
         self._attach_cache[max_distance_m] = out
@@ -335,17 +336,18 @@ class BodyModel:
 
         Returns coef (P, 10), weights (P, B), the root position p_root (3,) and the centres d (P, 3).
         """
-        factors, const, weights = self._attach_constants(max_distance_m)
+        const, weights = self._attach_constants(max_distance_m)
         pj = self.primitives.joint
         rj = rot[pj]
         root = pos[0]
         d = pos[pj] - root + (rj @ self.primitives.centres[:, :, None])[:, :, 0]
-        m = rj @ self._metric_bone @ rj.transpose(0, 2, 1)  # (P, 3, 3) world metric
+        m = rj @ self._metric_bone_a @ rj.transpose(0, 2, 1)  # (P, 3, 3): −a_i M_i
         md = (m @ d[:, :, None])[:, :, 0]
         coef = np.empty((self._n_prim, 10))
-        np.multiply(m.reshape(-1, 9)[:, [0, 4, 8, 1, 2, 5]], factors, out=coef[:, :6])
-        np.multiply(md, -2.0 * factors[:, :3], out=coef[:, 6:9])
-        coef[:, 9] = const + factors[:, 0] * (d * md).sum(axis=1)
+        np.multiply(np.take(m.reshape(-1, 9), self._upper, axis=1), self._upper_factor, out=coef[:, :6])
+        np.multiply(md, -2.0, out=coef[:, 6:9])
+        coef[:, 9] = (d * md).sum(axis=1)
+        coef[:, 9] += const
         return coef, weights, root, d
 
     @staticmethod
@@ -391,24 +393,23 @@ class BodyModel:
             np.take(f, row[:m] + p, out=f_part[i:i + m])
         far = np.flatnonzero(~near)
         if len(far):
-            const = self._attach_constants(max_distance_m)[1][:, None]
-            d2 = (centres * centres).sum(axis=1)[:, None]
+            p_ = self._n_prim
+            dist_coef = np.zeros((2 * p_, 10))  # rows: ρ_i² = (a_i + s_i − E'_i) / a_i, then |Y − d_i|²
+            np.multiply(coef, -self._inv_a[:, None], out=dist_coef[:p_])
+            dist_coef[:p_, 9] += self._attach_constants(max_distance_m)[0] * self._inv_a
+            dist_coef[p_:, :3] = 1.0
+            dist_coef[p_:, 6:9] = -2.0 * centres
+            dist_coef[p_:, 9] = (centres * centres).sum(axis=1)
         for i in range(0, len(far), chunk):
             idx = far[i:i + chunk]
             ph = np.empty((10, len(idx)))
             ph[9] = 1.0
-            self._quadratic_features(yt[:, idx], ph)
-            rho2 = coef @ ph
-            np.subtract(const, rho2, out=rho2)
-            rho2 *= self._inv_a[:, None]
-            q2 = centres @ ph[6:9]
-            q2 *= -2.0
-            q2 += ph[0] + ph[1] + ph[2]
-            q2 += d2
-            np.maximum(q2, 0.0, out=q2)
-            radial = np.sqrt(q2, out=q2)
-            radial *= 1.0 - 1.0 / np.sqrt(rho2, out=rho2)
-            part[idx[radial.min(axis=0) > max_distance_m]] = -1
+            r2 = dist_coef @ self._quadratic_features(yt[:, idx], ph)  # (2P, m)
+            np.sqrt(r2, out=r2)  # every ρ_i > 1 here; |q_i|² ≥ 0 up to rounding far from the centre
+            q, rho = r2[p_:], r2[:p_]
+            np.divide(q, rho, out=rho)
+            q -= rho  # |q_i| (1 − 1/ρ_i)
+            part[idx[q.min(axis=0) > max_distance_m]] = -1
         return part, f_part
 
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
