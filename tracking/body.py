@@ -321,7 +321,7 @@ class BodyModel:
         return out
 
     def _attach_form(self, rot: np.ndarray, pos: np.ndarray,
-                     max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The exponents of Eq. 2 as one linear map of quadratic features of the point, for :meth:`_attach_points`.
 
         With Y = X − p_root and d_i = o_i − p_root (o_i the primitive's world centre), ρ_i² = |u_i|² =
@@ -392,21 +392,21 @@ class BodyModel:
             part[i:i + m] = p
             np.take(f, row[:m] + p, out=f_part[i:i + m])
         far = np.flatnonzero(~near)
+        n_prim = self._n_prim
         if len(far):
-            p_ = self._n_prim
-            dist_coef = np.zeros((2 * p_, 10))  # rows: ρ_i² = (a_i + s_i − E'_i) / a_i, then |Y − d_i|²
-            np.multiply(coef, -self._inv_a[:, None], out=dist_coef[:p_])
-            dist_coef[:p_, 9] += self._attach_constants(max_distance_m)[0] * self._inv_a
-            dist_coef[p_:, :3] = 1.0
-            dist_coef[p_:, 6:9] = -2.0 * centres
-            dist_coef[p_:, 9] = (centres * centres).sum(axis=1)
+            dist_coef = np.zeros((2 * n_prim, 10))  # rows: ρ_i² = (a_i + s_i − E'_i) / a_i, then |Y − d_i|²
+            np.multiply(coef, -self._inv_a[:, None], out=dist_coef[:n_prim])
+            dist_coef[:n_prim, 9] += self._attach_constants(max_distance_m)[0] * self._inv_a
+            dist_coef[n_prim:, :3] = 1.0
+            dist_coef[n_prim:, 6:9] = -2.0 * centres
+            dist_coef[n_prim:, 9] = (centres * centres).sum(axis=1)
         for i in range(0, len(far), chunk):
             idx = far[i:i + chunk]
             ph = np.empty((10, len(idx)))
             ph[9] = 1.0
             r2 = dist_coef @ self._quadratic_features(yt[:, idx], ph)  # (2P, m)
-            np.sqrt(r2, out=r2)  # every ρ_i > 1 here; |q_i|² ≥ 0 up to rounding far from the centre
-            q, rho = r2[p_:], r2[:p_]
+            np.sqrt(r2, out=r2)  # outside every ellipsoid: ρ_i > 1 and |q_i| ≥ r_min,i ρ_i > 0
+            q, rho = r2[n_prim:], r2[:n_prim]
             np.divide(q, rho, out=rho)
             q -= rho  # |q_i| (1 − 1/ρ_i)
             part[idx[q.min(axis=0) > max_distance_m]] = -1
