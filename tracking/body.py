@@ -390,7 +390,7 @@ class BodyModel:
             np.abs(dev, out=dev)
             p = np.argmin(dev, axis=1)
             part[i:i + m] = p
-            np.take(f, row[:m] + p, out=f_part[i:i + m])
+            np.take(f, row[:m] + p, out=f_part[i:i + m], mode="clip")  # indices valid; "raise" would buffer out
         far = np.flatnonzero(~near)
         n_prim = self._n_prim
         if len(far):
@@ -521,6 +521,23 @@ class BodyModel:
             hit = self._dof_cache[key] = np.ascontiguousarray(self._anc_part[dofs[:, 0]].T, dtype=float)
         return hit
 
+    @staticmethod
+    def _masked_dof_jacobian(screw: np.ndarray, twists: np.ndarray, att: np.ndarray,
+                             part_mask: np.ndarray) -> np.ndarray:
+        """J_dofs (n, K) = (screw (n, 6) @ twists (6, K)) ⊙ part_mask[att] (part_mask (B, K) from
+        :meth:`_dof_part_mask`: zero where DOF k does not move the point's part), in the row blocks of
+        :func:`_thin_matmul`, each block's mask rows gathered into one reused buffer (a cache-sized
+        temporary instead of an (n, K) one)."""
+        n, k = len(screw), twists.shape[1]
+        out = np.empty((n, k))
+        rows = max(64, _SINGLE_THREAD_MNK // max(1, 6 * k))
+        buf = np.empty((min(rows, n), k))
+        for i in range(0, n, rows):
+            block = out[i:i + rows]
+            np.matmul(screw[i:i + rows], twists, out=block)
+            block *= np.take(part_mask, att[i:i + rows], axis=0, out=buf[:len(block)], mode="clip")
+        return out
+
     def _weights(self, weights, att_mask, n):
         if weights is None:
             return None
@@ -571,8 +588,7 @@ class BodyModel:
         j_global = np.empty((len(x), 6))
         j_global[:, :3] = -grad.T
         j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
-        j_dofs = _thin_matmul(screw.T, twists[:, 3:])  # (n, K), zeroed where DOF k does not move the part
-        np.multiply(j_dofs, np.take(self._dof_part_mask(d), att, axis=0), out=j_dofs)
+        j_dofs = self._masked_dof_jacobian(screw.T, twists[:, 3:], att, self._dof_part_mask(d))
         w = self._weights(weights, mask, len(x))
         if w is not None:
             r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
