@@ -127,3 +127,20 @@ def test_kinematics_match_direct_products(walk, which):
             ref0 = _axis_rotation(axes[0], a[j, 0])
             np.testing.assert_allclose(e0[j], ref0, rtol=0, atol=1e-15)
             np.testing.assert_allclose(e01[j], ref0 @ _axis_rotation(axes[1], a[j, 1]), rtol=0, atol=1e-15)
+
+
+def test_jacobian_blocks_agree_with_small_calls(walk):
+    """J_dofs is masked in row blocks (BodyModel._masked_dof_jacobian): a call on ~2600 points (several blocks)
+    equals the stacked results of 100-point calls (one block each), rows being independent."""
+    motion, body = walk
+    rng = np.random.default_rng(21)
+    g, a, x = _scene(motion, body, rng, n=2200)
+    att = body.attach(g, a, x)
+    dofs = [(j, s) for j in range(body.skeleton.n_joints) for s in range(3)]
+    r, jg, jd = body.residuals_and_jacobian(g, a, x, att, dofs)
+    assert len(x) > 2 * (2**18 // (6 * len(dofs)))  # more than two blocks
+    parts = [body.residuals_and_jacobian(g, a, x[i:i + 100], att[i:i + 100], dofs) for i in range(0, len(x), 100)]
+    np.testing.assert_array_equal(r, np.concatenate([p[0] for p in parts]))
+    np.testing.assert_allclose(jg, np.vstack([p[1] for p in parts]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jd, np.vstack([p[2] for p in parts]), rtol=0, atol=1e-12)
+    assert np.count_nonzero(jd) < 0.6 * jd.size  # the mask zeroes the DOFs that do not move a part
