@@ -42,7 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--layers", type=int, default=5, help="annealing layers for --method annealed")
     g.add_argument("--model", default="multi", help="motion model: walk, run, multi (default) or a .npz path")
     g.add_argument("--iterations", type=int, default=15, help="maximum Levenberg–Marquardt iterations (default 15)")
-    g.add_argument("--max-points", type=int, default=1500, help="points per frame used for fitting (default 1500)")
+    g.add_argument("--max-points", type=int, default=None,
+                   help="points per frame used for fitting (default: the tracker's, 3000)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     g.add_argument("--video", action="store_true", help="also render RESULTS_DIR/<capture>/video.mp4 (off: "
                    "rendering costs about as much as tracking; `strider render` can make it later)")
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from tracking.tracker import TrackerOptions
 
     for name in ("iterations", "max_points", "particles", "layers", "window", "workers", "threads"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')}: must be at least 1, found {getattr(args, name)}")
     if args.retries < 0:
         raise InputError(f"--retries: must be at least 0, found {args.retries}")
@@ -70,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--connect-timeout: must be positive, found {args.connect_timeout}")
     load_motion_model(args.model)  # a bad --model is one error here, not one failed task per capture
     options = TrackerOptions(style=args.style, use_motion_model=not args.no_motion_model, window_frames=args.window,
-                             max_iterations=args.iterations, max_points=args.max_points, seed=args.seed)
+                             max_iterations=args.iterations,
+                             max_points=args.max_points or TrackerOptions.max_points, seed=args.seed)
     track = TrackJob(input_dir=Path(), output_dir=Path(), model=args.model, options=options, method=args.method,
                      particles=args.particles, layers=args.layers, video=args.video, video_view=args.view,
                      save_clouds=args.save_clouds, quiet=True)

@@ -34,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--heading", type=float, metavar="DEG",
                    help="walking direction in degrees (0 = towards −Y, 90 = towards +X); default from the clouds")
     p.add_argument("--iterations", type=int, default=15, help="maximum Levenberg–Marquardt iterations (default 15)")
-    p.add_argument("--max-points", type=int, default=1500, help="points per frame used for fitting (default 1500)")
+    p.add_argument("--max-points", type=int, default=None,
+                   help="points per frame used for fitting (default: the tracker's, 3000)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     p.add_argument("--no-video", action="store_true", help="do not render OUT/video.mp4")
     p.add_argument("--view", choices=("cam0", "side", "top", "grid"), default="grid", help="video view (default grid)")
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     if args.height is not None and not 0.5 < args.height < 2.6:
         raise InputError(f"--height: expected a stature in metres (0.5–2.6), found {args.height}")
     for name in ("iterations", "max_points", "particles", "layers", "window"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')}: must be at least 1, found {getattr(args, name)}")
     skeleton = None
     if args.skeleton is not None:
@@ -66,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         check_skeleton(skeleton, args.skeleton, args.model)
     options = TrackerOptions(
         style=args.style, use_motion_model=not args.no_motion_model, window_frames=args.window,
-        max_iterations=args.iterations, max_points=args.max_points, init_phase=args.init_phase,
+        max_iterations=args.iterations, max_points=args.max_points or TrackerOptions.max_points,
+        init_phase=args.init_phase,
         heading=None if args.heading is None else math.radians(args.heading), height_m=args.height,
         skeleton=skeleton, seed=args.seed,
     )

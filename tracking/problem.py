@@ -181,17 +181,8 @@ class SequenceProblem:
         attachment (bone origins, plus bone rotations at a 0.2 m lever arm): attaching costs several times
         an evaluation of F_t, and late LM steps barely move most frames."""
         g, _, _, angles = self.frame_angles(x)
-        for t in range(self.n_frames):
-            rot, pos = self.body.bone_frames(g[t], angles[t])
-            last = self._attached_at[t]
-            if last is not None:
-                moved = np.max(np.linalg.norm(pos - last[1], axis=1)
-                               + 0.2 * np.linalg.norm(rot - last[0], axis=(1, 2)))
-                if moved < self.reattach_tolerance_m:
-                    continue
-            self.attachments[t] = self.body.attach(g[t], angles[t], self.clouds[t],
-                                                   max_distance_m=self.max_distance_m)
-            self._attached_at[t] = (rot, pos)
+        _reattach_moved(self.body, g, angles, self.clouds, self.attachments, self._attached_at,
+                        self.max_distance_m, self.reattach_tolerance_m)
 
     def _scales(self) -> np.ndarray:
         return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])
@@ -298,3 +289,126 @@ class SequenceProblem:
             r = self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t])
             out[t] = float(r @ r) / max(len(r), 1)
         return out
+
+
+class SequenceRefineProblem:
+    """Step 4 of the tracker over T frames: every model DOF of every frame about the motion model's pose.
+
+    x = [G (T·6), θ (T·ndof)]. Residuals: each frame's points (Eq. 4, scaled by 1/√n_t as above);
+    ``stiffness``·(θ_t − Θ_t) (Θ_t = Θ(μ_t, α_t) from the batch fit, held); ``smoothness``·(δ_{t+1} − δ_t)
+    with δ_t = θ_t − Θ_t — the corrections to the motion model change slowly, so frame-to-frame stereo
+    noise is not fitted —; and the second differences of G as in :class:`SequenceProblem`. The normal
+    equations are sparse (each frame's data block is (6 + ndof)², the priors couple neighbours only) and are
+    solved as such (:func:`tracking.solver.levenberg_marquardt`).
+    """
+
+    def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], theta_model: np.ndarray,
+                 *, stiffness: float, smoothness: float, priors: PriorWeights | None = None,
+                 max_distance_m: float = 0.1, reattach_tolerance_m: float = 0.003) -> None:
+        self.body = body
+        self.model = model
+        self.clouds = [np.asarray(c, dtype=float) for c in clouds]
+        self.n_frames = len(clouds)
+        self.theta_model = np.asarray(theta_model, dtype=float)
+        self.n_dofs = self.theta_model.shape[1]
+        self.dofs = model_dofs(model, body.skeleton)
+        self.max_distance_m = max_distance_m
+        self.reattach_tolerance_m = reattach_tolerance_m
+        self.attachments = [np.full(len(c), -1) for c in self.clouds]
+        self._attached_at: list[tuple[np.ndarray, np.ndarray] | None] = [None] * self.n_frames
+        self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
+        self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).tocsr()
+
+    @property
+    def n_parameters(self) -> int:
+        return self.n_frames * (6 + self.n_dofs)
+
+    def pack(self, global_poses: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.ravel(global_poses), np.ravel(theta)])
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x → G (T, 6), θ (T, ndof)."""
+        t = self.n_frames
+        return x[: 6 * t].reshape(t, 6), x[6 * t:].reshape(t, self.n_dofs)
+
+    def _build_priors(self, stiffness: float, smoothness: float, pw: PriorWeights):
+        """Linear prior rows: residuals P @ x − b."""
+        t, k = self.n_frames, self.n_dofs
+        zeros_g = sp.csr_matrix((t * k, 6 * t))
+        blocks = [sp.hstack([zeros_g, stiffness * sp.eye(t * k)])]
+        offsets = [stiffness * self.theta_model.ravel()]
+        if t >= 2:
+            d1 = sp.kron(sp.diags([-np.ones(t - 1), np.ones(t - 1)], [0, 1], shape=(t - 1, t)), sp.eye(k))
+            blocks.append(sp.hstack([sp.csr_matrix(((t - 1) * k, 6 * t)), smoothness * d1]))
+            offsets.append(smoothness * (d1 @ self.theta_model.ravel()))
+        if t >= 3:
+            d2 = sp.diags([np.ones(t - 2), -2 * np.ones(t - 2), np.ones(t - 2)], [0, 1, 2], shape=(t - 2, t))
+            weights = np.array([pw.translation_acceleration] * 3 + [pw.rotation_acceleration] * 3)
+            blocks.append(sp.hstack([sp.kron(d2, sp.diags(np.sqrt(weights))), sp.csr_matrix((6 * (t - 2), t * k))]))
+            offsets.append(np.zeros(6 * (t - 2)))
+        return sp.vstack(blocks).tocsr(), np.concatenate(offsets)
+
+    def frame_angles(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        g, theta = self.unpack(x)
+        return g, theta, self.model.joint_angles(theta, self.body.skeleton)
+
+    def reattach(self, x: np.ndarray) -> None:
+        """Eq. 3 for the frames whose body moved by more than the tolerance (see :class:`SequenceProblem`)."""
+        g, _, angles = self.frame_angles(x)
+        _reattach_moved(self.body, g, angles, self.clouds, self.attachments, self._attached_at,
+                        self.max_distance_m, self.reattach_tolerance_m)
+
+    def _scales(self) -> np.ndarray:
+        return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        g, _, angles = self.frame_angles(x)
+        scales = self._scales()
+        parts = [self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t]) * scales[t]
+                 for t in range(self.n_frames)]
+        parts.append(self._prior_matrix @ x - self._prior_offset)
+        return np.concatenate(parts)
+
+    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
+        """(r, JᵀJ sparse (n, n), Jᵀr (n,)) from each frame's (n_t, 6 + ndof) block and the prior rows."""
+        g, _, angles = self.frame_angles(x)
+        t_count, k = self.n_frames, self.n_dofs
+        scales = self._scales()
+        prior_r = self._prior_matrix @ x - self._prior_offset
+        jtr = self._prior_matrix.T @ prior_r
+        parts, rows, cols, vals = [], [], [], []
+        for t in range(t_count):
+            r, jg, jt = self.body.residuals_and_jacobian(g[t], angles[t], self.clouds[t], self.attachments[t],
+                                                         self.dofs)
+            s = scales[t]
+            parts.append(r * s)
+            if len(r) == 0:
+                continue
+            block = np.hstack([jg, jt]) * s
+            col = np.concatenate([6 * t + np.arange(6), 6 * t_count + k * t + np.arange(k)])
+            rows.append(np.repeat(col, len(col)))
+            cols.append(np.tile(col, len(col)))
+            vals.append((block.T @ block).ravel())
+            jtr[col] += block.T @ (r * s)
+        parts.append(prior_r)
+        n = self.n_parameters
+        data = sp.csr_matrix((np.concatenate(vals) if vals else np.zeros(0),
+                              (np.concatenate(rows) if rows else np.zeros(0, int),
+                               np.concatenate(cols) if cols else np.zeros(0, int))), shape=(n, n))
+        return np.concatenate(parts), (data + self._prior_normal).tocsr(), jtr
+
+
+def _reattach_moved(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],
+                    attachments: list[np.ndarray], attached_at: list, max_distance_m: float,
+                    tolerance_m: float) -> None:
+    """Re-attach (Eq. 3, in place) every frame whose bones moved by more than ``tolerance_m`` since its last
+    attachment (bone origins, plus bone rotations at a 0.2 m lever arm)."""
+    for t in range(len(clouds)):
+        rot, pos = body.bone_frames(global_poses[t], angles[t])
+        last = attached_at[t]
+        if last is not None:
+            moved = np.max(np.linalg.norm(pos - last[1], axis=1) + 0.2 * np.linalg.norm(rot - last[0], axis=(1, 2)))
+            if moved < tolerance_m:
+                continue
+        attachments[t] = body.attach(global_poses[t], angles[t], clouds[t], max_distance_m=max_distance_m)
+        attached_at[t] = (rot, pos)

@@ -12,11 +12,13 @@ Steps (:func:`track_sequence`):
    G_{t−1}; then the phase search again with the fitted G_t, and G_t again.
 3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8; skipped when the activity
    changes); then the person's segment lengths are fitted with the poses held
-   (:mod:`tracking.proportions`) and the steady fit repeated; then, for ``style="variable"``, one α per
-   window of frames (Eq. 10) started from the steady solution. Both refine G_t and μ_t; each window's α
-   is pulled towards its activity's mean style; points are re-attached (Eq. 3) after every accepted step.
-   Long sequences are fitted in overlapping chunks, so memory and time grow linearly with length.
-4. **Refinement** of every angle about Θ(μ_t, α_t) per frame (:func:`refine_frames`).
+   (:mod:`tracking.proportions`); then the steady fit repeated (``style="steady"``) or one α per window
+   of frames (Eq. 10, ``style="variable"``) started from the steady solution. Both refine G_t and μ_t;
+   each window's α is pulled towards its activity's mean style; points are re-attached (Eq. 3) after
+   every accepted step. Long sequences are fitted in overlapping chunks, so memory and time grow
+   linearly with length.
+4. **Refinement** of every angle about Θ(μ_t, α_t), coupled between neighbouring frames
+   (:func:`refine_frames`).
 
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
@@ -29,6 +31,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
@@ -38,6 +41,7 @@ from tracking.problem import (
     GlobalPoseProblem,
     PriorWeights,
     SequenceProblem,
+    SequenceRefineProblem,
 )
 from tracking.proportions import fit_proportions
 from tracking.skeleton import Skeleton, forward_kinematics, generic_skeleton
@@ -45,6 +49,8 @@ from tracking.solver import levenberg_marquardt
 
 log = logging.getLogger(__name__)
 
+PROPORTION_POINTS = 1000  # points a frame for the segment-length fit (12 frames, a few shape parameters)
+RECURSIVE_POINTS = 800    # points a frame for the recursive global pose (it only starts the batch fit)
 PHASE_POINTS = 200     # points a frame for the phase search
 PHASE_SAMPLES = 24     # phases per cycle in the phase search's cost table
 SPEED_SCALE = 0.5      # leg-normalised speed (1/s) outside an activity's range that costs one table spread
@@ -59,7 +65,7 @@ class TrackerOptions:
     window_frames: int = 3                 # frames per α block in the variable style
     max_iterations: int = 15
     max_distance_m: float = 0.1            # attachment outlier distance (Eq. 3)
-    max_points: int = 1500                 # points per frame kept for fitting (random subset, seeded)
+    max_points: int = 3000                 # points per frame kept for fitting (random subset, seeded)
     min_points: int = 60                   # fewer → the frame is "lost"
     init_phase: float | None = None        # μ_1 override
     heading: float | None = None           # heading override (radians, 0 = walking towards −Y)
@@ -67,7 +73,8 @@ class TrackerOptions:
     skeleton: Skeleton | None = None       # a known subject's skeleton instead of the scaled generic one
     viewpoint: tuple[float, float, float] | None = None  # the sensor's position (world m), if known
     fit_proportions: bool = True           # fit segment lengths to the sequence (tracking.proportions)
-    refine_stiffness: float = 0.2          # final per-frame refinement of all angles about Θ(μ_t, α_t); 0 = off
+    refine_stiffness: float = 0.1          # final refinement of all angles about Θ(μ_t, α_t); 0 = off
+    refine_smoothness: float = 0.5         # … and of the corrections θ_t − Θ_t between neighbouring frames
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
     chunk_overlap: int = 8
     divergence_m: float = 0.03             # RMS point-to-skin distance above which a frame is flagged
@@ -231,10 +238,11 @@ def _search_phases(body: BodyModel, model: MotionModel, clouds: list[np.ndarray]
     leg = _leg_length(body.skeleton)
     table = phase_cost_table(body, model, small, g, lost, [_activity_mean(model, a) for a in activities],
                              PHASE_SAMPLES, 2 * options.max_distance_m)
-    spread = float(np.nanmedian(np.nanmax(table, axis=2) - np.nanmin(table, axis=2)))
+    seen = table[:, ~lost]
+    spread = float(np.median(seen.max(axis=2) - seen.min(axis=2))) if seen.size else 1.0
     local = _local_speed(centres, ~lost, fps) / leg
-    for a, activity in enumerate(activities):
-        lo, hi = _speed_range(model, activity)
+    ranges = _speed_ranges(model, activities, leg)
+    for a, (lo, hi) in enumerate(ranges):
         outside = np.maximum(0.0, np.maximum(lo - local, local - hi)) / SPEED_SCALE
         table[a] += spread * outside[:, None] ** 2
     rates = [(0.75 * f / fps, 1.35 * f / fps)
@@ -254,13 +262,28 @@ def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window
     return out
 
 
-def _speed_range(model: MotionModel, activity: str) -> tuple[float, float]:
-    """10th–90th percentile of the leg-normalised speed (1/s) of the activity's training cycles."""
-    sel = np.array([a == activity for a in model.cycle_activity])
-    if not np.any(sel):
-        return 0.0, np.inf
-    v = model.cycle_speed_mps[sel] / model.cycle_leg_length_m[sel]
-    return float(np.percentile(v, 10)), float(np.percentile(v, 90))
+def _speed_ranges(model: MotionModel, activities: tuple[str, ...], leg_length_m: float
+                  ) -> list[tuple[float, float]]:
+    """Per activity, the leg-normalised speeds (1/s) that do not count against it: the 10th–90th percentile
+    of its training cycles, widened so that activities ordered by speed meet without a gap — where there is
+    one (walks end near 2.2/s, runs start near 3.3/s), at the speed of the walk–run transition, Froude
+    number v²/(g·L) = 0.5 (Alexander, "Optimization and gaits in the locomotion of vertebrates", 1989),
+    clipped into the gap."""
+    out = []
+    for activity in activities:
+        sel = np.array([a == activity for a in model.cycle_activity])
+        if not np.any(sel):
+            out.append([0.0, np.inf])
+            continue
+        v = model.cycle_speed_mps[sel] / model.cycle_leg_length_m[sel]
+        out.append([float(np.percentile(v, 10)), float(np.percentile(v, 90))])
+    transition = float(np.sqrt(0.5 * 9.81 * leg_length_m) / leg_length_m)
+    order = np.argsort([lo for lo, _ in out])
+    for slower, faster in zip(order[:-1], order[1:], strict=True):
+        if out[slower][1] < out[faster][0]:
+            meet = float(np.clip(transition, out[slower][1], out[faster][0]))
+            out[slower][1], out[faster][0] = meet, meet
+    return [(lo, hi) for lo, hi in out]
 
 
 def _search_depth(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, lost: np.ndarray,
@@ -322,6 +345,7 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
     Returns G (T, 6) and the most iterations any frame took."""
     theta = model.theta(init.phases, init.coefficients)
     angles = model.joint_angles(theta, body.skeleton)
+    clouds = subsample(clouds, RECURSIVE_POINTS, options.seed + 4)
     g = init.global_poses.copy()
     iterations = 0
     previous = None
@@ -406,10 +430,20 @@ def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: T
 
 def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
                    options: TrackerOptions | None = None) -> Track:
-    """Track a sequence of clouds (T × (N_t, 3) world metres) at ``fps`` Hz with the motion model (§4)."""
+    """Track a sequence of clouds (T × (N_t, 3) world metres) at ``fps`` Hz with the motion model (§4).
+
+    BLAS runs single-threaded inside: every product and solve here is small (a few hundred unknowns at
+    most), and on a shared 2-core machine threaded BLAS made the whole run 1.5× slower (measured:
+    334 → 215 ms a frame on the sample walk with other work running)."""
     options = options or TrackerOptions()
-    if not options.use_motion_model:
-        return track_without_model(clouds, fps, model, options)
+    with threadpool_limits(limits=1, user_api="blas"):
+        if not options.use_motion_model:
+            return track_without_model(clouds, fps, model, options)
+        return _track_with_model(clouds, fps, model, options)
+
+
+def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions) -> Track:
+    """Steps 1–4 of the module docstring."""
     clouds, init, body, timings = prepare(clouds, fps, model, options)
     clock = time.perf_counter()
     g, it_recursive = recursive_global_pose(body, model, clouds, init, options)
@@ -436,14 +470,15 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
         angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
-        skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape, clouds, g, angles,
-                                                          max_distance_m=options.max_distance_m)
+        skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape,
+                                                          subsample(clouds, PROPORTION_POINTS, options.seed + 5),
+                                                          g, angles, max_distance_m=options.max_distance_m)
         body = BodyModel(skeleton, shape)
         g = g.copy()
         g[:, 2] += dz[0]
         timings["proportions"] = time.perf_counter() - clock_p
         log.info("segment scales %s", np.round(np.exp(log_scales), 3))
-        if one_activity:
+        if one_activity and options.style == "steady":
             g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
                                        prior_coefficients=prior_alpha)
     if options.style == "variable":
@@ -485,25 +520,30 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
 
 def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
                   lost: np.ndarray, options: TrackerOptions) -> tuple[np.ndarray, np.ndarray, int]:
-    """Step 4 (beyond the paper): each frame's G_t and every model DOF refined about the motion model's pose.
+    """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
-    Minimises F_t + κ‖θ − Θ(μ_t, α_t)‖² per frame (κ = ``refine_stiffness``², per radian²) started from the
-    batch solution, so the PCA space no longer caps the accuracy (e.g. ankle flexion, style details) while
-    the motion model still holds the legs where the data is ambiguous. Returns G (T, 6), θ (T, ndof), the
-    largest iteration count.
+    Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
+    ``refine_stiffness``², λ = ``refine_smoothness``², per radian²) over chunks of frames
+    (:class:`SequenceRefineProblem`), started from the batch solution, so the PCA space no longer caps the
+    accuracy (e.g. ankle flexion, style details) while the motion model still holds the legs where the data
+    is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
+    the largest iteration count.
     """
     g, theta = g.copy(), theta.copy()
+    clouds = [c if not bad else c[:0] for c, bad in zip(clouds, lost, strict=True)]
     most = 0
-    for t in range(len(clouds)):
-        if lost[t]:
-            continue
-        problem = FramePoseProblem(body, model, clouds[t], theta[t], max_distance_m=options.max_distance_m,
-                                   stiffness=options.refine_stiffness)
-        x = np.concatenate([g[t], theta[t]])
+    for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
+        sl = slice(start, stop)
+        problem = SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
+                                        smoothness=options.refine_smoothness, priors=options.priors,
+                                        max_distance_m=options.max_distance_m)
+        x = problem.pack(g[sl], theta[sl])
         problem.reattach(x)
-        result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, x,
+        result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,
                                      max_iterations=options.max_iterations, on_accept=problem.reattach)
-        g[t], theta[t] = result.x[:6], result.x[6:]
+        g_c, theta_c = problem.unpack(result.x)
+        keep = slice(keep_from - start, keep_to - start)
+        g[keep_from:keep_to], theta[keep_from:keep_to] = g_c[keep], theta_c[keep]
         most = max(most, result.iterations)
     return g, theta, most
 

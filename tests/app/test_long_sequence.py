@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from tracking.tracker import TrackerOptions
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -59,7 +61,8 @@ def test_stereo_memory_is_flat(bench):
               f"(112 frames), {growth / 1e3:.1f} kB per frame; clouds kept {long['kept_mb']:.2f} MB")
     print(report)
     assert long["frames"] == 112
-    assert long["kept_mb"] <= 112 * 1500 * 3 * 4 / 1e6 + 1e-9  # cut to the tracker's points as produced
+    points = TrackerOptions.max_points
+    assert long["kept_mb"] <= 112 * points * 3 * 4 / 1e6 + 1e-9  # cut to the tracker's points as produced
     assert long["traced_peak_mb"] <= 1.5 * short["traced_peak_mb"], report
     # a leak of per-frame data grows by ≥ 0.9 MB a frame (one 640×480 image); the traced peak itself
     # moves by a few MB between runs on a busy machine (≈ 35 kB a frame over 84 frames seen), so the

@@ -5,7 +5,7 @@ import pytest
 
 from tracking.body import BodyModel
 from tracking.motion_model import load_motion_model
-from tracking.problem import FramePoseProblem, GlobalPoseProblem, SequenceProblem
+from tracking.problem import FramePoseProblem, GlobalPoseProblem, SequenceProblem, SequenceRefineProblem
 from tracking.skeleton import generic_skeleton
 
 
@@ -101,3 +101,58 @@ def test_normal_equations_match_the_jacobian(setup):
     np.testing.assert_allclose(r2, r)
     np.testing.assert_allclose(jtj, (jac.T @ jac).toarray(), atol=1e-9)
     np.testing.assert_allclose(jtr, jac.T @ r, atol=1e-9)
+
+
+def _refine_problem(setup, **kwargs):
+    model, body, clouds, g, mu, alpha = setup
+    theta_model = model.theta(mu, alpha)
+    options = {"stiffness": 0.1, "smoothness": 0.5} | kwargs
+    return SequenceRefineProblem(body, model, clouds, theta_model, **options), g, theta_model
+
+
+def test_refine_normal_equations_match_finite_differences(setup):
+    problem, g, theta_model = _refine_problem(setup)
+    x = problem.pack(g + 0.01, theta_model + 0.02 * np.sin(np.arange(theta_model.size)).reshape(theta_model.shape))
+    problem.reattach(x)
+    r, jtj, jtr = problem.normal_equations(x)
+    np.testing.assert_allclose(r, problem.residuals(x))
+    jac = _fd(problem.residuals, x)
+    scale = np.abs(jac.T @ jac).max()
+    assert np.abs(jtj.toarray() - jac.T @ jac).max() < 1e-5 * scale
+    assert np.abs(jtr - jac.T @ r).max() < 1e-5 * np.abs(jac.T @ r).max()
+
+
+def test_refine_priors_charge_corrections_and_their_changes(setup):
+    """θ = Θ costs no prior; a constant correction costs only the stiffness; one that alternates from
+    frame to frame also costs the smoothness (per pair of neighbours)."""
+    problem, g, theta_model = _refine_problem(setup)
+
+    def prior_cost(theta):
+        x = problem.pack(g, theta)
+        problem.reattach(x)
+        n_data = sum(int(np.count_nonzero(a >= 0)) for a in problem.attachments)
+        p = problem.residuals(x)[n_data:]
+        return float(p @ p)
+
+    zero = prior_cost(theta_model)
+    k = theta_model.shape[1]
+    constant = prior_cost(theta_model + 0.1)
+    signs = np.where(np.arange(len(theta_model)) % 2 == 0, 1.0, -1.0)[:, None]
+    alternating = prior_cost(theta_model + 0.1 * signs)
+    t = len(theta_model)
+    assert zero == pytest.approx(0.0, abs=1e-12)
+    assert constant == pytest.approx(0.1**2 * t * k * 0.1**2, rel=1e-9)
+    assert alternating == pytest.approx(constant + (t - 1) * k * (0.2 * 0.5) ** 2, rel=1e-9)
+
+
+def test_coefficient_prior_centred_on_given_means(setup):
+    model, body, clouds, g, mu, alpha = setup
+    plain = SequenceProblem(body, model, clouds, np.zeros(len(clouds), int))
+    centred = SequenceProblem(body, model, clouds, np.zeros(len(clouds), int), coefficient_means=alpha[None])
+    x = plain.pack(g, mu, alpha[None])
+    m = model.n_components
+    prior_rows = slice(-plain._prior_matrix.shape[0], -plain._prior_matrix.shape[0] + m)
+    for problem in (plain, centred):
+        problem.reattach(x)
+    assert np.abs(centred.residuals(x)[prior_rows]).max() < 1e-12
+    assert np.abs(plain.residuals(x)[prior_rows]).max() > 1e-3
