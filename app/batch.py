@@ -151,14 +151,9 @@ def _peak_rss_mb() -> float:
 
 @contextlib.contextmanager
 def _thread_limits(threads: int) -> Iterator[None]:
-    """BLAS / OpenMP (threadpoolctl) and OpenCV limited to ``threads`` inside the block (and the worker's
-    allocator tuned, :mod:`app.runtime`)."""
+    """BLAS / OpenMP (threadpoolctl) and OpenCV limited to ``threads`` inside the block."""
     import cv2
     from threadpoolctl import threadpool_limits
-
-    from app.runtime import tune_allocator
-
-    tune_allocator()
 
     before = cv2.getNumThreads()
     cv2.setNumThreads(threads)

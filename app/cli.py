@@ -15,7 +15,6 @@ import sys
 import threading
 
 from app import __version__
-from app.runtime import tune_allocator
 from stereo.errors import InputError
 
 # Sub-command modules, in the order `strider --help` lists them.
@@ -54,7 +53,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    tune_allocator()
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,

@@ -29,7 +29,6 @@ sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
 from app.pipeline import compute_clouds  # noqa: E402
-from app.runtime import tune_allocator  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.motion_model import load_motion_model  # noqa: E402
 from tracking.tracker import TrackerOptions, track_sequence  # noqa: E402
@@ -81,7 +80,6 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="only the sample walk")
     parser.add_argument("--no-readme", action="store_true", help="do not rewrite benchmarks/README.md")
     args = parser.parse_args()
-    tune_allocator()
     model = load_motion_model("multi")
     rows = []
     for name, folder in sequences(args.quick).items():

@@ -24,7 +24,6 @@ import numpy as np
 
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
-from tracking.skeleton import forward_kinematics
 
 
 @dataclass(frozen=True)
@@ -47,50 +46,6 @@ def frame_cost(body: BodyModel, global_pose: np.ndarray, joint_angles: np.ndarra
     return (float(r @ r) + (len(points) - len(r)) * float(body.level) ** 2) / len(points)
 
 
-def pose_costs(body: BodyModel, global_poses: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
-               max_distance_m: float) -> np.ndarray:
-    """:func:`frame_cost` of one frame's points (n, 3) under K poses at once: (K,).
-
-    global_poses (K, 6) or (6,); joint_angles (K, J, 3). The attached part of a point is the part whose
-    field is nearest C (Eq. 3), so its squared residual is min_b (f^b − C)²: the cost needs every part's
-    field (Eq. 2), computed for all poses, points and primitives in one pass, and the radial distance
-    to the nearest primitive for the outlier test (as :meth:`BodyModel.attach`).
-    """
-    x = np.asarray(points, dtype=float)
-    angles = np.asarray(joint_angles, dtype=float)
-    g = np.broadcast_to(np.asarray(global_poses, dtype=float), (len(angles), 6))
-    if len(x) == 0:
-        return np.zeros(len(angles))
-    prims = body.primitives
-    k_count, p_count = len(angles), len(prims.part)
-    rot, pos = forward_kinematics(body.skeleton, g, angles)            # (K, J, 3, 3), (K, J, 3)
-    world = rot[:, prims.joint] @ prims.axes                            # (K, P, 3, 3) primitive → world
-    origin = pos[:, prims.joint] + (rot[:, prims.joint] @ prims.centres[:, :, None])[..., 0]
-    offset = (origin[:, :, None, :] @ world)[:, :, 0, :]               # (K, P, 3)
-    # q[k, n, l, p] = (X_n − o_kp) · axis l of primitive p, by batched 3 × 3P products (threaded BLAS on
-    # thin 2-D products is slow, see tracking/body.py)
-    q = x[None] @ world.transpose(0, 2, 3, 1).reshape(k_count, 3, 3 * p_count)
-    q = q.reshape(k_count, len(x), 3, p_count) - offset.transpose(0, 2, 1)[:, None]
-    q *= q
-    inv_r2 = 1.0 / prims.radii.T**2                                     # (3, P)
-    norm2 = q[:, :, 0] + q[:, :, 1] + q[:, :, 2]                        # (K, n, P) metres²
-    rho2 = q[:, :, 0] * inv_r2[0] + q[:, :, 1] * inv_r2[1] + q[:, :, 2] * inv_r2[2]
-    radii = prims.radii
-    rbar = 0.5 * np.sort(radii, axis=1)[:, :2].sum(axis=1)
-    a = 0.5 * body.shape.field_sharpness_per_m * rbar
-    f_prim = body.level * np.exp(-a * (rho2 - 1.0))                      # (K, n, P)
-    member = np.zeros((p_count, len(body.part_names)))
-    member[np.arange(p_count), prims.part] = 1.0
-    fields = f_prim @ member                                            # (K, n, B) Eq. 2
-    residual2 = np.min((fields - body.level) ** 2, axis=2)             # (K, n)
-    rho = np.sqrt(rho2)
-    norm = np.sqrt(norm2)
-    radial = np.where(rho > 1e-9, norm - norm / np.maximum(rho, 1e-9), -radii.min(axis=1))
-    outlier = radial.min(axis=2) > max_distance_m                       # (K, n)
-    charged = np.where(outlier, float(body.level) ** 2, residual2)
-    return charged.mean(axis=1)
-
-
 def phase_cost_table(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
                      lost: np.ndarray, coefficients: list[np.ndarray], n_phases: int, max_distance_m: float
                      ) -> np.ndarray:
@@ -100,11 +55,12 @@ def phase_cost_table(body: BodyModel, model: MotionModel, clouds: list[np.ndarra
     """
     t_count, n_act = len(clouds), len(coefficients)
     phases = np.arange(n_phases) / n_phases
-    angles = np.concatenate([model.joint_angles(model.theta(phases, alpha), body.skeleton)
-                             for alpha in coefficients])              # (A·K, J, 3)
+    angles = [model.joint_angles(model.theta(phases, alpha), body.skeleton) for alpha in coefficients]  # (K, J, 3)
     table = np.full((n_act, t_count, n_phases), np.nan)
     for t in np.flatnonzero(~lost):
-        table[:, t] = pose_costs(body, global_poses[t], angles, clouds[t], max_distance_m).reshape(n_act, n_phases)
+        for a in range(n_act):
+            table[a, t] = [frame_cost(body, global_poses[t], angles[a][k], clouds[t], max_distance_m)
+                           for k in range(n_phases)]
     return table
 
 

@@ -1,11 +1,11 @@
-"""Phase search: the batched cost equals Eq. 4 frame by frame; the dynamic programme recovers known paths."""
+"""Phase search: the cost table finds the sampled phase; the dynamic programme recovers known paths."""
 
 import numpy as np
 import pytest
 
 from tracking.body import BodyModel
 from tracking.motion_model import load_motion_model
-from tracking.phase_search import best_phase_path, frame_cost, phase_cost_table, pose_costs
+from tracking.phase_search import best_phase_path, phase_cost_table
 from tracking.skeleton import generic_skeleton
 
 
@@ -13,20 +13,6 @@ from tracking.skeleton import generic_skeleton
 def setting():
     skeleton = generic_skeleton(1.0)
     return BodyModel(skeleton), load_motion_model("multi")
-
-
-def test_pose_costs_equal_frame_costs(setting):
-    body, model = setting
-    rng = np.random.default_rng(3)
-    angles = model.joint_angles(model.theta(np.linspace(0, 1, 12, endpoint=False), np.zeros(model.n_components)),
-                                body.skeleton)
-    g = np.array([0.3, -0.2, 0.95, 0.03, -0.02, 0.7])
-    points = body.sample_skin(g, angles[4], 300, rng)[0] + rng.normal(0, 0.03, (300, 3))
-    points[:20] += 0.5   # outliers, charged C²
-    batched = pose_costs(body, g, angles, points, 0.1)
-    looped = np.array([frame_cost(body, g, angles[k], points, 0.1) for k in range(len(angles))])
-    np.testing.assert_allclose(batched, looped, rtol=0, atol=1e-12)
-    assert np.argmin(batched) == 4   # the points were sampled at phase 4/12
 
 
 def test_table_prefers_the_sampled_phase(setting):
