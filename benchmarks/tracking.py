@@ -2,8 +2,10 @@
 
     .venv/bin/python benchmarks/tracking.py [--quick] [--no-readme]
 
-Sequences: sample_data/walk, run, walk_to_run, and two more rendered here with `strider synth` from other
-shipped clips, another texture seed, heading and distance (cached under benchmarks/.cache/). Stereo
+Sequences: sample_data/walk, run, walk_to_run, and four more rendered here with `strider synth` from other
+shipped clips, another texture seed, heading and distance, two of them with the capsule body (cached under
+benchmarks/.cache/). Methods: steady, variable, no motion model, and "unseen-subject": variable style with
+a multi model learnt from the shipped clips of every other CMU subject (cached there too). Stereo
 runs once per sequence; each method then tracks the same clouds. Prints one line per (sequence, method):
 lower-body MPJPE (mm), knee-flexion RMSE (deg), leg swaps, the largest LM iteration count of any stage,
 tracking ms per frame, wall and CPU (amortised over the sequence, stereo excluded; CPU time is less
@@ -29,8 +31,10 @@ sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
 from app.pipeline import compute_clouds  # noqa: E402
+from tracking.cycles import all_cycles, cycles_from_clips  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
-from tracking.motion_model import load_motion_model  # noqa: E402
+from tracking.model_files import shipped_clips  # noqa: E402
+from tracking.motion_model import build_motion_model, load_motion_model, save_motion_model  # noqa: E402
 from tracking.tracker import TrackerOptions, track_sequence  # noqa: E402
 
 CACHE = ROOT / "benchmarks" / ".cache"
@@ -49,7 +53,25 @@ METHODS = {
     "steady": TrackerOptions(style="steady"),
     "variable": TrackerOptions(style="variable"),
     "no-model": TrackerOptions(use_motion_model=False),
+    # variable style with a multi model learnt without the clip's subject: the person's motion is unseen
+    "unseen-subject": TrackerOptions(style="variable"),
 }
+
+
+def subject_of(meta: dict) -> str:
+    """The CMU subject (folder of the clip, e.g. "09") of a ``strider synth`` sequence."""
+    return Path(meta["clip"]["path"]).parent.name
+
+
+def model_without(subject: str):
+    """The multi-activity motion model learnt from every shipped clip except ``subject``'s (cached)."""
+    path = CACHE / f"multi-without-{subject}.npz"
+    if not path.exists():
+        clips = [(clip, activity) for clip, activity in shipped_clips() if clip.parent.name != subject]
+        model = build_motion_model(all_cycles(cycles_from_clips(clips)))
+        CACHE.mkdir(parents=True, exist_ok=True)
+        save_motion_model(path, model)
+    return load_motion_model(str(path))
 
 
 def sequences(quick: bool) -> dict[str, Path]:
@@ -89,8 +111,9 @@ def main() -> int:
         true_switch = switch_frame(meta.get("activity", []))
         viewpoint = tuple(rig.cameras[0].center_world)
         for method, options in METHODS.items():
+            used = model_without(subject_of(meta)) if method == "unseen-subject" else model
             clock, cpu = time.perf_counter(), time.process_time()
-            track = track_sequence(clouds, rig.fps, model, replace(options, viewpoint=viewpoint))
+            track = track_sequence(clouds, rig.fps, used, replace(options, viewpoint=viewpoint))
             ms = (time.perf_counter() - clock) * 1000 / len(clouds)
             cpu_ms = (time.process_time() - cpu) * 1000 / len(clouds)
             ev = evaluate(track.joint_positions, track.skeleton.names, truth, truth_names)
