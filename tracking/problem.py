@@ -265,18 +265,16 @@ class SequenceProblem:
         prior_r = self._prior_matrix @ x - self._prior_offset
         jtr = self._prior_matrix.T @ prior_r
         parts = []
-        for t in range(t_count):
-            r, jg, jt = self.body.residuals_and_jacobian(g[t], angles[t], self.clouds[t], self.attachments[t],
-                                                         self.dofs)
-            s = scales[t]
-            parts.append(r * s)
-            if len(r) == 0:
+        for t, r, block in _frame_blocks(self.body, g, angles, self.clouds, self.attachments, self.dofs, scales,
+                                         lambda t, jg, jt: np.hstack([jg, (jt @ dtheta_dmu[t])[:, None],
+                                                                      jt @ dtheta_dalpha[t]])):
+            parts.append(r)
+            if block is None:
                 continue
-            block = np.hstack([jg, (jt @ dtheta_dmu[t])[:, None], jt @ dtheta_dalpha[t]]) * s
             col = np.concatenate([6 * t + np.arange(6), [6 * t_count + t],
                                   7 * t_count + self.window[t] * m + np.arange(m)])
             jtj[np.ix_(col, col)] += block.T @ block
-            jtr[col] += block.T @ (r * s)
+            jtr[col] += block.T @ r
         parts.append(prior_r)
         assert jtj.shape == (n, n)
         return np.concatenate(parts), jtj, jtr
@@ -377,19 +375,16 @@ class SequenceRefineProblem:
         prior_r = self._prior_matrix @ x - self._prior_offset
         jtr = self._prior_matrix.T @ prior_r
         parts, rows, cols, vals = [], [], [], []
-        for t in range(t_count):
-            r, jg, jt = self.body.residuals_and_jacobian(g[t], angles[t], self.clouds[t], self.attachments[t],
-                                                         self.dofs)
-            s = scales[t]
-            parts.append(r * s)
-            if len(r) == 0:
+        for t, r, block in _frame_blocks(self.body, g, angles, self.clouds, self.attachments, self.dofs, scales,
+                                         lambda t, jg, jt: np.hstack([jg, jt])):
+            parts.append(r)
+            if block is None:
                 continue
-            block = np.hstack([jg, jt]) * s
             col = np.concatenate([6 * t + np.arange(6), 6 * t_count + k * t + np.arange(k)])
             rows.append(np.repeat(col, len(col)))
             cols.append(np.tile(col, len(col)))
             vals.append((block.T @ block).ravel())
-            jtr[col] += block.T @ (r * s)
+            jtr[col] += block.T @ r
         parts.append(prior_r)
         n = self.n_parameters
         data = sp.csr_matrix((np.concatenate(vals) if vals else np.zeros(0),
@@ -412,3 +407,13 @@ def _reattach_moved(body: BodyModel, global_poses: np.ndarray, angles: np.ndarra
                 continue
         attachments[t] = body.attach(global_poses[t], angles[t], clouds[t], max_distance_m=max_distance_m)
         attached_at[t] = (rot, pos)
+
+
+def _frame_blocks(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],
+                  attachments: list[np.ndarray], dofs: list[tuple[int, int]], scales: np.ndarray, block_of):
+    """Per frame t: (t, scaled residuals (n_t,), scaled Jacobian block (n_t, k) or None when no point is
+    attached), the block being ``block_of(t, J_global, J_dofs)`` — the columns of the caller's parameters."""
+    for t in range(len(clouds)):
+        r, jg, jt = body.residuals_and_jacobian(global_poses[t], angles[t], clouds[t], attachments[t], dofs)
+        s = scales[t]
+        yield t, r * s, (block_of(t, jg, jt) * s if len(r) else None)
