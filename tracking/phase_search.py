@@ -99,11 +99,12 @@ def best_phase_path(table: np.ndarray, rate_ranges: list[tuple[float, float]], *
         allowed = np.full(n, inf)
         allowed[start] = 0.0
         d = d + allowed
-    back = np.zeros((t_count, n_act, n_rate, n, 3), dtype=np.int32)  # predecessor (a', r', n')
+    # predecessor (activity, rate index, phase bin) of every state: int16 keeps long sequences cheap
+    back = np.zeros((t_count, n_act, n_rate, n, 3), dtype=np.int16)
     phase_index = np.arange(n)
     for t in range(1, t_count):
         new = np.full((n_act, n_rate, n), inf)
-        arg = np.zeros((n_act, n_rate, n, 3), dtype=np.int32)
+        arg = np.zeros((n_act, n_rate, n, 3), dtype=np.int16)
         best_any = d.min(axis=1)                    # (A, N): best over rates, per activity
         best_any_r = d.argmin(axis=1)
         for a in range(n_act):

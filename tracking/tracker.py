@@ -367,24 +367,20 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
     return g, iterations
 
 
-def _windows(t_count: int, style: str, window_frames: int, segments: np.ndarray | None = None) -> np.ndarray:
-    """α block of each frame: one for the steady style (one per activity segment if ``segments`` (T,)
-    labels them), else windows of ``window_frames`` frames."""
+def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
+    """α block of each frame: one for the steady style, else windows of ``window_frames`` frames."""
     if style == "steady":
-        if segments is None:
-            return np.zeros(t_count, dtype=int)
-        return np.unique(np.asarray(segments), return_inverse=True)[1].astype(int)
+        return np.zeros(t_count, dtype=int)
     return np.arange(t_count) // max(1, window_frames)
 
 
 def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
               phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions,
-              segments: np.ndarray | None = None, prior_coefficients: np.ndarray | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+              prior_coefficients: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start; prior_coefficients (T, m):
     the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters."""
     t_count = len(clouds)
-    window = _windows(t_count, style, options.window_frames, segments)
+    window = _windows(t_count, style, options.window_frames)
     means = None
     if prior_coefficients is not None:
         means = np.array([prior_coefficients[window == w].mean(axis=0) for w in range(int(window.max()) + 1)])
@@ -498,16 +494,13 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
 
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
                 alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
-                segments: np.ndarray | None = None, prior_coefficients: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                prior_coefficients: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m).
-    segments (T,): labels of the frames that share one α in the steady style (default: all);
     prior_coefficients (T, m): see :func:`batch_fit`."""
     g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
         sl = slice(start, stop)
         g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], alpha[sl], style, options,
-                                        None if segments is None else segments[sl],
                                         None if prior_coefficients is None else prior_coefficients[sl])
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
