@@ -10,6 +10,8 @@ Three problems share one body model (soft objects, Eq. 2–4) and one attachment
   come from the chain rule of Eq. 9: ∂r/∂α_i = ∂r/∂θ · Θ_i(μ_t), ∂r/∂μ_t = ∂r/∂θ · ∂Θ/∂μ(μ_t, α).
 - :class:`FramePoseProblem` — one frame, x = [G_t, θ] over every joint angle of the model's DOFs,
   without the motion model (the §4.1 baseline).
+- :class:`SequenceRefineProblem` — all frames, x = [G_1..G_T, θ_1..θ_T]: the tracker's last step, every
+  angle about the motion model's pose Θ(μ_t, α_t), its corrections smooth between neighbouring frames.
 
 Point residuals of frame t are scaled by 1/√n_t (n_t attached points), so F_t is a mean squared field
 error and every frame counts alike whatever its point count; soft priors are added as extra rows:
