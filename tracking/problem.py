@@ -1,6 +1,6 @@
 """Residuals and Jacobians of the tracking objectives (paper Eq. 4, 7–10), shaped for :mod:`tracking.solver`.
 
-Three problems share one body model (soft objects, Eq. 2–4) and one attachment mechanism (Eq. 3):
+The problems share one body model (soft objects, Eq. 2–4) and one attachment mechanism (Eq. 3):
 
 - :class:`GlobalPoseProblem` — one frame, x = G_t (6,), joint angles fixed at Θ0(μ_t) or any Θ (§4,
   the recursive global-pose step).
