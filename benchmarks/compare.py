@@ -8,18 +8,18 @@ Sequences: sample_data/walk and sample_data/run, and two ``strider synth`` seque
 clips (CMU 08_03, a walk of subject 08; CMU 16_35, a run of subject 16) generated into a temporary
 folder (or ``--cache DIR``, which also keeps the clouds for reruns). Each sequence's stereo clouds are
 computed once (``app.pipeline.compute_clouds``); every method then tracks the same clouds with the same
-``TrackerOptions`` (viewpoint = camera 0's centre, 1 500 points per frame, seed 0). Errors are against
-truth/joints.csv: lower-body MPJPE (hips, knees, ankles) and knee-flexion RMSE (tracking.metrics). Beside
-the tracker as shipped, one row runs it on the motion model alone (``fit_proportions=False``,
+``TrackerOptions`` (viewpoint = camera 0's centre, its default ``UNIT_POINTS`` points a frame, seed 0).
+Errors are against truth/joints.csv: lower-body MPJPE (hips, knees, ankles) and knee-flexion RMSE
+(tracking.metrics). Beside the tracker as shipped, one row runs it on the motion model alone (``fit_proportions=False``,
 ``refine_stiffness=0``): the state CONDENSATION searches, (G_t, μ_t, α), on the generic skeleton.
 
 Counting evaluations. ``BodyModel.attach`` (Eq. 3), ``residuals`` (Eq. 4 with the attachment held) and
 ``residuals_and_jacobian`` are wrapped at class level, so every call of every method is recorded with
 its point count — initialisation (shared by all methods), the Levenberg–Marquardt steps, the
 particles and the final residuals of ``assemble_track`` alike. One **evaluation** is what a particle
-costs: Eq. 4 over one frame's 1 500 points with its attachment (attach + residuals). Other calls count
+costs: Eq. 4 over one frame's ``UNIT_POINTS`` points with its attachment (attach + residuals). Other calls count
 by their measured cost relative to that, from a linear model a + b·n per kind fitted to timings at
-n = 300 and 1 500 points on a real frame of the walk (so the LM's residuals-only trial step counts about
+n = 300 and ``UNIT_POINTS`` points on a real frame of the walk (so the LM's residuals-only trial step counts about
 0.15, a Jacobian over G or over the 48 model DOFs its own ratio, the initialisation's 300-point searches
 their share). The ratios are printed with the results. Wall time is per tracking run (stereo excluded),
 on the shared 2-core machine; the load average is printed too.
@@ -60,6 +60,7 @@ from tracking.problem import model_dofs  # noqa: E402
 from tracking.tracker import Track, TrackerOptions, track_sequence  # noqa: E402
 
 README = ROOT / "benchmarks" / "README.md"
+UNIT_POINTS = TrackerOptions.max_points   # one evaluation: attach + F over this many points of one frame
 PLOT = ROOT / "docs" / "img" / "compare.png"
 BEGIN, END = "<!-- compare:begin -->", "<!-- compare:end -->"
 SYNTH = (  # name, clip, frames (16_35 supplies at most 19 at 14 Hz), extra strider synth arguments
@@ -118,13 +119,13 @@ class CallLog:
 
 @dataclass(frozen=True)
 class CostModel:
-    """ms per call = a + b·n for each kind (4,), and the cost of one evaluation (attach + F at 1 500)."""
+    """ms per call = a + b·n for each kind (4,), and the cost of one evaluation (attach + F at UNIT_POINTS)."""
 
     a: np.ndarray
     b: np.ndarray
     unit_ms: float
 
-    def ratio(self, kind: int, n: int = 1500) -> float:
+    def ratio(self, kind: int, n: int = UNIT_POINTS) -> float:
         return float((self.a[kind] + self.b[kind] * n) / self.unit_ms)
 
 
@@ -142,14 +143,14 @@ def _best_ms(fn, repeat: int = 7) -> float:
 
 
 def measure_costs(track: Track, clouds: list[np.ndarray], model: MotionModel, frame: int) -> CostModel:
-    """Time the four kinds at 300 and 1 500 points on ``frame`` of a tracked sequence (its own pose)."""
+    """Time the four kinds at 300 and UNIT_POINTS points on ``frame`` of a tracked sequence (its own pose)."""
     body = BodyModel(track.skeleton)
     g, a = track.global_poses[frame], track.joint_angles[frame]
     points = np.asarray(clouds[frame], dtype=float)
     rng = np.random.default_rng(0)
     dofs = model_dofs(model, body.skeleton)
     ms = np.zeros((2, len(KINDS)))
-    sizes = (300, 1500)
+    sizes = (300, UNIT_POINTS)
     for i, n in enumerate(sizes):
         x = points[rng.choice(len(points), min(n, len(points)), replace=False)]
         att = body.attach(g, a, x)
@@ -460,7 +461,8 @@ def report(runs: list[Run], meta: dict, *, write: bool) -> None:
         block = (f"Latest full run ({meta['date']}; {meta['minutes']:.0f} min in all; load average "
                  f"{meta['load'][0]:.1f} → {meta['load'][1]:.1f}). Sequences: "
                  + ", ".join(f"{n} ({f} frames)" for n, f in zip(names, meta["frames"], strict=True))
-                 + f". Cost per call in evaluations (one = attach + F at 1 500 points, {meta['unit_ms']:.2f} ms): "
+                 + f". Cost per call in evaluations (one = attach + F at {UNIT_POINTS} points, "
+                 f"{meta['unit_ms']:.2f} ms): "
                  f"{meta['ratios']}. Errors are means over the sequences; evaluations and times are sums.\n\n"
                  f"{table}\n\nSequence by sequence (the same rule):\n\n"
                  + "\n".join(f"- {t}" for t in per_sequence)
@@ -505,7 +507,7 @@ def main() -> None:
         run, track, log = run_method("deterministic", 0, 0, seq, model, None)
         if cost is None:
             cost = measure_costs(track, seq.clouds, model, len(seq.clouds) // 2)
-            print("cost per call relative to one evaluation (attach + F, 1 500 points; "
+            print(f"cost per call relative to one evaluation (attach + F, {UNIT_POINTS} points; "
                   f"{cost.unit_ms:.2f} ms): " + ", ".join(f"{k} {cost.ratio(i):.2f}" for i, k in enumerate(KINDS)),
                   flush=True)
         runs.append(replace(run, evaluations=log.evaluations(cost)))
