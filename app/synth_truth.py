@@ -76,7 +76,7 @@ class Truth:
     """The ground truth of a synthetic sequence folder: its motion, its body model and its metadata."""
 
     motion: Motion
-    model: BodyModel
+    model: BodyModel   # or app.synth_capsule_body.CapsuleBody ("body_model": "capsules"): same skin_mesh
     voxel_m: float
     meta: dict
 
@@ -120,6 +120,10 @@ def load_truth(folder: str | os.PathLike[str]) -> Truth:
         meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.is_file() else {}
     except json.JSONDecodeError as e:
         raise InputError(f"{truth}: body.json or meta.json is not valid JSON ({e.msg})") from e
-    shape = BodyShape.from_dict(body.get("shape", {}))
-    return Truth(motion=motion, model=BodyModel(motion.skeleton, shape), voxel_m=float(body.get("voxel_m", 0.01)),
-                 meta=meta)
+    if body.get("body_model", "soft") == "capsules":
+        from app.synth_capsule_body import CapsuleBody
+
+        model = CapsuleBody(motion.skeleton)
+    else:
+        model = BodyModel(motion.skeleton, BodyShape.from_dict(body.get("shape", {})))
+    return Truth(motion=motion, model=model, voxel_m=float(body.get("voxel_m", 0.01)), meta=meta)

@@ -11,6 +11,7 @@ import pytest
 
 from app.synth import SynthOptions, synthesize
 from app.synth_capsule_body import CapsuleBody, round_cone_distance, smooth_min, solid_distance
+from app.synth_truth import load_truth
 from stereo.errors import InputError
 from tracking.body import BodyModel, BodyShape
 from tracking.body_shape import PART_NAMES
@@ -143,6 +144,15 @@ def test_same_options_same_bytes_and_truth_names_the_body(tiny):
     body = json.loads((a / "truth" / "body.json").read_text())
     assert body["body_model"] == "capsules" and "shape" not in body
     assert json.loads((a / "truth" / "meta.json").read_text())["body_model"] == "capsules"
+
+
+def test_truth_rebuilds_the_capsule_skin(tiny):
+    """load_truth (stereo evaluation, contact sheets) gives the skin that was rendered, not the soft body's."""
+    truth = load_truth(tiny[0])
+    motion = truth.motion
+    expected = CapsuleBody(motion.skeleton).skin_mesh(motion.global_poses()[1], motion.rotations[1], voxel_m=0.02)
+    skin = truth.skin(1)
+    np.testing.assert_allclose(skin.vertices, expected.vertices)
 
 
 def test_stance_frame_touches_the_floor(tmp_path):
