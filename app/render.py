@@ -31,8 +31,11 @@ here are ``(H, W, 3) uint8`` RGB.
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 
 import cv2
@@ -58,6 +61,19 @@ from stereo.rig import Camera, look_at
 log = logging.getLogger(__name__)
 
 VIEWS = ("cam0", "side", "top", "grid")
+
+
+def _ensure_runtime_dir() -> None:
+    """Give Mesa's EGL a private ``XDG_RUNTIME_DIR`` when the environment has none (headless machines, CI):
+    without one it prints "XDG_RUNTIME_DIR is invalid or not set" on stderr for every window, harmlessly
+    but alarmingly. The folder (mode 0700) is removed when the process exits."""
+    current = os.environ.get("XDG_RUNTIME_DIR")
+    if current and os.path.isdir(current):
+        return
+    folder = tempfile.mkdtemp(prefix="strider-xdg-")
+    os.chmod(folder, 0o700)
+    atexit.register(shutil.rmtree, folder, True)
+    os.environ["XDG_RUNTIME_DIR"] = folder
 
 
 class RendererUnavailable(InputError):
@@ -120,6 +136,7 @@ class SceneRenderer:
                  style: RenderStyle = RenderStyle()) -> None:
         import open3d as o3d
 
+        _ensure_runtime_dir()
         self.o3d = o3d
         self.width, self.height, self.style = int(width), int(height), style
         self.scene = o3d.visualization.Visualizer()
