@@ -192,7 +192,9 @@ def _load_clips(opts: SynthOptions, shape: BodyShape) -> tuple[Clip, Clip | None
     return a, b, scale
 
 
-def _prepare_output(opts: SynthOptions) -> Path:
+def prepare_output(opts) -> Path:
+    """A temporary folder beside ``opts.output`` to write the sequence into (:func:`commit_output` renames
+    it); refuses an existing output unless ``opts.overwrite``. Also used by :mod:`app.synth_board`."""
     out = Path(opts.output)
     if out.exists() and not opts.overwrite:
         raise InputError(f"{out}: already exists (use --overwrite to replace it)")
@@ -206,7 +208,7 @@ def _prepare_output(opts: SynthOptions) -> Path:
     return tmp
 
 
-def _commit_output(tmp: Path, out: Path) -> None:
+def commit_output(tmp: Path, out: Path) -> None:
     """Rename the finished temporary folder to ``out`` (replacing an old one only now)."""
     old = None
     if out.exists():
@@ -217,7 +219,8 @@ def _commit_output(tmp: Path, out: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _encode(image_rgb: np.ndarray, fmt: str, quality: int) -> bytes:
+def encode_image(image_rgb: np.ndarray, fmt: str, quality: int) -> bytes:
+    """An RGB uint8 image as JPEG (``quality``) or PNG bytes."""
     bgr = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR)
     if fmt == "jpg":
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
@@ -280,10 +283,10 @@ def synthesize(opts: SynthOptions) -> SynthResult:
     placed, placement = place_motion(seq.motion, rig.cameras[0], distance_m=opts.distance_m,
                                      heading_deg=opts.heading_deg)
     placed = stand_on_floor(placed, shape, opts.body_model)
-    tmp = _prepare_output(opts)
+    tmp = prepare_output(opts)
     try:
         seconds = _write_sequence(opts, tmp, rig, seq, placed, placement, shape, scale, texture_seed, a, b)
-        _commit_output(tmp, Path(opts.output))
+        commit_output(tmp, Path(opts.output))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -307,7 +310,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
         (tmp / view.camera.name).mkdir()
         rng = np.random.default_rng([opts.seed, 0, k])
         bg = expose(view.room_radiance, rng, exposure=opts.exposure, noise=opts.noise / 4)
-        (tmp / "background" / f"{view.camera.name}.png").write_bytes(_encode(bg, "png", 0))
+        (tmp / "background" / f"{view.camera.name}.png").write_bytes(encode_image(bg, "png", 0))
     poses = motion.global_poses()
     in_view = joints_in_view(motion, rig)
     if np.any(in_view < 1.0):
@@ -323,7 +326,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
                 rng = np.random.default_rng([opts.seed, 1, f, k])
                 image = expose(radiance, rng, exposure=opts.exposure, noise=opts.noise)
                 name = f"{f:06d}.{opts.image_format}"
-                (tmp / view.camera.name / name).write_bytes(_encode(image, opts.image_format, opts.jpeg_quality))
+                (tmp / view.camera.name / name).write_bytes(encode_image(image, opts.image_format, opts.jpeg_quality))
             progress.step()
     seconds = (time.perf_counter() - start) / max(motion.n_frames, 1)
     (truth / "joints.csv").write_text(joints_csv_text(motion), encoding="utf-8")

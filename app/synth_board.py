@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from app.progress import Progress
-from app.synth import SynthResult, _commit_output, _encode, _prepare_output
+from app.synth import SynthResult, commit_output, encode_image, prepare_output
 from app.synth_scene import CameraView, digiclops_rig, expose, render_room, room_for
 from stereo.board import BoardSpec, board_image, parse_board
 from stereo.errors import InputError
@@ -321,10 +321,10 @@ def synthesize_boards(opts: BoardSynthOptions) -> SynthResult:
     while len(poses) < opts.poses:
         poses.append(random_pose(rig, spec, rng, near_m=opts.near_m, far_m=opts.far_m,
                                  max_tilt_deg=opts.max_tilt_deg, min_inside=opts.min_inside))
-    tmp = _prepare_output(opts)
+    tmp = prepare_output(opts)
     try:
         seconds = _write(opts, tmp, rig, spec, poses, floor is not None)
-        _commit_output(tmp, Path(opts.output))
+        commit_output(tmp, Path(opts.output))
     except BaseException:
         import shutil
 
@@ -353,7 +353,7 @@ def _write(opts: BoardSynthOptions, tmp: Path, rig: Rig, spec: BoardSpec, poses:
                 image = expose(radiance, np.random.default_rng([opts.seed, 1, f, k]), exposure=opts.exposure,
                                noise=opts.noise)
                 name = f"{f:06d}.{opts.image_format}"
-                (tmp / cam.name / name).write_bytes(_encode(image, opts.image_format, opts.jpeg_quality))
+                (tmp / cam.name / name).write_bytes(encode_image(image, opts.image_format, opts.jpeg_quality))
                 progress.step()
     seconds = (time.perf_counter() - start) / max(len(poses), 1)
     truth = {"format": "strider-synth-board", "version": 1, "board": spec.text(), "seed": opts.seed,
