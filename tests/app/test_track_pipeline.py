@@ -27,7 +27,9 @@ def tracked(tmp_path_factory):
 def test_lower_body_within_tolerance(tracked, capsys):
     capture, out = tracked
     ev = evaluate_folders(out, capture / "truth")
-    assert ev.mpjpe_lower < 0.06, ev.summary_line()
+    # 16.8 mm and 2.5° when written (session 2); the bounds leave room for other platforms' numerics
+    assert ev.mpjpe_lower < 0.035, ev.summary_line()
+    assert np.rad2deg(ev.knee_rmse) < 5.0, ev.summary_line()
     assert ev.swaps == 0
     assert main(["eval", str(out), str(capture / "truth")]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]

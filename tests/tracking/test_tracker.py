@@ -44,9 +44,9 @@ def test_tracks_a_walk_within_tolerance(walk):
     track = track_sequence(clouds, 14.0, load_motion_model("multi"),
                            TrackerOptions(style="variable", viewpoint=tuple(VIEWPOINT)))
     ev = evaluate(track.joint_positions, track.skeleton.names, truth, names)
-    assert ev.mpjpe_lower < 0.035, ev.summary_line()
+    assert ev.mpjpe_lower < 0.025, ev.summary_line()   # 13.0 mm, 4.1° when written (session 2)
     assert ev.swaps == 0
-    assert np.rad2deg(ev.knee_rmse) < 7.0, ev.summary_line()
+    assert np.rad2deg(ev.knee_rmse) < 6.0, ev.summary_line()
     # the phase is recovered modulo whole cycles: 0.04 cycles on average, never half a cycle off (a swap)
     d = np.angle(np.exp(2j * np.pi * (np.mod(track.phases, 1) - phase))) / (2 * np.pi)
     assert np.mean(np.abs(d)) < 0.04 and np.max(np.abs(d)) < 0.2, np.round(d, 2)
