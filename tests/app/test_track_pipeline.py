@@ -59,3 +59,18 @@ def test_output_files_agree(tracked):
     assert len(list((out / "clouds").glob("*.ply"))) == 12
     assert (out / "video.mp4").stat().st_size > 10_000
     assert not list(out.parent.glob(".*partial*"))
+
+
+def test_another_rig_and_another_body(tmp_path):
+    """A folder unlike the sample data: 25 cm baselines, 800×600 cameras 2.2 m up looking down, 4.5 m away,
+    and a person whose surface is not the tracker's soft-object model (``--body-model capsules``)."""
+    capture, out = tmp_path / "capture", tmp_path / "out"
+    assert main(["synth", str(MOCAP_DIR / "07" / "07_08.bvh"), "-o", str(capture), "--body-model", "capsules",
+                 "--frames", "12", "--seed", "6", "--texture-seed", "12", "--heading", "-20", "--distance", "4.5",
+                 "--baseline", "0.25", "--size", "800x600", "--hfov", "55", "--camera-height", "2.2", "--quiet"]) == 0
+    assert main(["track", str(capture), "-o", str(out), "--quiet", "--no-video"]) == 0
+    ev = evaluate_folders(out, capture / "truth")
+    # 23.4 mm and 3.8° when written (session 2)
+    assert ev.mpjpe_lower < 0.045, ev.summary_line()
+    assert np.rad2deg(ev.knee_rmse) < 7.0, ev.summary_line()
+    assert ev.swaps == 0
