@@ -17,6 +17,7 @@ File layout (``rig.yaml``)::
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -170,15 +171,61 @@ def _cv_message(e: BaseException) -> str:
     return text.splitlines()[-1]
 
 
+PARSE_TIMEOUT_S = 10.0   # a rig file parses in milliseconds; OpenCV's YAML parser can loop on malformed text
+
+
+def _check_yaml_indentation(path: Path, where: str) -> None:
+    """InputError for a YAML file with a line indented less than its first content line.
+
+    Such a file is not valid YAML (nothing may sit left of the document's root), and OpenCV 5.1's parser
+    loops for ever on some of them (an indented mapping followed by a dedented ``-``: found by the
+    fuzz tests). XML files are left to OpenCV.
+    """
+    try:
+        text = path.read_bytes().decode("utf-8", errors="replace")   # the structure is all that matters here
+    except OSError:
+        return
+    if text.lstrip().startswith("<"):
+        return
+    root = None
+    for number, line in enumerate(text.splitlines(), start=1):
+        content = line.strip()
+        if not content or content.startswith(("#", "%", "---", "...")):
+            continue
+        indent = len(line) - len(line.lstrip(" "))
+        if root is None:
+            root = indent
+        elif indent < root:
+            raise InputError(f"{where}: line {number} is indented less than the first line of the document "
+                             f"({indent} < {root} spaces): not valid YAML")
+
+
 def open_storage(path: str | os.PathLike[str]) -> cv2.FileStorage:
-    """Open an OpenCV YAML/XML file for reading; InputError naming the file if it cannot be parsed."""
+    """Open an OpenCV YAML/XML file for reading; InputError naming the file if it cannot be parsed.
+
+    The parse runs in a daemon thread (OpenCV releases the GIL) and is abandoned after
+    ``PARSE_TIMEOUT_S``: a malformed file must cost one error line, never a hung command."""
     where = str(path)
     if not Path(path).is_file():
         raise InputError(f"{where}: no such file")
-    try:
-        fs = cv2.FileStorage(where, cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as e:
-        raise InputError(f"{where}: not a readable OpenCV YAML file ({_cv_message(e)})") from e
+    _check_yaml_indentation(Path(path), where)
+    result: list = []
+
+    def parse() -> None:
+        try:
+            result.append(cv2.FileStorage(where, cv2.FILE_STORAGE_READ))
+        except (cv2.error, SystemError) as e:
+            result.append(e)
+
+    worker = threading.Thread(target=parse, name="opencv-yaml", daemon=True)
+    worker.start()
+    worker.join(PARSE_TIMEOUT_S)
+    if not result:
+        raise InputError(f"{where}: OpenCV's YAML parser did not finish within {PARSE_TIMEOUT_S:g} s "
+                         "(a malformed file)")
+    if isinstance(result[0], BaseException):
+        raise InputError(f"{where}: not a readable OpenCV YAML file ({_cv_message(result[0])})") from result[0]
+    fs = result[0]
     if not fs.isOpened():
         raise InputError(f"{where}: not a readable OpenCV YAML file")
     return fs

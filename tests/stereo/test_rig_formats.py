@@ -297,3 +297,38 @@ def test_colmap_cannot_store_skew(tmp_path: Path) -> None:
     K[0, 1] = 0.5
     with pytest.raises(InputError, match="skew"):
         write_colmap(tmp_path, Rig((Camera(c.name, c.width, c.height, K, c.dist, c.R, c.t), *rig.cameras[1:]), 14))
+
+
+# A rig.yaml mutated by the fuzz tests (header lines dropped, so the mapping starts indented, then a dedented
+# "-"): OpenCV 5.1's YAML parser loops for ever on it. Minimised to these lines.
+HANGS_OPENCV = ("      K: !!opencv-matrix\n"
+                "         data: [ 408.6, 0., 305.9, 0.,\n             678.4, 222.8, 0., 0., 1. ]\n"
+                "         data: [ -0.0028, 0.0373,\n             -0.0923, 0.0783, 0.002 ]\n"
+                "         data: [ 0.7438, -0.4437,\n             0.8584 ]\n"
+                "         data: [ -0.0964, 0.6803,\n             -0.1365 ]\n"
+                "   -\n")
+
+
+def test_yaml_indented_less_than_its_root_is_an_input_error(tmp_path: Path) -> None:
+    path = tmp_path / "rig.yaml"
+    path.write_text(HANGS_OPENCV)
+    with pytest.raises(InputError, match=r"rig\.yaml: line 10 is indented less than the first line"):
+        read_rig_yaml(path)
+
+
+def test_a_parser_that_does_not_finish_is_abandoned(tmp_path: Path) -> None:
+    """The safety net behind the indentation check: in a child process (the abandoned parser thread spins
+    until its process ends), with the check off and a 1 s limit, the hang becomes one InputError line."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "rig.yaml"
+    path.write_text(HANGS_OPENCV)
+    code = ("import sys, stereo.rig as r\n"
+            "r._check_yaml_indentation = lambda *a: None\nr.PARSE_TIMEOUT_S = 1.0\n"
+            "from stereo.errors import InputError\n"
+            f"try:\n    r.read_rig_yaml({str(path)!r})\nexcept InputError as e:\n    print(e)\n    sys.exit(2)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          cwd=Path(__file__).resolve().parents[2])
+    assert done.returncode == 2, done.stderr
+    assert "YAML parser did not finish within 1 s" in done.stdout
