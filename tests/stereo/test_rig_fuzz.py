@@ -9,6 +9,7 @@ deleted, duplicated or swapped lines, swapped numbers, a token replaced by an aw
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -22,6 +23,10 @@ from test_rig_formats import random_rig
 from stereo.errors import InputError
 from stereo.rig import read_rig_yaml, write_rig_yaml
 from stereo.rig_formats import read_colmap, read_easymocap, write_colmap, write_easymocap
+
+# Seeded (the same examples every run, so CI cannot flicker); STRIDER_FUZZ_EXPLORE=1 draws new ones, as
+# when looking for bugs (that is how the rig.yaml that hangs OpenCV's parser was found).
+EXPLORE = bool(os.environ.get("STRIDER_FUZZ_EXPLORE"))
 
 CASES = {
     "rig.yaml": ("yaml", "rig.yaml"),
@@ -143,14 +148,16 @@ def load_mutated(originals: Path, name: str, data: bytes) -> None:
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, derandomize=not EXPLORE,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ops=edits)
 def test_mutated_rig_loads_or_raises_input_error(originals: Path, name: str, ops) -> None:
     load_mutated(originals, name, mutate((originals / CASES[name][1]).read_bytes(), ops))
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=80, deadline=None, derandomize=not EXPLORE,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ops=structured)
 def test_structured_mutations_load_or_raise_input_error(originals: Path, name: str, ops) -> None:
     load_mutated(originals, name, mutate_structured((originals / CASES[name][1]).read_bytes(), ops))

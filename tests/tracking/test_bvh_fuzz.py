@@ -5,6 +5,7 @@ one-line message naming the file — never another exception."""
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from pathlib import Path
 
@@ -16,6 +17,10 @@ from hypothesis import strategies as st
 from stereo.errors import InputError
 from tracking.bvh import read_bvh
 from tracking.model_files import MOCAP_DIR
+
+# Seeded (the same examples every run, so CI cannot flicker); STRIDER_FUZZ_EXPLORE=1 draws new ones, as
+# when looking for bugs (that is how the rig.yaml that hangs OpenCV's parser was found).
+EXPLORE = bool(os.environ.get("STRIDER_FUZZ_EXPLORE"))
 
 FRAMES = 6  # data rows kept from the clip (parsing cost grows with them; the mutations do not need more)
 
@@ -129,7 +134,8 @@ def test_original_loads():
     check_loaded(motion)
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=400, deadline=None, derandomize=not EXPLORE,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(mutations=ops)
 def test_mutated_bvh_loads_or_raises_input_error(folder: Path, mutations) -> None:
     path = folder / "clip.bvh"
