@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from app.atomic import OutputFolder
-from app.progress import Progress
+from app.progress import Progress, StageProgress
 from stereo.errors import InputError
 from stereo.rig import Rig
 from tracking.motion_model import MotionModel, load_motion_model
@@ -94,9 +94,10 @@ def tracker_input(clouds: list[np.ndarray]) -> list[np.ndarray]:
 
 
 def track_clouds(clouds: list[np.ndarray], fps: float, model: MotionModel, job: TrackJob) -> Track:
-    """The tracking method asked for, on clouds."""
+    """The tracking method asked for, on clouds (the deterministic tracker shows each stage's progress)."""
     if job.method == "deterministic":
-        return track_sequence(clouds, fps, model, job.options)
+        with StageProgress("track", quiet=job.quiet) as progress:
+            return track_sequence(clouds, fps, model, job.options, progress=progress)
     from tracking.particle import track_annealed, track_condensation
 
     if job.method == "particle":

@@ -46,3 +46,33 @@ class Progress:
         elif self.done == self.total or self.done % max(1, self.total // 10) == 0:
             self.stream.write(text + "\n")
         self.stream.flush()
+
+
+class StageProgress:
+    """A callback ``(stage, done, total)`` for :func:`tracking.tracker.track_sequence`: one :class:`Progress`
+    line per stage (``track global pose 12/40 …``), each closed with its time when the next stage starts."""
+
+    def __init__(self, label: str, *, quiet: bool = False, stream=None) -> None:
+        self.label, self.quiet, self.stream = label, quiet, stream
+        self.current: Progress | None = None
+        self.stage: str | None = None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if stage != self.stage:
+            self.close()
+            self.stage = stage
+            self.current = Progress(f"{self.label} {stage}", total, quiet=self.quiet, stream=self.stream)
+        assert self.current is not None
+        if done > self.current.done:
+            self.current.step(done - self.current.done)
+
+    def close(self) -> None:
+        if self.current is not None:
+            self.current.__exit__(None, None, None)
+        self.current, self.stage = None, None
+
+    def __enter__(self) -> StageProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -48,6 +49,14 @@ from tracking.skeleton import Skeleton, forward_kinematics, generic_skeleton
 from tracking.solver import levenberg_marquardt
 
 log = logging.getLogger(__name__)
+
+# progress(stage, done, total): called as each stage advances (frames done of the stage's frames), so a
+# caller can show it; the tracker itself prints nothing
+ProgressCallback = Callable[[str, int, int], None]
+
+
+def _no_progress(stage: str, done: int, total: int) -> None:
+    return None
 
 PROPORTION_POINTS = 1000  # points a frame for the segment-length fit (12 frames, a few shape parameters)
 RECURSIVE_POINTS = 800    # points a frame for the recursive global pose (it only starts the batch fit)
@@ -339,13 +348,15 @@ def _fill_missing(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], init: Initialisation,
-                          options: TrackerOptions) -> tuple[np.ndarray, int]:
+                          options: TrackerOptions, progress: ProgressCallback = _no_progress,
+                          stage: str = "global pose") -> tuple[np.ndarray, int]:
     """Step 2: G_t frame by frame with Θ(μ_t, α) held, started from G_{t−1} (§4).
 
     Returns G (T, 6) and the most iterations any frame took."""
     theta = model.theta(init.phases, init.coefficients)
     angles = model.joint_angles(theta, body.skeleton)
     clouds = subsample(clouds, RECURSIVE_POINTS, options.seed + 4)
+    progress(stage, 0, len(clouds))
     g = init.global_poses.copy()
     iterations = 0
     previous = None
@@ -364,6 +375,7 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
         g[t] = result.x
         previous = result.x
         iterations = max(iterations, result.iterations)
+        progress(stage, t + 1, len(clouds))
     return g, iterations
 
 
@@ -425,32 +437,39 @@ def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: T
 
 
 def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
-                   options: TrackerOptions | None = None) -> Track:
+                   options: TrackerOptions | None = None, progress: ProgressCallback | None = None) -> Track:
     """Track a sequence of clouds (T × (N_t, 3) world metres) at ``fps`` Hz with the motion model (§4).
 
     BLAS runs single-threaded inside: every product and solve here is small (a few hundred unknowns at
     most), and on a shared 2-core machine threaded BLAS made the whole run 1.5× slower (measured:
-    334 → 215 ms a frame on the sample walk with other work running)."""
+    334 → 215 ms a frame on the sample walk with other work running). ``progress(stage, done, total)`` is
+    called as each stage advances."""
     options = options or TrackerOptions()
+    progress = progress or _no_progress
     with threadpool_limits(limits=1, user_api="blas"):
         if not options.use_motion_model:
-            return track_without_model(clouds, fps, model, options)
-        return _track_with_model(clouds, fps, model, options)
+            return track_without_model(clouds, fps, model, options, progress)
+        return _track_with_model(clouds, fps, model, options, progress)
 
 
-def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions) -> Track:
+def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions,
+                      progress: ProgressCallback) -> Track:
     """Steps 1–4 of the module docstring."""
+    progress("initialisation", 0, 1)
     clouds, init, body, timings = prepare(clouds, fps, model, options)
+    progress("initialisation", 1, 1)
     clock = time.perf_counter()
-    g, it_recursive = recursive_global_pose(body, model, clouds, init, options)
+    g, it_recursive = recursive_global_pose(body, model, clouds, init, options, progress, "global pose")
     # the phases again, now scored with the fitted G_t (root height, lean, heading of each frame), then G_t
     # again from there: the cost table is sharper with the body where it is
+    progress("phase search again", 0, 1)
     speed = heading_from_track(g[:, :2], ~init.lost, fps)[1]
     path = _search_phases(body, model, clouds, g, g[:, :2], init.lost, fps, speed, options)
+    progress("phase search again", 1, 1)
     activities = model.activities or ("walk",)
     init = replace(init, phases=path.phases, global_poses=g,
                    coefficients=np.array([_activity_mean(model, activities[a]) for a in path.activity]))
-    g, it_recursive_2 = recursive_global_pose(body, model, clouds, init, options)
+    g, it_recursive_2 = recursive_global_pose(body, model, clouds, init, options, progress, "global pose again")
     it_recursive = max(it_recursive, it_recursive_2)
     timings["recursive_global_pose"] = time.perf_counter() - clock
     clock = time.perf_counter()
@@ -462,9 +481,10 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     one_activity = len(set(model.classify(alpha))) == 1
     if one_activity:
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
-                                   prior_coefficients=prior_alpha)
+                                   prior_coefficients=prior_alpha, progress=progress)
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
+        progress("proportions", 0, 1)
         angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
         skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape,
                                                           subsample(clouds, PROPORTION_POINTS, options.seed + 5),
@@ -473,18 +493,19 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         g = g.copy()
         g[:, 2] += dz[0]
         timings["proportions"] = time.perf_counter() - clock_p
+        progress("proportions", 1, 1)
         log.info("segment scales %s", np.round(np.exp(log_scales), 3))
         if one_activity and options.style == "steady":
             g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
-                                       prior_coefficients=prior_alpha)
+                                       prior_coefficients=prior_alpha, progress=progress)
     if options.style == "variable":
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
-                                   prior_coefficients=prior_alpha)
+                                   prior_coefficients=prior_alpha, progress=progress)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
     if options.refine_stiffness > 0:
         clock = time.perf_counter()
-        g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options)
+        g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
     activity = tuple(str(a) for a in model.classify(alpha))
@@ -494,9 +515,11 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
 
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
                 alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
-                prior_coefficients: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                prior_coefficients: np.ndarray | None = None, progress: ProgressCallback = _no_progress
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m).
     prior_coefficients (T, m): see :func:`batch_fit`."""
+    progress(f"batch {style}", 0, len(clouds))
     g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
         sl = slice(start, stop)
@@ -508,11 +531,13 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
         shift = 0.0 if keep_from == 0 else np.round(mu[keep_from] - mu_c[keep_from - start])
         mu[keep_from:keep_to] = mu_c[keep] + shift
         iterations[style] = max(iterations[style], its)
+        progress(f"batch {style}", keep_to, len(clouds))
     return g, mu, alpha
 
 
 def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
-                  lost: np.ndarray, options: TrackerOptions) -> tuple[np.ndarray, np.ndarray, int]:
+                  lost: np.ndarray, options: TrackerOptions, progress: ProgressCallback = _no_progress
+                  ) -> tuple[np.ndarray, np.ndarray, int]:
     """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
     Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
@@ -522,6 +547,7 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
     the largest iteration count.
     """
+    progress("refinement", 0, len(clouds))
     g, theta = g.copy(), theta.copy()
     clouds = [c if not bad else c[:0] for c, bad in zip(clouds, lost, strict=True)]
     most = 0
@@ -538,13 +564,16 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], theta[keep_from:keep_to] = g_c[keep], theta_c[keep]
         most = max(most, result.iterations)
+        progress("refinement", keep_to, len(clouds))
     return g, theta, most
 
 
 def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel,
-                        options: TrackerOptions) -> Track:
+                        options: TrackerOptions, progress: ProgressCallback = _no_progress) -> Track:
     """The §4.1 baseline: each frame fitted over G_t and all joint angles from frame t−1's result."""
+    progress("initialisation", 0, 1)
     clouds, init, body, timings = prepare(clouds, fps, model, options)
+    progress("initialisation", 1, 1)
     clock = time.perf_counter()
     t_count = len(clouds)
     theta0 = model.theta(init.phases[:1], init.coefficients[:1])[0]
@@ -553,6 +582,7 @@ def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel
     g = init.global_poses.copy()
     total_iterations = 0
     previous_centre = init.global_poses[0, :2].copy()
+    progress("per-frame fit", 0, t_count)
     for t in range(t_count):
         if not init.lost[t]:
             x[:2] += init.global_poses[t, :2] - previous_centre
@@ -564,6 +594,7 @@ def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel
             x = result.x
             total_iterations = max(total_iterations, result.iterations)
         g[t], thetas[t] = x[:6], x[6:]
+        progress("per-frame fit", t + 1, t_count)
     timings["per_frame_fit"] = time.perf_counter() - clock
     angles = model.joint_angles(thetas, body.skeleton)
     return assemble_track(body, clouds, g, np.full(t_count, np.nan), np.full((t_count, model.n_components), np.nan),

@@ -61,14 +61,19 @@ def test_output_files_agree(tracked):
     assert not list(out.parent.glob(".*partial*"))
 
 
-def test_another_rig_and_another_body(tmp_path):
+def test_another_rig_and_another_body(tmp_path, capsys):
     """A folder unlike the sample data: 25 cm baselines, 800×600 cameras 2.2 m up looking down, 4.5 m away,
     and a person whose surface is not the tracker's soft-object model (``--body-model capsules``)."""
     capture, out = tmp_path / "capture", tmp_path / "out"
     assert main(["synth", str(MOCAP_DIR / "07" / "07_08.bvh"), "-o", str(capture), "--body-model", "capsules",
                  "--frames", "12", "--seed", "6", "--texture-seed", "12", "--heading", "-20", "--distance", "4.5",
                  "--baseline", "0.25", "--size", "800x600", "--hfov", "55", "--camera-height", "2.2", "--quiet"]) == 0
-    assert main(["track", str(capture), "-o", str(out), "--quiet", "--no-video"]) == 0
+    capsys.readouterr()
+    assert main(["track", str(capture), "-o", str(out), "--no-video"]) == 0
+    shown = capsys.readouterr().err
+    for stage in ("initialisation 1/1", "global pose 12/12", "batch steady 12/12", "batch variable 12/12",
+                  "refinement 12/12"):
+        assert f"track {stage} in " in shown, shown   # each stage of the tracker shows its progress
     ev = evaluate_folders(out, capture / "truth")
     # 23.4 mm and 3.8° when written (session 2)
     assert ev.mpjpe_lower < 0.045, ev.summary_line()
