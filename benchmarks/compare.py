@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import importlib.util
 import json
 import os
 import sys
@@ -129,17 +130,20 @@ class CostModel:
         return float((self.a[kind] + self.b[kind] * n) / self.unit_ms)
 
 
-def _best_ms(fn, repeat: int = 7) -> float:
-    t0 = time.perf_counter()
-    fn()
-    calls = max(1, int(0.05 / max(time.perf_counter() - t0, 1e-6)))
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / calls)
-    return 1e3 * best
+def _load_objective_benchmark():
+    """benchmarks/objective.py as a module, by path (a site package named ``benchmarks`` shadows ours)."""
+    spec = importlib.util.spec_from_file_location("strider_benchmark_objective", ROOT / "benchmarks" / "objective.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_per_call_ms = _load_objective_benchmark().per_call_ms
+
+
+def _best_ms(fn) -> float:
+    """ms per call: the best of 7 batches of about 0.05 s (``per_call_ms`` of benchmarks/objective.py)."""
+    return _per_call_ms(fn, 7, batch_s=0.05)
 
 
 def measure_costs(track: Track, clouds: list[np.ndarray], model: MotionModel, frame: int) -> CostModel:

@@ -25,11 +25,12 @@ from tracking.bvh import read_bvh
 from tracking.model_files import MOCAP_DIR
 
 
-def per_call_ms(fn, repeat: int) -> float:
-    """Best over ``repeat`` batches of the mean time of one call, in ms."""
+def per_call_ms(fn, repeat: int, batch_s: float = 0.1) -> float:
+    """Best over ``repeat`` batches (each about ``batch_s`` seconds) of the mean time of one call, in ms.
+    Also the timer of ``benchmarks/compare.py``."""
     t0 = time.perf_counter()
     fn()
-    calls = max(1, int(0.1 / max(time.perf_counter() - t0, 1e-6)))
+    calls = max(1, int(batch_s / max(time.perf_counter() - t0, 1e-6)))
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
