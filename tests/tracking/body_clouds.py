@@ -2,6 +2,11 @@
 
 import numpy as np
 
+from app.synth_motion import load_clip, synth_motion
+from tracking.body import BodyModel
+from tracking.model_files import MOCAP_DIR
+from tracking.skeleton import forward_kinematics
+
 
 def visible_cloud(body, g, angles, rng, viewpoint, n=2500, noise_m=0.01):
     """Skin points whose outward normal faces ``viewpoint`` (a crude visibility test), with noise.
@@ -14,3 +19,19 @@ def visible_cloud(body, g, angles, rng, viewpoint, n=2500, noise_m=0.01):
     facing = np.sum(normals * (np.asarray(viewpoint) - pts), axis=1) > 0
     pts = pts[facing][:n]
     return pts + rng.normal(scale=noise_m, size=pts.shape)
+
+
+def sampled_walk(frames, viewpoint, n, fps=14.0):
+    """CMU 07_03 (walking) resampled to ``fps`` from 0.4 s on, moved 1.5 m along +Y, dressed in the soft-object
+    body with the subject's own skeleton, and seen from ``viewpoint`` (:func:`visible_cloud`, ≤ n points a
+    frame, 1 cm noise, seed 11). Returns clouds T × (≤ n, 3), true joints (T, J, 3), joint names, true
+    phases (T,)."""
+    seq = synth_motion(load_clip(MOCAP_DIR / "07" / "07_03.bvh"), fps=fps, frames=frames, start_s=0.4)
+    m = seq.motion
+    g, angles = m.global_poses(), m.rotations
+    g[:, :2] += [0.0, 1.5]
+    body = BodyModel(m.skeleton)
+    rng = np.random.default_rng(11)
+    clouds = [visible_cloud(body, g[t], angles[t], rng, viewpoint, n=n) for t in range(m.n_frames)]
+    _, truth = forward_kinematics(m.skeleton, g, angles)
+    return clouds, truth, m.skeleton.names, seq.phase

@@ -15,11 +15,9 @@ import body_clouds
 import numpy as np
 import pytest
 
-from app.synth_motion import load_clip, synth_motion
 from stereo.errors import InputError
 from tracking.body import BodyModel
 from tracking.metrics import evaluate
-from tracking.model_files import MOCAP_DIR
 from tracking.motion_model import load_motion_model
 from tracking.particle import (
     FrameObjective,
@@ -38,11 +36,6 @@ FPS = 14.0
 OPTIONS = TrackerOptions(viewpoint=tuple(VIEWPOINT), max_points=300, seed=3)
 
 
-def visible_cloud(body, g, angles, rng, n=600, noise_m=0.01):
-    """Skin points facing VIEWPOINT with noise (tests/tracking/body_clouds.py)."""
-    return body_clouds.visible_cloud(body, g, angles, rng, VIEWPOINT, n=n, noise_m=noise_m)
-
-
 @pytest.fixture(scope="module")
 def model():
     return load_motion_model("multi")
@@ -51,15 +44,8 @@ def model():
 @pytest.fixture(scope="module")
 def walk(model):
     """Clouds, true joints, joint names, and the initial guess: its joints and mean F_t."""
-    seq = synth_motion(load_clip(MOCAP_DIR / "07" / "07_03.bvh"), fps=FPS, frames=8, start_s=0.4)
-    m = seq.motion
-    g, angles = m.global_poses(), m.rotations
-    g[:, :2] += [0.0, 1.5]
-    body = BodyModel(m.skeleton)
-    rng = np.random.default_rng(11)
-    clouds = [visible_cloud(body, g[t], angles[t], rng) for t in range(m.n_frames)]
-    _, truth = forward_kinematics(m.skeleton, g, angles)
-    return (clouds, truth, m.skeleton.names) + initial_guess(clouds, model, OPTIONS)[1:]
+    clouds, truth, names, _ = body_clouds.sampled_walk(8, VIEWPOINT, n=600, fps=FPS)
+    return (clouds, truth, names) + initial_guess(clouds, model, OPTIONS)[1:]
 
 
 def initial_guess(clouds, model, options):

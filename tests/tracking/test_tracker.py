@@ -9,34 +9,16 @@ import body_clouds
 import numpy as np
 import pytest
 
-from app.synth_motion import load_clip, synth_motion
-from tracking.body import BodyModel
 from tracking.metrics import evaluate
-from tracking.model_files import MOCAP_DIR
 from tracking.motion_model import load_motion_model
-from tracking.skeleton import forward_kinematics
 from tracking.tracker import TrackerOptions, track_sequence
 
 VIEWPOINT = np.array([2.0, -3.5, 1.3])
 
 
-def visible_cloud(body, g, angles, rng, n=2500, noise_m=0.01):
-    """Skin points facing VIEWPOINT with noise (tests/tracking/body_clouds.py)."""
-    return body_clouds.visible_cloud(body, g, angles, rng, VIEWPOINT, n=n, noise_m=noise_m)
-
-
 @pytest.fixture(scope="module")
 def walk():
-    clip = load_clip(MOCAP_DIR / "07" / "07_03.bvh")
-    seq = synth_motion(clip, fps=14.0, frames=16, start_s=0.4)
-    m = seq.motion
-    g, angles = m.global_poses(), m.rotations
-    g[:, :2] += [0.0, 1.5]
-    body = BodyModel(m.skeleton)
-    rng = np.random.default_rng(11)
-    clouds = [visible_cloud(body, g[t], angles[t], rng) for t in range(m.n_frames)]
-    _, truth = forward_kinematics(m.skeleton, g, angles)
-    return clouds, truth, m.skeleton.names, seq.phase
+    return body_clouds.sampled_walk(16, VIEWPOINT, n=2500)
 
 
 def test_tracks_a_walk_within_tolerance(walk):
