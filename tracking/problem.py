@@ -68,9 +68,18 @@ class GlobalPoseProblem:
         self.joint_angles = joint_angles
         self.max_distance_m = max_distance_m
         self.attachment = np.full(len(self.points), -1)
+        self._merits = _MeritCache()
 
     def reattach(self, x: np.ndarray) -> None:
-        self.attachment = self.body.attach(x, self.joint_angles, self.points, max_distance_m=self.max_distance_m)
+        known = self._merits.attachments(x)
+        self.attachment = known[0] if known is not None else self.body.attach(
+            x, self.joint_angles, self.points, max_distance_m=self.max_distance_m)
+
+    def merit(self, x: np.ndarray) -> float:
+        """½ F_t/N_t with the points re-attached at x and outliers charged C² (:func:`attached_cost`)."""
+        cost, attachment = attached_cost(self.body, x, self.joint_angles, self.points, self.max_distance_m)
+        self._merits.store(x, [attachment])
+        return 0.5 * cost
 
     def _scale(self) -> float:
         return 1.0 / np.sqrt(max(int(np.count_nonzero(self.attachment >= 0)), 1))
@@ -101,12 +110,22 @@ class FramePoseProblem:
         self.stiffness = stiffness
         self.max_distance_m = max_distance_m
         self.attachment = np.full(len(self.points), -1)
+        self._merits = _MeritCache()
 
     def angles(self, x: np.ndarray) -> np.ndarray:
         return self.model.joint_angles(x[None, 6:], self.body.skeleton)[0]
 
     def reattach(self, x: np.ndarray) -> None:
-        self.attachment = self.body.attach(x[:6], self.angles(x), self.points, max_distance_m=self.max_distance_m)
+        known = self._merits.attachments(x)
+        self.attachment = known[0] if known is not None else self.body.attach(
+            x[:6], self.angles(x), self.points, max_distance_m=self.max_distance_m)
+
+    def merit(self, x: np.ndarray) -> float:
+        """½ (F_t/N_t re-attached at x, outliers charged C², plus the prior row's square)."""
+        cost, attachment = attached_cost(self.body, x[:6], self.angles(x), self.points, self.max_distance_m)
+        self._merits.store(x, [attachment])
+        prior = self.stiffness * (x[6:] - self.theta_previous)
+        return 0.5 * (cost + float(prior @ prior))
 
     def _scale(self) -> float:
         return 1.0 / np.sqrt(max(int(np.count_nonzero(self.attachment >= 0)), 1))
@@ -146,6 +165,7 @@ class SequenceProblem:
         self.attachments = [np.full(len(c), -1) for c in self.clouds]
         self._attached_at: list[tuple[np.ndarray, np.ndarray] | None] = [None] * self.n_frames
         self.reattach_tolerance_m = reattach_tolerance_m
+        self._merits = _MeritCache()
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
         self._prior_matrix = self._build_prior_matrix()
         # the α prior pulls each window towards coefficient_means (W, m) (e.g. its activity's mean style)
@@ -184,7 +204,13 @@ class SequenceProblem:
         an evaluation of F_t, and late LM steps barely move most frames."""
         g, _, _, angles = self.frame_angles(x)
         _reattach_moved(self.body, g, angles, self.clouds, self.attachments, self._attached_at,
-                        self.max_distance_m, self.reattach_tolerance_m)
+                        self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
+
+    def merit(self, x: np.ndarray) -> float:
+        """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² (:func:`attached_cost`) + the priors)."""
+        g, _, _, angles = self.frame_angles(x)
+        return self._merits.sequence_merit(x, self.body, g, angles, self.clouds, self.max_distance_m,
+                                           self._prior_matrix @ x - self._prior_offset)
 
     def _scales(self) -> np.ndarray:
         return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])
@@ -316,6 +342,7 @@ class SequenceRefineProblem:
         self.reattach_tolerance_m = reattach_tolerance_m
         self.attachments = [np.full(len(c), -1) for c in self.clouds]
         self._attached_at: list[tuple[np.ndarray, np.ndarray] | None] = [None] * self.n_frames
+        self._merits = _MeritCache()
         self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).tocsr()
 
@@ -356,7 +383,13 @@ class SequenceRefineProblem:
         """Eq. 3 for the frames whose body moved by more than the tolerance (see :class:`SequenceProblem`)."""
         g, _, angles = self.frame_angles(x)
         _reattach_moved(self.body, g, angles, self.clouds, self.attachments, self._attached_at,
-                        self.max_distance_m, self.reattach_tolerance_m)
+                        self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
+
+    def merit(self, x: np.ndarray) -> float:
+        """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² + the prior rows' squares)."""
+        g, _, angles = self.frame_angles(x)
+        return self._merits.sequence_merit(x, self.body, g, angles, self.clouds, self.max_distance_m,
+                                           self._prior_matrix @ x - self._prior_offset)
 
     def _scales(self) -> np.ndarray:
         return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])
@@ -395,13 +428,51 @@ class SequenceRefineProblem:
         return np.concatenate(parts), (data + self._prior_normal).tocsr(), jtr
 
 
+def attached_cost(body: BodyModel, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                  max_distance_m: float) -> tuple[float, np.ndarray]:
+    """F_t/N_t of Eq. 4 with the points attached at this pose (Eq. 3) and outliers charged C² (so that a pose
+    cannot lower its cost by losing points), and that attachment (N,)."""
+    if len(points) == 0:
+        return 0.0, np.zeros(0, dtype=int)
+    attachment, r = body.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
+    return (float(r @ r) + (len(points) - len(r)) * float(body.level) ** 2) / len(points), attachment
+
+
+class _MeritCache:
+    """The attachments found by the last few merit evaluations, so that re-attaching at a point the solver
+    accepted (:func:`tracking.solver.levenberg_marquardt`) costs nothing."""
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self._entries: dict[bytes, list[np.ndarray]] = {}
+
+    def store(self, x: np.ndarray, attachments: list[np.ndarray]) -> None:
+        if len(self._entries) >= self.size:
+            self._entries.pop(next(iter(self._entries)))
+        self._entries[np.asarray(x, dtype=float).tobytes()] = attachments
+
+    def attachments(self, x: np.ndarray) -> list[np.ndarray] | None:
+        return self._entries.get(np.asarray(x, dtype=float).tobytes())
+
+    def sequence_merit(self, x: np.ndarray, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray,
+                       clouds: list[np.ndarray], max_distance_m: float, prior_residuals: np.ndarray) -> float:
+        costs = [attached_cost(body, global_poses[t], angles[t], clouds[t], max_distance_m)
+                 for t in range(len(clouds))]
+        self.store(x, [a for _, a in costs])
+        return 0.5 * (sum(c for c, _ in costs) + float(prior_residuals @ prior_residuals))
+
+
 def _reattach_moved(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],
                     attachments: list[np.ndarray], attached_at: list, max_distance_m: float,
-                    tolerance_m: float) -> None:
+                    tolerance_m: float, known: list[np.ndarray] | None = None) -> None:
     """Re-attach (Eq. 3, in place) every frame whose bones moved by more than ``tolerance_m`` since its last
-    attachment (bone origins, plus bone rotations at a 0.2 m lever arm)."""
+    attachment (bone origins, plus bone rotations at a 0.2 m lever arm); ``known``: every frame's attachment
+    at these poses, already computed (by a merit evaluation)."""
     for t in range(len(clouds)):
         rot, pos = body.bone_frames(global_poses[t], angles[t])
+        if known is not None:
+            attachments[t], attached_at[t] = known[t], (rot, pos)
+            continue
         last = attached_at[t]
         if last is not None:
             moved = np.max(np.linalg.norm(pos - last[1], axis=1) + 0.2 * np.linalg.norm(rot - last[0], axis=(1, 2)))

@@ -10,6 +10,12 @@ and accepts ``x + δ`` when the cost ½‖r‖² decreases (λ ← λ/4), else r
 attachment of data points to body parts (Eq. 3) changes with the pose, an optional ``on_accept(x)``
 hook re-attaches after every accepted step; the next cost is then measured with the new attachment.
 Converged when the relative decrease of the cost or the relative step is below tolerance.
+
+With a ``merit(x)`` (the problem's true objective, its points re-attached at ``x``), an accepted step is
+then lengthened (2δ, 4δ, … up to ``max_extrapolation``·δ) while the merit keeps decreasing: the
+attachment moves with the pose, and the Gauss–Newton step of the fixed-attachment residuals undershoots —
+points far outside the skin sit where the field has flattened (f ≈ 0), barely pull, and without it the
+pose creeps towards them by one or two per cent of the cost per iteration.
 """
 
 from __future__ import annotations
@@ -55,6 +61,21 @@ def _solve(jtj, g: np.ndarray, damping: float) -> np.ndarray:
         return np.linalg.lstsq(a, -g, rcond=None)[0]
 
 
+def _lengthen(merit: Callable[[np.ndarray], float], x: np.ndarray, step: np.ndarray, longest: float,
+              nfev: int) -> tuple[np.ndarray, int]:
+    """x + s·δ for the s in 1, 2, 4, … ≤ ``longest`` after which ``merit`` stops decreasing."""
+    best, best_scale, scale = merit(x + step), 1.0, 2.0
+    nfev += 1
+    while scale <= longest:
+        value = merit(x + scale * step)
+        nfev += 1
+        if not value < best:
+            break
+        best, best_scale = value, scale
+        scale *= 2.0
+    return x + best_scale * step, nfev
+
+
 def levenberg_marquardt(
     residuals: Callable[[np.ndarray], np.ndarray],
     residuals_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, object]] | None,
@@ -67,11 +88,14 @@ def levenberg_marquardt(
     xtol: float = 1e-6,
     on_accept: Callable[[np.ndarray], None] | None = None,
     max_retries: int = 8,
+    merit: Callable[[np.ndarray], float] | None = None,
+    max_extrapolation: float = 8.0,
 ) -> Result:
     """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method.
 
     ``normal_equations(x) -> (r, JᵀJ, Jᵀr)`` may replace ``residuals_and_jacobian`` for problems that
-    assemble the normal equations block by block without forming J.
+    assemble the normal equations block by block without forming J. ``merit(x)``: see the module
+    docstring.
     """
     if (residuals_and_jacobian is None) == (normal_equations is None):
         raise ValueError("give exactly one of residuals_and_jacobian and normal_equations")
@@ -112,8 +136,10 @@ def levenberg_marquardt(
         if not accepted:
             status, message = 2, "no decrease along the damped step (at a minimum)"
             break
+        if merit is not None:
+            x_new, nfev = _lengthen(merit, x, step, max_extrapolation, nfev)
         decrease = (cost - cost_new) / max(cost, 1e-300)
-        small_step = np.linalg.norm(step) <= xtol * (np.linalg.norm(x) + xtol)
+        small_step = np.linalg.norm(x_new - x) <= xtol * (np.linalg.norm(x) + xtol)
         x = x_new
         damping = max(damping / 4.0, 1e-9)
         if on_accept is not None:

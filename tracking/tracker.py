@@ -371,7 +371,8 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
         problem = GlobalPoseProblem(body, clouds[t], angles[t], max_distance_m=options.max_distance_m)
         problem.reattach(start)
         result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, start,
-                                     max_iterations=options.max_iterations, on_accept=problem.reattach)
+                                     max_iterations=options.max_iterations, on_accept=problem.reattach,
+                                     merit=problem.merit)
         g[t] = result.x
         previous = result.x
         iterations = max(iterations, result.iterations)
@@ -406,7 +407,8 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
     x0 = problem.pack(global_poses, phases, alpha_w)
     problem.reattach(x0)
     result = levenberg_marquardt(problem.residuals, None, x0, normal_equations=problem.normal_equations,
-                                 max_iterations=options.max_iterations, on_accept=problem.reattach)
+                                 max_iterations=options.max_iterations, on_accept=problem.reattach,
+                                 merit=problem.merit)
     g, mu, alpha_w = problem.unpack(result.x)
     return g.copy(), mu.copy(), alpha_w[window].copy(), result.iterations
 
@@ -559,7 +561,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         x = problem.pack(g[sl], theta[sl])
         problem.reattach(x)
         result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,
-                                     max_iterations=options.max_iterations, on_accept=problem.reattach)
+                                     max_iterations=options.max_iterations, on_accept=problem.reattach,
+                                     merit=problem.merit)
         g_c, theta_c = problem.unpack(result.x)
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], theta[keep_from:keep_to] = g_c[keep], theta_c[keep]
@@ -590,7 +593,8 @@ def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel
             problem = FramePoseProblem(body, model, clouds[t], x[6:], max_distance_m=options.max_distance_m)
             problem.reattach(x)
             result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, x,
-                                         max_iterations=options.max_iterations, on_accept=problem.reattach)
+                                         max_iterations=options.max_iterations, on_accept=problem.reattach,
+                                         merit=problem.merit)
             x = result.x
             total_iterations = max(total_iterations, result.iterations)
         g[t], thetas[t] = x[:6], x[6:]

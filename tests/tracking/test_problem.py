@@ -156,3 +156,26 @@ def test_coefficient_prior_centred_on_given_means(setup):
         problem.reattach(x)
     assert np.abs(centred.residuals(x)[prior_rows]).max() < 1e-12
     assert np.abs(plain.residuals(x)[prior_rows]).max() > 1e-3
+
+
+def test_merits_charge_outliers_and_hand_their_attachment_to_reattach(setup):
+    model, body, clouds, g, mu, alpha = setup
+    angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
+    points = np.vstack([clouds[0], clouds[0][:50] + [0.0, 0.0, 3.0]])   # 50 points far above the body
+    problem = GlobalPoseProblem(body, points, angles[0])
+    cost = problem.merit(g[0])
+    attachment = body.attach(g[0], angles[0], points)
+    assert np.all(attachment[-50:] == -1)
+    r = body.residuals(g[0], angles[0], points, attachment)
+    assert cost == pytest.approx(0.5 * (r @ r + 50 * body.level**2) / len(points))
+    problem.attachment[:] = -1
+    problem.reattach(g[0])   # from the merit's cache: the same attachment
+    np.testing.assert_array_equal(problem.attachment, attachment)
+    sequence = SequenceProblem(body, model, clouds, np.zeros(len(clouds), dtype=int))
+    x = sequence.pack(g, mu, alpha[None])
+    prior = sequence._prior_matrix @ x - sequence._prior_offset
+    frames = [GlobalPoseProblem(body, clouds[t], angles[t]).merit(g[t]) for t in range(len(clouds))]
+    assert sequence.merit(x) == pytest.approx(sum(frames) + 0.5 * prior @ prior)
+    sequence.reattach(x)
+    for t in range(len(clouds)):
+        np.testing.assert_array_equal(sequence.attachments[t], body.attach(g[t], angles[t], clouds[t]))

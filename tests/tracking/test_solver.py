@@ -1,6 +1,7 @@
 """Levenberg–Marquardt on problems with known minima."""
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 
 from tracking.solver import levenberg_marquardt
@@ -44,3 +45,39 @@ def test_on_accept_is_called_after_each_accepted_step():
     result = levenberg_marquardt(residuals, both, np.array([-1.2, 1.0]), max_iterations=10, on_accept=seen.append)
     assert len(seen) == len(result.cost_history) - 1
     np.testing.assert_allclose(seen[-1], result.x)
+
+
+def test_merit_lengthens_a_short_step_while_it_keeps_decreasing():
+    # a surrogate whose Jacobian is ten times too steep: its Gauss–Newton step from 0 goes a tenth of the
+    # way to the minimum at 5; the merit (the true objective) lets the solver lengthen it to 2δ, 4δ, 8δ
+    def residuals(x):
+        return 0.1 * (x - 5.0)
+
+    def both(x):
+        return residuals(x), np.array([[1.0]])
+
+    calls = []
+
+    def merit(x):
+        calls.append(float(x[0]))
+        return float((x[0] - 5.0) ** 2)
+
+    plain = levenberg_marquardt(residuals, both, np.zeros(1), max_iterations=1)
+    longer = levenberg_marquardt(residuals, both, np.zeros(1), max_iterations=1, merit=merit)
+    assert plain.x[0] == pytest.approx(0.5, rel=1e-2)
+    # 1δ, 2δ, 4δ, 8δ all decrease (x = 0.5, 1, 2, 4); 16δ is beyond max_extrapolation = 8
+    assert longer.x[0] == pytest.approx(4.0, rel=1e-2)
+    assert calls == pytest.approx([0.5, 1.0, 2.0, 4.0], rel=1e-2)
+
+
+def test_merit_stops_lengthening_where_it_rises():
+    def residuals(x):
+        return 0.1 * (x - 1.0)
+
+    def both(x):
+        return residuals(x), np.array([[1.0]])
+
+    result = levenberg_marquardt(residuals, both, np.zeros(1), max_iterations=1,
+                                 merit=lambda x: float((x[0] - 1.0) ** 2))
+    # steps 0.1, 0.2, 0.4, 0.8 decrease; x = 1.6 (16·0.1) is never tried, 0.8 is kept
+    assert result.x[0] == pytest.approx(0.8, rel=1e-2)
