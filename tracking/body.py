@@ -461,6 +461,15 @@ class BodyModel:
         part, f_part = self._attach_points(x, rot, pos, max_distance_m)
         return part, f_part[part >= 0] - self.level
 
+    def attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                      max_distance_m: float) -> tuple[float, np.ndarray]:
+        """F_t/N_t of Eq. 4 with the points attached at this pose (Eq. 3) and outliers charged C² (so that a
+        pose cannot lower its cost by losing points), and that attachment (N,)."""
+        if len(points) == 0:
+            return 0.0, np.zeros(0, dtype=int)
+        attachment, r = self.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
+        return (float(r @ r) + (len(points) - len(r)) * float(self.level) ** 2) / len(points), attachment
+
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Per primitive (with the dummy last) the constants of Eq. 2 for :meth:`_attached_field`, (13, P+1):

@@ -37,15 +37,6 @@ class PhasePath:
     cost: float
 
 
-def frame_cost(body: BodyModel, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
-               max_distance_m: float) -> float:
-    """F_t / n_t of Eq. 4 with outliers charged C² (so a pose cannot lower its cost by losing points)."""
-    if len(points) == 0:
-        return 0.0
-    _, r = body.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
-    return (float(r @ r) + (len(points) - len(r)) * float(body.level) ** 2) / len(points)
-
-
 def phase_cost_table(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
                      lost: np.ndarray, coefficients: list[np.ndarray], n_phases: int, max_distance_m: float
                      ) -> np.ndarray:
@@ -59,7 +50,7 @@ def phase_cost_table(body: BodyModel, model: MotionModel, clouds: list[np.ndarra
     table = np.full((n_act, t_count, n_phases), np.nan)
     for t in np.flatnonzero(~lost):
         for a in range(n_act):
-            table[a, t] = [frame_cost(body, global_poses[t], angles[a][k], clouds[t], max_distance_m)
+            table[a, t] = [body.attached_cost(global_poses[t], angles[a][k], clouds[t], max_distance_m)[0]
                            for k in range(n_phases)]
     return table
 

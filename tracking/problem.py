@@ -76,8 +76,8 @@ class GlobalPoseProblem:
             x, self.joint_angles, self.points, max_distance_m=self.max_distance_m)
 
     def merit(self, x: np.ndarray) -> float:
-        """½ F_t/N_t with the points re-attached at x and outliers charged C² (:func:`attached_cost`)."""
-        cost, attachment = attached_cost(self.body, x, self.joint_angles, self.points, self.max_distance_m)
+        """½ F_t/N_t, the points re-attached at x, outliers charged C² (:meth:`BodyModel.attached_cost`)."""
+        cost, attachment = self.body.attached_cost(x, self.joint_angles, self.points, self.max_distance_m)
         self._merits.store(x, [attachment])
         return 0.5 * cost
 
@@ -122,7 +122,7 @@ class FramePoseProblem:
 
     def merit(self, x: np.ndarray) -> float:
         """½ (F_t/N_t re-attached at x, outliers charged C², plus the prior row's square)."""
-        cost, attachment = attached_cost(self.body, x[:6], self.angles(x), self.points, self.max_distance_m)
+        cost, attachment = self.body.attached_cost(x[:6], self.angles(x), self.points, self.max_distance_m)
         self._merits.store(x, [attachment])
         prior = self.stiffness * (x[6:] - self.theta_previous)
         return 0.5 * (cost + float(prior @ prior))
@@ -207,7 +207,8 @@ class SequenceProblem:
                         self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
 
     def merit(self, x: np.ndarray) -> float:
-        """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² (:func:`attached_cost`) + the priors)."""
+        """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² (:meth:`BodyModel.attached_cost`)
+        + the priors)."""
         g, _, _, angles = self.frame_angles(x)
         return self._merits.sequence_merit(x, self.body, g, angles, self.clouds, self.max_distance_m,
                                            self._prior_matrix @ x - self._prior_offset)
@@ -428,16 +429,6 @@ class SequenceRefineProblem:
         return np.concatenate(parts), (data + self._prior_normal).tocsr(), jtr
 
 
-def attached_cost(body: BodyModel, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
-                  max_distance_m: float) -> tuple[float, np.ndarray]:
-    """F_t/N_t of Eq. 4 with the points attached at this pose (Eq. 3) and outliers charged C² (so that a pose
-    cannot lower its cost by losing points), and that attachment (N,)."""
-    if len(points) == 0:
-        return 0.0, np.zeros(0, dtype=int)
-    attachment, r = body.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
-    return (float(r @ r) + (len(points) - len(r)) * float(body.level) ** 2) / len(points), attachment
-
-
 class _MeritCache:
     """The attachments found by the last few merit evaluations, so that re-attaching at a point the solver
     accepted (:func:`tracking.solver.levenberg_marquardt`) costs nothing."""
@@ -456,7 +447,7 @@ class _MeritCache:
 
     def sequence_merit(self, x: np.ndarray, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray,
                        clouds: list[np.ndarray], max_distance_m: float, prior_residuals: np.ndarray) -> float:
-        costs = [attached_cost(body, global_poses[t], angles[t], clouds[t], max_distance_m)
+        costs = [body.attached_cost(global_poses[t], angles[t], clouds[t], max_distance_m)
                  for t in range(len(clouds))]
         self.store(x, [a for _, a in costs])
         return 0.5 * (sum(c for c, _ in costs) + float(prior_residuals @ prior_residuals))

@@ -36,7 +36,7 @@ from threadpoolctl import threadpool_limits
 
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
-from tracking.phase_search import PhasePath, best_phase_path, frame_cost, phase_cost_table
+from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
 from tracking.problem import (
     FramePoseProblem,
     GlobalPoseProblem,
@@ -317,7 +317,7 @@ def _search_depth(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         for k, t in enumerate(frames):
             gt = g[t].copy()
             gt[:2] += offset * sight[t]
-            cost += frame_cost(body, gt, angles[k], small[k], 2 * options.max_distance_m)
+            cost += body.attached_cost(gt, angles[k], small[k], 2 * options.max_distance_m)[0]
         if cost < best[0]:
             best = (cost, float(offset))
     out = g.copy()
