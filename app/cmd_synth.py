@@ -48,6 +48,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="walking direction in degrees from camera 0's image-right axis: 0 crosses the view "
                    "left to right, negative comes diagonally towards the camera, positive goes away "
                    "(default %(default)s)")
+    g.add_argument("--turn", type=float, default=D.turn_deg, metavar="DEG",
+                   help="bend the walk into an arc that turns by DEG degrees (positive: to the left) over the "
+                   "sequence (default %(default)s: straight)")
+    g.add_argument("--treadmill", action="store_true",
+                   help="walk in place, as on a treadmill: the body's mean horizontal velocity is removed "
+                   "(sway and bounce stay); --heading is then the direction the person faces")
     g.add_argument("--height", type=float, default=None, metavar="M",
                    help="body height in metres (rest pose, soles to crown); the skeleton and its track are "
                    "scaled (default: the clip subject's own size)")
@@ -95,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         return run_board(args)
     opts = SynthOptions(
         clip=args.clip, output=args.output, fps=args.fps, frames=args.frames, start_s=args.start,
-        distance_m=args.distance, heading_deg=args.heading, seed=args.seed, texture_seed=args.texture_seed,
+        distance_m=args.distance, heading_deg=args.heading, turn_deg=args.turn, treadmill=args.treadmill,
+        seed=args.seed, texture_seed=args.texture_seed,
         height_m=args.height, body_shape=args.body_shape, body_model=args.body_model, rig_yaml=args.rig_yaml,
         camera_height_m=args.camera_height, baseline_m=args.baseline,
         width=args.size[0], height=args.size[1], hfov_deg=args.hfov, blend=args.blend, blend_at=args.blend_at,

@@ -34,7 +34,7 @@ import numpy as np
 
 from app.progress import Progress
 from app.synth_capsule_body import CapsuleBody
-from app.synth_motion import Clip, SynthMotion, load_clip, place_motion, synth_motion
+from app.synth_motion import Clip, SynthMotion, load_clip, place_motion, shape_path, synth_motion
 from app.synth_scene import (
     CameraView,
     Room,
@@ -72,6 +72,8 @@ class SynthOptions:
     start_s: float = 0.0
     distance_m: float = 3.5
     heading_deg: float = -30.0
+    turn_deg: float = 0.0  # the track bends into an arc turning by this much over the sequence
+    treadmill: bool = False  # the person walks in place (mean horizontal velocity removed)
     seed: int = 0
     texture_seed: int | None = None  # None: the seed
     height_m: float | None = None  # body height (skin, rest pose); None: the clip subject's
@@ -126,6 +128,7 @@ def _check(opts: SynthOptions) -> None:
         (opts.blend is None or opts.blend_at is not None, "--blend-at", "a frame index with --blend", opts.blend_at),
         (opts.blend is not None or opts.blend_at is None, "--blend-at", "only with --blend", opts.blend_at),
         (opts.blend_frames >= 1, "--blend-frames", "at least 1", opts.blend_frames),
+        (math.isfinite(opts.turn_deg) and abs(opts.turn_deg) <= 360, "--turn", "-360 to 360 degrees", opts.turn_deg),
         (opts.body_model in BODY_MODELS, "--body-model", " or ".join(BODY_MODELS), opts.body_model),
     ]
     for ok, name, expected, found in checks:
@@ -280,7 +283,8 @@ def synthesize(opts: SynthOptions) -> SynthResult:
     a, b, scale = _load_clips(opts, shape)
     seq = synth_motion(a, fps=rig.fps, frames=opts.frames, start_s=opts.start_s, other=b, blend_at=opts.blend_at,
                        blend_frames=opts.blend_frames)
-    placed, placement = place_motion(seq.motion, rig.cameras[0], distance_m=opts.distance_m,
+    shaped = shape_path(seq.motion, turn_deg=opts.turn_deg, treadmill=opts.treadmill)
+    placed, placement = place_motion(shaped, rig.cameras[0], distance_m=opts.distance_m,
                                      heading_deg=opts.heading_deg)
     placed = stand_on_floor(placed, shape, opts.body_model)
     tmp = prepare_output(opts)
@@ -369,7 +373,10 @@ def _r(x: float, nd: int = 6) -> float | None:
 def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_seed: int, height_m: float,
           scale: float, a: Clip, b: Clip | None, room: Room, in_view: np.ndarray) -> dict:
     n = seq.motion.n_frames
-    extra = {"body_model": opts.body_model} if opts.body_model != "soft" else {}  # soft: the same bytes as before
+    # options at their defaults are left out, so earlier sequences keep their bytes
+    extra = {"body_model": opts.body_model} if opts.body_model != "soft" else {}
+    extra |= {"turn_deg": opts.turn_deg} if opts.turn_deg else {}
+    extra |= {"treadmill": True} if opts.treadmill else {}
     return {
         "format": "strider-synth", "version": FORMAT_VERSION,
         "clip": _clip_info(a),

@@ -18,7 +18,10 @@ Steps (all pure functions of their arguments)
    (dμ/dt = (1−w) dμ_A/dt + w dμ_B/dt). The pose is the per-joint slerp of the two poses by w, the root
    height the w-blend of the heights, and the root's horizontal step the w-blend of the two clips' steps
    over the frame (so speed and stride length change smoothly).
-3. :func:`place_motion` turns and shifts the canonical motion so that the person crosses in front of
+3. :func:`shape_path` (optional) bends the canonical track into an arc that turns by ``turn_deg`` over the
+   sequence (each frame's step and the body's heading turned by the same growing angle), or keeps the
+   person in place as on a treadmill (the root's mean forward velocity removed; sway and bounce stay).
+4. :func:`place_motion` turns and shifts the canonical motion so that the person crosses in front of
    camera 0: the track's overall direction becomes ``cos h · right + sin h · forward`` (right and forward
    are camera 0's horizontal image-right and viewing directions; h = ``heading_deg``; 0 walks across the
    view from left to right, a negative h comes diagonally towards the camera) and the track's mid-point
@@ -348,6 +351,31 @@ def _blend_poses(a: Clip, b: Clip | None, weights: np.ndarray, times: np.ndarray
     return root, quats
 
 
+def shape_path(motion: Motion, *, turn_deg: float = 0.0, treadmill: bool = False) -> Motion:
+    """Bend a canonical motion's track into an arc turning by ``turn_deg`` (degrees, positive to the left)
+    over the sequence, and/or remove its mean horizontal velocity (``treadmill``); module docstring, step 3."""
+    n = motion.n_frames
+    root = motion.root_positions.copy()
+    rotations = motion.rotations.copy()
+    if turn_deg and n > 1:
+        yaw = np.radians(turn_deg) * np.arange(n) / (n - 1)
+        steps = np.diff(root[:, :2], axis=0)
+        c, s = np.cos(yaw[1:]), np.sin(yaw[1:])
+        turned = np.stack([c * steps[:, 0] - s * steps[:, 1], s * steps[:, 0] + c * steps[:, 1]], axis=1)
+        root[1:, :2] = root[0, :2] + np.cumsum(turned, axis=0)
+        order = motion.skeleton.orders[0]
+        q_root = euler_to_quaternion(rotations[:, 0], order)
+        q_yaw = np.stack([np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)], axis=1)
+        rotations[:, 0] = unwrap_euler(quaternion_to_euler(quaternion_multiply(q_yaw, q_root), order),
+                                       rotations[0, 0])
+    if treadmill and n > 1:
+        t = np.arange(n) * motion.frame_time_s
+        a = np.vstack([t, np.ones(n)]).T
+        velocity = np.linalg.lstsq(a, root[:, :2], rcond=None)[0][0]
+        root[:, :2] -= t[:, None] * velocity
+    return replace(motion, root_positions=root, rotations=rotations)
+
+
 def camera_ground_axes(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """Camera's horizontal viewing direction and image-right direction on the floor, (3,) unit vectors each.
 
@@ -371,7 +399,8 @@ def place_motion(motion: Motion, camera: Camera, *, distance_m: float, heading_d
     direction = math.cos(h) * right + math.sin(h) * forward
     root = motion.root_positions
     travel = root[-1, :2] - root[0, :2]
-    current = math.atan2(travel[1], travel[0]) if np.linalg.norm(travel) > 1e-3 else 0.0
+    # in place (a treadmill): the canonical motion faces +X
+    current = math.atan2(travel[1], travel[0]) if np.linalg.norm(travel) > 0.3 else 0.0
     yaw = math.atan2(direction[1], direction[0]) - current
     rz = axis_rotation(2, yaw)
     centre = camera.center_world

@@ -4,7 +4,9 @@ Steps (:func:`track_sequence`):
 
 1. **Initialisation without a hand** (:func:`initialise`). Stature from the clouds (ground at z = 0) →
    the generic skeleton's scale; root position per frame from the cloud's median; heading from the
-   cloud's motion over the sequence (the person faces where they go); phases μ_t and the activity of
+   cloud's motion over the sequence (the person faces where they go) — or, when the root stays in place
+   (a treadmill: :func:`_in_place`), by a search over headings of each one's best fit
+   (:func:`_search_heading`), the speed then no cue to the activity; phases μ_t and the activity of
    every frame by a dynamic programme over (activity, phase, cadence) scored by every frame against the
    activities' mean styles (:mod:`tracking.phase_search`; the paper placed frame 1 by hand and
    interpolated μ linearly between hand-set ends); the root's depth behind the visible surface.
@@ -139,6 +141,7 @@ class Initialisation:
     activity: str
     frequency_hz: float
     lost: np.ndarray
+    in_place: bool = False    # the root barely moves (a treadmill): heading searched, speed says nothing
 
 
 def subsample(clouds: list[np.ndarray], max_points: int, seed: int) -> list[np.ndarray]:
@@ -210,13 +213,18 @@ def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options
                         for c, bad in zip(clouds, lost, strict=True)])
     centres = _fill_missing(centres, ~lost)
     heading, speed = heading_from_track(centres, ~lost, fps)
-    if options.heading is not None:
-        heading = options.heading
+    in_place = _in_place(model, speed, _leg_length(skeleton))
     root_z = root_fraction * height
     g = np.zeros((t_count, 6))
     g[:, :2] = centres
     g[:, 2] = root_z
+    if options.heading is not None:
+        heading = options.heading
+    elif in_place:
+        heading = _search_heading(body, model, clouds, g, lost, options)
     g[:, 5] = heading
+    if in_place:
+        speed = None
     path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options)
     activities = model.activities or ("walk",)
     alpha = np.array([_activity_mean(model, activities[a]) for a in path.activity])
@@ -228,20 +236,57 @@ def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options
     counts = np.bincount(path.activity, minlength=len(activities))
     activity = activities[int(np.argmax(counts))]
     frequency = float(np.median(path.rate)) * fps
-    log.info("initial phase %.2f, frequency %.2f Hz, activity %s, heading %.2f rad, stature %.2f m",
-             path.phases[0] % 1.0, frequency, activity, heading, height)
+    log.info("initial phase %.2f, frequency %.2f Hz, activity %s, heading %.2f rad%s, stature %.2f m",
+             path.phases[0] % 1.0, frequency, activity, heading, " (in place: searched)" if in_place else "", height)
     return Initialisation(skeleton=skeleton, height_m=height, global_poses=g, phases=path.phases,
-                          coefficients=alpha, activity=activity, frequency_hz=frequency, lost=lost)
+                          coefficients=alpha, activity=activity, frequency_hz=frequency, lost=lost,
+                          in_place=in_place)
+
+
+IN_PLACE_FRACTION = 0.25   # a track slower than this fraction of the slowest training gaits is "in place"
+HEADINGS = 12              # headings tried (evenly over the circle) when the person stays in place
+
+
+def _in_place(model: MotionModel, speed: float, leg_length_m: float) -> bool:
+    """Whether the root's overall speed (m/s) is below ``IN_PLACE_FRACTION`` of the 10th-percentile
+    leg-normalised speed of the slowest activity's training cycles: a treadmill, or walking on the spot,
+    where the track's direction says nothing of the heading and its speed nothing of the activity."""
+    slowest = min(lo for lo, _ in _speed_ranges(model, model.activities or ("walk",), leg_length_m))
+    return speed / leg_length_m < IN_PLACE_FRACTION * slowest
+
+
+def _search_heading(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, lost: np.ndarray,
+                    options: TrackerOptions, frames: int = 12, n_phases: int = 16) -> float:
+    """The heading (rad) whose best phase and activity fit up to ``frames`` evenly spread frames best:
+    Σ_t min_(a, μ) F_t at ``HEADINGS`` headings, then ±10° and ±20° about the best (the recursive global
+    pose refines it further)."""
+    seen = np.flatnonzero(~lost)
+    pick = seen[np.unique(np.linspace(0, len(seen) - 1, min(frames, len(seen))).astype(int))]
+    small = subsample([clouds[t] for t in pick], PHASE_POINTS, options.seed + 3)
+    means = [_activity_mean(model, a) for a in model.activities or ("walk",)]
+    none_lost = np.zeros(len(pick), dtype=bool)
+
+    def score(heading: float) -> float:
+        gh = g[pick].copy()
+        gh[:, 5] = heading
+        table = phase_cost_table(body, model, small, gh, none_lost, means, n_phases, 2 * options.max_distance_m)
+        return float(table.min(axis=(0, 2)).sum())
+
+    coarse = np.arange(HEADINGS) * 2 * np.pi / HEADINGS
+    best = float(coarse[int(np.argmin([score(h) for h in coarse]))])
+    fine = best + np.radians([-20.0, -10.0, 10.0, 20.0])
+    candidates = np.concatenate([[best], fine])
+    return float(np.angle(np.exp(1j * candidates[int(np.argmin([score(h) for h in candidates]))])))
 
 
 def _search_phases(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray,
-                   centres: np.ndarray, lost: np.ndarray, fps: float, speed: float, options: TrackerOptions
+                   centres: np.ndarray, lost: np.ndarray, fps: float, speed: float | None, options: TrackerOptions
                    ) -> PhasePath:
     """Phases μ_t and activity per frame (:mod:`tracking.phase_search`) from every frame's cost against
     each activity's mean style at ``PHASE_SAMPLES`` phases (200 points a frame, G_t from the cloud), the
     cadence range of training cycles of similar leg-normalised speed (−25 % … +35 %), and the local
     walking speed as a cue to the activity (its leg-normalised value against the activity's training
-    cycles)."""
+    cycles). ``speed`` None (in place): no speed cue, and each activity's whole training cadence range."""
     activities = model.activities or ("walk",)
     small = subsample(clouds, PHASE_POINTS, options.seed + 1)
     leg = _leg_length(body.skeleton)
@@ -249,15 +294,25 @@ def _search_phases(body: BodyModel, model: MotionModel, clouds: list[np.ndarray]
                              PHASE_SAMPLES, 2 * options.max_distance_m)
     seen = table[:, ~lost]
     spread = float(np.median(seen.max(axis=2) - seen.min(axis=2))) if seen.size else 1.0
-    local = _local_speed(centres, ~lost, fps) / leg
-    ranges = _speed_ranges(model, activities, leg)
-    for a, (lo, hi) in enumerate(ranges):
-        outside = np.maximum(0.0, np.maximum(lo - local, local - hi)) / SPEED_SCALE
-        table[a] += spread * outside[:, None] ** 2
-    rates = [(0.75 * f / fps, 1.35 * f / fps)
-             for f in (_frequency_prior(model, a, speed, leg) for a in activities)]
+    if speed is None:
+        rates = [(0.85 * lo / fps, 1.15 * hi / fps) for lo, hi in (_cadence_range(model, a) for a in activities)]
+    else:
+        local = _local_speed(centres, ~lost, fps) / leg
+        ranges = _speed_ranges(model, activities, leg)
+        for a, (lo, hi) in enumerate(ranges):
+            outside = np.maximum(0.0, np.maximum(lo - local, local - hi)) / SPEED_SCALE
+            table[a] += spread * outside[:, None] ** 2
+        rates = [(0.75 * f / fps, 1.35 * f / fps)
+                 for f in (_frequency_prior(model, a, speed, leg) for a in activities)]
     return best_phase_path(table, rates, rate_penalty=0.05 * spread, switch_penalty=2.0 * spread,
                            first_phase=options.init_phase)
+
+
+def _cadence_range(model: MotionModel, activity: str) -> tuple[float, float]:
+    """(lowest, highest) gait frequency (Hz) of the training cycles of ``activity`` (all cycles if none)."""
+    sel = np.array([a == activity for a in model.cycle_activity])
+    frequency = 1.0 / model.cycle_duration_s[sel if np.any(sel) else slice(None)]
+    return float(frequency.min()), float(frequency.max())
 
 
 def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
@@ -465,7 +520,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     # the phases again, now scored with the fitted G_t (root height, lean, heading of each frame), then G_t
     # again from there: the cost table is sharper with the body where it is
     progress("phase search again", 0, 1)
-    speed = heading_from_track(g[:, :2], ~init.lost, fps)[1]
+    speed = None if init.in_place else heading_from_track(g[:, :2], ~init.lost, fps)[1]
     path = _search_phases(body, model, clouds, g, g[:, :2], init.lost, fps, speed, options)
     progress("phase search again", 1, 1)
     activities = model.activities or ("walk",)

@@ -12,7 +12,7 @@ import pytest
 
 from app.cli import main
 from app.synth import SynthOptions, synthesize
-from app.synth_motion import blend_weights, load_clip, place_motion, synth_motion
+from app.synth_motion import blend_weights, load_clip, place_motion, shape_path, synth_motion
 from app.synth_scene import body_labels, camera_rays, digiclops_rig
 from app.synth_texture import body_albedo, value_noise
 from app.synth_truth import load_truth, read_joints_csv
@@ -115,6 +115,43 @@ def test_placement_crosses_in_front_of_camera_0_at_the_distance():
         rot, _ = forward_kinematics(placed.skeleton, placed.global_poses(), placed.rotations)
         facing = (rot[:, 0] @ np.array([0.0, -1.0, 0.0]))[:, :2].mean(axis=0)
         assert np.dot(facing / np.linalg.norm(facing), travel / np.linalg.norm(travel)) > 0.9
+
+
+def _turn_deg(a, b):
+    """Signed angle (degrees, positive to the left) from 2-D direction a to b."""
+    return np.degrees(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
+
+
+def _facing(motion):
+    """(T, 2) horizontal facing direction of the body (CMU skeletons face −Y at rest)."""
+    rot, _ = forward_kinematics(motion.skeleton, motion.global_poses(), motion.rotations)
+    return (rot[:, 0] @ np.array([0.0, -1.0, 0.0]))[:, :2]
+
+
+def test_treadmill_keeps_the_body_in_place_and_a_turn_bends_the_track():
+    seq = synth_motion(load_clip(WALK), fps=14, frames=28)
+    straight = seq.motion
+    assert np.ptp(straight.root_positions[:, 0]) > 1.5           # the clip walks about 2 m along +X
+    mill = shape_path(straight, treadmill=True)
+    assert np.ptp(mill.root_positions[:, :2], axis=0).max() < 0.12   # sway only
+    np.testing.assert_allclose(mill.root_positions[:, 2], straight.root_positions[:, 2])
+    np.testing.assert_allclose(mill.rotations, straight.rotations)
+    arc = shape_path(straight, turn_deg=90.0)
+    steps = np.diff(arc.root_positions[:, :2], axis=0)
+    first, last = steps[:4].sum(axis=0), steps[-4:].sum(axis=0)
+    turn = _turn_deg(first, last)
+    assert 70 < turn < 100, turn                                   # the course turned left by about 90°
+    np.testing.assert_allclose(np.linalg.norm(steps, axis=1),
+                               np.linalg.norm(np.diff(straight.root_positions[:, :2], axis=0), axis=1), atol=1e-9)
+    def body_turn(motion):
+        return _turn_deg(_facing(motion)[0], _facing(motion)[-1])
+
+    # the body turns with it (the pelvis's own swing of a few degrees cancels against the straight walk)
+    assert body_turn(arc) - body_turn(straight) == pytest.approx(90.0, abs=1e-6)
+    rig = digiclops_rig()
+    placed, _ = place_motion(mill, rig.cameras[0], distance_m=4.0, heading_deg=30.0)
+    facing = _facing(placed).mean(axis=0)
+    assert np.degrees(np.arctan2(facing[1], facing[0])) == pytest.approx(30.0, abs=5)   # --heading: faces it
 
 
 # ----------------------------------------------------------------------------------------------- rig, rays

@@ -1,10 +1,19 @@
 """Clouds sampled from a posed soft-object body, as a stereo rig at ``viewpoint`` would see them (tests)."""
 
+from dataclasses import replace
+
 import numpy as np
 
-from app.synth_motion import load_clip, synth_motion
+from app.synth_motion import load_clip, shape_path, synth_motion
 from tracking.body import BodyModel
 from tracking.model_files import MOCAP_DIR
+from tracking.rotations import (
+    axis_rotation,
+    euler_to_quaternion,
+    quaternion_multiply,
+    quaternion_to_euler,
+    unwrap_euler,
+)
 from tracking.skeleton import forward_kinematics
 
 
@@ -21,13 +30,23 @@ def visible_cloud(body, g, angles, rng, viewpoint, n=2500, noise_m=0.01):
     return pts + rng.normal(scale=noise_m, size=pts.shape)
 
 
-def sampled_walk(frames, viewpoint, n, fps=14.0):
-    """CMU 07_03 (walking) resampled to ``fps`` from 0.4 s on, moved 1.5 m along +Y, dressed in the soft-object
-    body with the subject's own skeleton, and seen from ``viewpoint`` (:func:`visible_cloud`, ≤ n points a
-    frame, 1 cm noise, seed 11). Returns clouds T × (≤ n, 3), true joints (T, J, 3), joint names, true
-    phases (T,)."""
+def turned(motion, yaw):
+    """``motion`` turned by ``yaw`` (rad) about the vertical through the world origin."""
+    order = motion.skeleton.orders[0]
+    q_yaw = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    q_root = quaternion_multiply(q_yaw, euler_to_quaternion(motion.rotations[:, 0], order))
+    rotations = motion.rotations.copy()
+    rotations[:, 0] = unwrap_euler(quaternion_to_euler(q_root, order), motion.rotations[0, 0])
+    return replace(motion, root_positions=motion.root_positions @ axis_rotation(2, yaw).T, rotations=rotations)
+
+
+def sampled_walk(frames, viewpoint, n, fps=14.0, treadmill=False, yaw=0.0):
+    """CMU 07_03 (walking) resampled to ``fps`` from 0.4 s on (in place with ``treadmill``; turned by
+    ``yaw`` rad from its +X course), moved 1.5 m along +Y, dressed in the soft-object body with the
+    subject's own skeleton, and seen from ``viewpoint`` (:func:`visible_cloud`, ≤ n points a frame, 1 cm
+    noise, seed 11). Returns clouds T × (≤ n, 3), true joints (T, J, 3), joint names, true phases (T,)."""
     seq = synth_motion(load_clip(MOCAP_DIR / "07" / "07_03.bvh"), fps=fps, frames=frames, start_s=0.4)
-    m = seq.motion
+    m = turned(shape_path(seq.motion, treadmill=treadmill), yaw)
     g, angles = m.global_poses(), m.rotations
     g[:, :2] += [0.0, 1.5]
     body = BodyModel(m.skeleton)

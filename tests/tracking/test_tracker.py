@@ -36,6 +36,21 @@ def test_tracks_a_walk_within_tolerance(walk):
     assert max(track.iterations.values()) <= 15
 
 
+def test_walking_in_place_heading_searched():
+    # a treadmill: the track's direction says nothing, so the heading comes from the body's fit; the
+    # person faces 2.2 rad (126°) from the tracker's zero heading, between the search's 30° samples
+    yaw = 2.2 - np.pi / 2   # the clip walks along +X, i.e. heading π/2
+    clouds, truth, names, phase = body_clouds.sampled_walk(12, VIEWPOINT, n=2500, treadmill=True, yaw=yaw)
+    hips = truth[:, list(names).index("Hips"), :2]
+    assert np.ptp(hips, axis=0).max() < 0.15   # in place
+    track = track_sequence(clouds, 14.0, load_motion_model("multi"), TrackerOptions(viewpoint=tuple(VIEWPOINT)))
+    heading_error = np.angle(np.exp(1j * (track.global_poses[:, 5] - 2.2)))
+    assert np.max(np.abs(heading_error)) < np.radians(15), np.degrees(heading_error)
+    ev = evaluate(track.joint_positions, track.skeleton.names, truth, names)
+    assert ev.mpjpe_lower < 0.03 and ev.swaps == 0, ev.summary_line()
+    assert all(a == "walk" for a in track.activity)
+
+
 def test_no_model_baseline_is_worse(walk):
     clouds, truth, names, _ = walk
     model = load_motion_model("multi")
