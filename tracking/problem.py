@@ -151,7 +151,8 @@ class SequenceProblem:
 
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
                  *, priors: PriorWeights | None = None, max_distance_m: float = 0.1,
-                 reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None) -> None:
+                 reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None,
+                 style_breaks: np.ndarray | None = None) -> None:
         self.body = body
         self.model = model
         self.clouds = [np.asarray(c, dtype=float) for c in clouds]
@@ -167,6 +168,9 @@ class SequenceProblem:
         self.reattach_tolerance_m = reattach_tolerance_m
         self._merits = _MeritCache()
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
+        # style_breaks (W − 1,) bool: no style smoothness between windows w and w + 1 (an activity change)
+        self.style_breaks = (np.zeros(max(self.n_windows - 1, 0), dtype=bool) if style_breaks is None
+                             else np.asarray(style_breaks, dtype=bool).reshape(max(self.n_windows - 1, 0)))
         self._prior_matrix = self._build_prior_matrix()
         # the α prior pulls each window towards coefficient_means (W, m) (e.g. its activity's mean style)
         self._prior_offset = np.zeros(self._prior_matrix.shape[0])
@@ -227,7 +231,8 @@ class SequenceProblem:
         a_rows = sp.kron(sp.eye(w), sp.diags(self.inv_sqrt_eig)) * np.sqrt(pw.coefficients)
         blocks.append(sp.hstack([sp.csr_matrix((w * m, 7 * t)), a_rows]))
         if w > 1:
-            diff = sp.diags([-np.ones(w - 1), np.ones(w - 1)], [0, 1], shape=(w - 1, w))
+            keep = (~self.style_breaks).astype(float)
+            diff = sp.diags([-keep, keep], [0, 1], shape=(w - 1, w))
             s_rows = sp.kron(diff, sp.diags(self.inv_sqrt_eig)) * np.sqrt(pw.style_smoothness)
             blocks.append(sp.hstack([sp.csr_matrix(((w - 1) * m, 7 * t)), s_rows]))
         if t >= 3:

@@ -16,7 +16,11 @@ Steps (:func:`track_sequence`):
    changes); then the person's segment lengths are fitted with the poses held
    (:mod:`tracking.proportions`); then the steady fit repeated (``style="steady"``) or one α per window
    of frames (Eq. 10, ``style="variable"``) started from the steady solution. Both refine G_t and μ_t;
-   each window's α is pulled towards its activity's mean style; points are re-attached (Eq. 3) after
+   each window's α is pulled towards its activity's mean style, and smoothly to its neighbours' except
+   across a change of activity found by the phase search (a run → walk transition must not be dragged
+   into the longer activity's style); each frame's activity is read from α (LDA,
+   :meth:`MotionModel.classify`) taken linearly between the windows' centres; points are re-attached
+   (Eq. 3) after
    every accepted step. Long sequences are fitted in overlapping chunks, so memory and time grow
    linearly with length.
 4. **Refinement** of every angle about Θ(μ_t, α_t), coupled between neighbouring frames
@@ -449,11 +453,14 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
     the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters."""
     t_count = len(clouds)
     window = _windows(t_count, style, options.window_frames)
-    means = None
+    means, breaks = None, None
     if prior_coefficients is not None:
         means = np.array([prior_coefficients[window == w].mean(axis=0) for w in range(int(window.max()) + 1)])
+        # where the phase search changed activity, the style may jump: no smoothness across the change
+        breaks = np.any(np.abs(np.diff(means, axis=0)) > 1e-9, axis=1)
     problem = SequenceProblem(body, model, clouds, window, priors=options.priors,
-                              max_distance_m=options.max_distance_m, coefficient_means=means)
+                              max_distance_m=options.max_distance_m, coefficient_means=means,
+                              style_breaks=breaks)
     coefficients = np.asarray(coefficients, dtype=float)
     if coefficients.ndim == 1:
         alpha_w = np.tile(coefficients, (problem.n_windows, 1))
@@ -565,9 +572,22 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
-    activity = tuple(str(a) for a in model.classify(alpha))
+    activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
     return assemble_track(body, clouds, g, mu, alpha, activity, angles, init.lost, "deterministic-" + options.style,
                           iterations, timings, options, fps)
+
+
+def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.ndarray:
+    """α (T, m) per frame, linear between the centres of the variable style's windows (constant beyond the
+    first and last centre), so that the activity read from it changes at the frame where the style
+    crosses between activities, not only at a window's edge. Steady style: unchanged."""
+    if options.style != "variable" or options.window_frames <= 1 or len(alpha) < 2:
+        return alpha
+    window = _windows(len(alpha), "variable", options.window_frames)
+    frames = np.arange(len(alpha))
+    centres = np.array([frames[window == w].mean() for w in range(int(window.max()) + 1)])
+    per_window = np.array([alpha[window == w][0] for w in range(len(centres))])
+    return np.stack([np.interp(frames, centres, per_window[:, k]) for k in range(alpha.shape[1])], axis=1)
 
 
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,

@@ -40,6 +40,22 @@ def turned(motion, yaw):
     return replace(motion, root_positions=motion.root_positions @ axis_rotation(2, yaw).T, rotations=rotations)
 
 
+def sampled_transition(first, second, frames, blend_at, viewpoint, n, fps=14.0, blend_frames=5):
+    """Clip ``first`` blending into ``second`` (paths under the shipped mocap folder, e.g. "09/09_02.bvh")
+    at ``blend_at``, dressed and seen as in :func:`sampled_walk`. Returns clouds, true joints, joint names,
+    true activity per frame."""
+    seq = synth_motion(load_clip(MOCAP_DIR / first), fps=fps, frames=frames, other=load_clip(MOCAP_DIR / second),
+                       blend_at=blend_at, blend_frames=blend_frames)
+    m = seq.motion
+    g, angles = m.global_poses(), m.rotations
+    g[:, :2] += [0.0, 1.5]
+    body = BodyModel(m.skeleton)
+    rng = np.random.default_rng(12)
+    clouds = [visible_cloud(body, g[t], angles[t], rng, viewpoint, n=n) for t in range(m.n_frames)]
+    _, truth = forward_kinematics(m.skeleton, g, angles)
+    return clouds, truth, m.skeleton.names, seq.activity
+
+
 def sampled_walk(frames, viewpoint, n, fps=14.0, treadmill=False, yaw=0.0):
     """CMU 07_03 (walking) resampled to ``fps`` from 0.4 s on (in place with ``treadmill``; turned by
     ``yaw`` rad from its +X course), moved 1.5 m along +Y, dressed in the soft-object body with the

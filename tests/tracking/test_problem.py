@@ -5,7 +5,13 @@ import pytest
 
 from tracking.body import BodyModel
 from tracking.motion_model import load_motion_model
-from tracking.problem import FramePoseProblem, GlobalPoseProblem, SequenceProblem, SequenceRefineProblem
+from tracking.problem import (
+    FramePoseProblem,
+    GlobalPoseProblem,
+    PriorWeights,
+    SequenceProblem,
+    SequenceRefineProblem,
+)
 from tracking.skeleton import generic_skeleton
 
 
@@ -179,3 +185,19 @@ def test_merits_charge_outliers_and_hand_their_attachment_to_reattach(setup):
     sequence.reattach(x)
     for t in range(len(clouds)):
         np.testing.assert_array_equal(sequence.attachments[t], body.attach(g[t], angles[t], clouds[t]))
+
+
+def test_style_breaks_free_the_style_between_two_windows(setup):
+    model, body, clouds, g, mu, alpha = setup
+    window = np.array([0, 1, 2, 3])
+    m = model.n_components
+    styles = np.tile(alpha, (4, 1))
+    styles[2:] += 0.5 * np.sqrt(model.eigenvalues[:m])   # the style changes between windows 1 and 2 only
+    costs = []
+    for breaks in (None, np.array([False, True, False])):
+        problem = SequenceProblem(body, model, clouds, window, style_breaks=breaks)
+        x = problem.pack(g, mu, styles)
+        prior = problem._prior_matrix @ x - problem._prior_offset
+        costs.append(float(prior @ prior))
+    # style_smoothness · m components · (half a standard deviation)², charged only without the break
+    assert costs[0] - costs[1] == pytest.approx(PriorWeights().style_smoothness * m * 0.25, rel=1e-9)

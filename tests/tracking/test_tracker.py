@@ -51,6 +51,20 @@ def test_walking_in_place_heading_searched():
     assert all(a == "walk" for a in track.activity)
 
 
+@pytest.mark.parametrize("first, second", [("09/09_02.bvh", "08/08_05.bvh"), ("08/08_05.bvh", "09/09_02.bvh")])
+def test_transitions_switch_activity_where_the_truth_does(first, second):
+    # run → walk and walk → run with the multi model: the activity read from α changes once, within ±2
+    # frames of the truth's (the blend's midpoint)
+    clouds, truth, names, activity = body_clouds.sampled_transition(first, second, 18, 7, VIEWPOINT, n=1500)
+    track = track_sequence(clouds, 14.0, load_motion_model("multi"), TrackerOptions(viewpoint=tuple(VIEWPOINT)))
+    switches = [t for t in range(1, len(activity)) if track.activity[t] != track.activity[t - 1]]
+    true_switch = next(t for t in range(1, len(activity)) if activity[t] != activity[t - 1])
+    assert len(switches) == 1 and abs(switches[0] - true_switch) <= 2, (track.activity, true_switch)
+    assert track.activity[0] == activity[0] and track.activity[-1] == activity[-1]
+    ev = evaluate(track.joint_positions, track.skeleton.names, truth, names)
+    assert ev.mpjpe_lower < 0.04 and ev.swaps == 0, ev.summary_line()
+
+
 def test_no_model_baseline_is_worse(walk):
     clouds, truth, names, _ = walk
     model = load_motion_model("multi")
