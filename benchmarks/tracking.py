@@ -2,11 +2,12 @@
 
     .venv/bin/python benchmarks/tracking.py [--quick] [--no-readme]
 
-Sequences: sample_data/walk, run, walk_to_run, and four more rendered here with `strider synth` from other
-shipped clips, another texture seed, heading and distance, two of them with the capsule body (cached under
-benchmarks/.cache/). Methods: steady, variable, no motion model, and "unseen-subject": variable style with
-a multi model learnt from the shipped clips of every other CMU subject (cached there too). Stereo
-runs once per sequence; each method then tracks the same clouds. Prints one line per (sequence, method):
+Sequences: sample_data/walk, run, walk_to_run, and six more rendered here with `strider synth` from other
+shipped clips, another texture seed, heading and distance: two of them with the capsule body, a walk in
+place (treadmill) and a run → walk transition (cached under benchmarks/.cache/). Methods: steady,
+variable, no motion model, and "unseen-subject": variable style with a multi model learnt from the
+shipped clips of every other CMU subject (cached there too). Stereo runs once per sequence; each
+method then tracks the same clouds. Prints one line per (sequence, method):
 lower-body MPJPE (mm), knee-flexion RMSE (deg), leg swaps, the largest LM iteration count of any stage,
 tracking ms per frame, wall and CPU (amortised over the sequence, stereo excluded; CPU time is less
 sensitive to other work on a shared machine), and for transitions the frame
@@ -48,6 +49,13 @@ EXTRA = {
                                   "--seed", "31", "--heading", "15", "--distance", "3.4", "--texture-seed", "7"],
     "synth-09_05-run-capsules": ["tracking/data/mocap/09/09_05.bvh", "--body-model", "capsules", "--seed", "32",
                                  "--heading", "-40", "--distance", "4", "--texture-seed", "8"],
+    # walking in place (a treadmill): the heading cannot come from the track
+    "synth-07_03-treadmill": ["tracking/data/mocap/07/07_03.bvh", "--frames", "28", "--seed", "41", "--texture-seed",
+                              "9", "--distance", "3.6", "--treadmill", "--heading", "-60"],
+    # run → walk, another subject pair than the sample's walk → run
+    "synth-09_02-to-08_05": ["tracking/data/mocap/09/09_02.bvh", "--blend", "tracking/data/mocap/08/08_05.bvh",
+                             "--blend-at", "8", "--blend-frames", "5", "--frames", "26", "--seed", "44",
+                             "--texture-seed", "12", "--heading", "20", "--distance", "3.8"],
 }
 METHODS = {
     "steady": TrackerOptions(style="steady"),
@@ -90,9 +98,9 @@ def sequences(quick: bool) -> dict[str, Path]:
 
 
 def switch_frame(labels) -> int | None:
-    """First frame labelled run after a walk (None if the labels never switch)."""
+    """First frame whose activity differs from the frame before (None if the labels never change)."""
     for t in range(1, len(labels)):
-        if labels[t] == "run" and labels[t - 1] == "walk":
+        if labels[t] != labels[t - 1]:
             return t
     return None
 
@@ -126,7 +134,7 @@ def main() -> int:
                   f"swaps {row[4]:2d}  iterations {row[5]:3d}  {row[6]:7.1f} ms/frame wall  {row[7]:7.1f} CPU  "
                   f"{switch}", flush=True)
     table = ["| sequence | method | MPJPE-lower (mm) | knee RMSE (°) | swaps | LM iterations (max) | ms/frame wall | "
-             "ms/frame CPU | walk→run switch |", "|---|---|---:|---:|---:|---:|---:|---:|---|"]
+             "ms/frame CPU | activity switch |", "|---|---|---:|---:|---:|---:|---:|---:|---|"]
     table += [f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.2f} | {r[4]} | {r[5]} | {r[6]:.0f} | {r[7]:.0f} | {r[8]} |"
               for r in rows]
     text = "\n".join(table)
