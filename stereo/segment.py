@@ -18,9 +18,21 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ForegroundParams:
-    """Background subtraction: grey-level threshold after a Gaussian blur of ``blur_px``, morphology sizes."""
+    """Background subtraction: grey-level threshold after a Gaussian blur of ``blur_px``, morphology sizes.
+
+    ``threshold`` holds for a background whose mean level (over pixels and channels) is ``reference_level`` or
+    brighter. Over a darker background every contrast shrinks with the exposure, so the threshold is scaled by
+    level / reference_level, but kept above ``noise_factor`` × the median difference of the frame (its noise,
+    the person covering well under half the image). ``reference_level = 0`` keeps the threshold fixed. When the
+    frame is uniformly brighter or darker than the background (the light or the camera's exposure changed since
+    the empty shot), the background is first scaled by the per-channel gain :func:`exposure_gain` measures, if
+    it is more than ``gain_tolerance`` from 1 (0: never).
+    """
 
     threshold: float = 18.0
+    reference_level: float = 50.0
+    noise_factor: float = 4.0
+    gain_tolerance: float = 0.03
     blur_px: int = 5
     open_px: int = 3
     close_px: int = 9
@@ -84,10 +96,14 @@ def foreground_mask(image: np.ndarray, background: np.ndarray, params: Foregroun
     """
     a = blur_for_mask(image, params)
     b = background if background_blurred else blur_for_mask(background, params)
+    if params.gain_tolerance > 0:
+        gain = exposure_gain(a, b)
+        if np.any(np.abs(gain - 1.0) > params.gain_tolerance):
+            b = np.clip(b * gain.astype(np.float32), 0, 255).round().astype(np.uint8)
     diff = cv2.absdiff(a, b)
     if diff.ndim == 3:  # max over channels; np.max(axis=2) is 20× slower on (H, W, 3) uint8
         diff = np.maximum(np.maximum(diff[..., 0], diff[..., 1]), diff[..., 2])
-    mask = (diff > params.threshold).astype(np.uint8)
+    mask = (diff > effective_threshold(diff, b, params)).astype(np.uint8)
     if params.open_px > 1:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((params.open_px, params.open_px), np.uint8))
     if params.close_px > 1:
@@ -98,6 +114,38 @@ def foreground_mask(image: np.ndarray, background: np.ndarray, params: Foregroun
         keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= params.min_area_px
         return keep[labels]
     return mask.astype(bool)
+
+
+def exposure_gain(image: np.ndarray, background: np.ndarray, *, step: int = 8) -> np.ndarray:
+    """Per-channel gain (C,) float64 that best maps ``background`` onto ``image`` (both (H, W, C) or (H, W)
+    uint8): the median ratio image / background over every ``step``-th pixel in both directions that is neither
+    dark (< 16) nor saturated (> 250) in either. The person covers well under half the frame, so the median
+    is the scene's; 1 where too few pixels qualify."""
+    channels = image.shape[2] if image.ndim == 3 else 1
+    a = image[::step, ::step].reshape(-1, channels)
+    b = background[::step, ::step].reshape(-1, channels)
+    ok = (a >= 16) & (b >= 16) & (a <= 250) & (b <= 250)
+    ratio = a.astype(np.float32) / np.maximum(b, 1).astype(np.float32)
+    gains = np.ones(channels)
+    for c in range(channels):
+        if np.count_nonzero(ok[:, c]) >= 100:
+            gains[c] = float(np.median(ratio[ok[:, c], c]))
+    return gains
+
+
+def effective_threshold(diff: np.ndarray, background_blurred: np.ndarray, params: ForegroundParams) -> float:
+    """The grey-level threshold for this frame: ``params.threshold``, lowered over a dark background
+    (:class:`ForegroundParams`). diff: (H, W) uint8 largest channel difference; background_blurred: (H, W, 3)
+    or (H, W) uint8."""
+    if params.reference_level <= 0:
+        return params.threshold
+    mean = cv2.mean(background_blurred)
+    channels = background_blurred.shape[2] if background_blurred.ndim == 3 else 1
+    level = sum(mean[:channels]) / channels
+    if level >= params.reference_level:
+        return params.threshold
+    noise = float(np.median(diff[::4, ::4]))  # a sample is enough for a median over the whole frame
+    return max(params.threshold * level / params.reference_level, params.noise_factor * noise, 1.0)
 
 
 def mask_roi(mask: np.ndarray, margin_px: int = 8) -> tuple[int, int, int, int] | None:

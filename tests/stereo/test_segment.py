@@ -11,6 +11,8 @@ from stereo.segment import (
     ForegroundParams,
     clean_cloud,
     depth_gate,
+    effective_threshold,
+    exposure_gain,
     foreground_mask,
     mask_roi,
     median_background,
@@ -51,6 +53,59 @@ def test_foreground_mask_finds_the_person_and_ignores_noise() -> None:
     assert mask[35:95, 65:85].all()
     assert not mask[:20].any() and not mask[:, :40].any()
     assert abs(int(mask.sum()) - 70 * 30) < 0.1 * 70 * 30
+
+
+def exposed(scene_level: np.ndarray, exposure: float, rng: np.random.Generator, noise: float = 2.0) -> np.ndarray:
+    """8-bit image of a (H, W) linear scene (grey levels at exposure 1) at another exposure, with sensor noise."""
+    img = scene_level * exposure + rng.normal(scale=noise, size=scene_level.shape)
+    return np.repeat(np.clip(np.rint(img), 0, 255).astype(np.uint8)[..., None], 3, axis=2)
+
+
+def textured_room(rng: np.random.Generator) -> np.ndarray:
+    """(120, 160) float grey levels 80–120 varying smoothly, like a lit wall."""
+    import cv2
+
+    g = cv2.GaussianBlur(rng.random((120, 160)), (0, 0), 3)
+    return 80 + 40 * (g - g.min()) / (g.max() - g.min())
+
+
+def test_foreground_mask_finds_a_dimly_lit_person() -> None:
+    # the same scene at exposure 1 and 0.3: the person's contrast (50 grey levels) shrinks to 15, under the
+    # fixed threshold of 18; the threshold follows the background's level down (issue: dark captures lost 40 %
+    # of the body, robustness benchmark exposure 0.5)
+    rng = np.random.default_rng(3)
+    room = textured_room(rng)
+    person = room.copy()
+    person[30:100, 60:90] += 50
+    for exposure in (1.0, 0.3):
+        mask = foreground_mask(exposed(person, exposure, rng), exposed(room, exposure, rng, noise=0.5))
+        assert mask[35:95, 65:85].all(), exposure
+        assert abs(int(mask.sum()) - 70 * 30) < 0.15 * 70 * 30, exposure
+
+
+def test_foreground_threshold_stays_above_the_noise_of_a_dark_frame() -> None:
+    rng = np.random.default_rng(4)
+    room = textured_room(rng)
+    dark, bg = exposed(room, 0.25, rng, noise=4.0), exposed(room, 0.25, rng, noise=0.5)
+    assert not foreground_mask(dark, bg).any()
+    params = ForegroundParams()
+    bright = exposed(room, 1.0, rng)
+    assert effective_threshold(np.zeros((120, 160), np.uint8), bright, params) == params.threshold
+
+
+def test_foreground_mask_ignores_an_exposure_change_since_the_background() -> None:
+    # the empty shot 25 % brighter than the capture (auto-exposure, daylight): before, every pixel differed
+    # and the cloud was the room (robustness benchmark: 2.6 m error)
+    rng = np.random.default_rng(5)
+    room = textured_room(rng)
+    person = room.copy()
+    person[30:100, 60:90] += 50
+    bg = exposed(room, 1.25, rng, noise=0.5)
+    np.testing.assert_allclose(exposure_gain(exposed(room, 1.0, rng), bg), 0.8, atol=0.01)
+    mask = foreground_mask(exposed(person, 1.0, rng), bg)
+    assert mask[35:95, 65:85].all()
+    assert abs(int(mask.sum()) - 70 * 30) < 0.15 * 70 * 30
+    assert foreground_mask(exposed(person, 1.0, rng), bg, ForegroundParams(gain_tolerance=0.0)).mean() > 0.5
 
 
 def test_mask_roi() -> None:
