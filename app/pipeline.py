@@ -51,7 +51,9 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     With ``max_points``, each cloud is cut as it is produced to the seeded random subset the tracker would
     take (:func:`tracking.tracker.subsample` with the same ``seed``: same points, same results), so that the
     clouds kept for the whole sequence cost at most ``max_points`` points a frame. ``clouds_dir`` PLYs and the
-    summary's point counts are of the full clouds.
+    summary's point counts are of the full clouds. The summary's ``frames_at_image_border`` lists the frames
+    where the person's foreground reaches the edge of camera 0's image (partly out of view; their clouds are
+    incomplete, see :attr:`stereo.cloud.Cloud.at_border`).
     """
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
@@ -61,6 +63,7 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     processor = StereoProcessor.for_folder(folder)
     clouds: list[np.ndarray] = []
     counts: list[int] = []
+    at_border: list[int] = []
     rng = np.random.default_rng(seed)
     stage_ms: dict[str, list[float]] = {}
     with Progress("stereo", folder.n_frames, quiet=quiet) as progress:
@@ -68,6 +71,8 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
             cloud = processor.process(images, frame=index)
             points = np.asarray(cloud.points, dtype=np.float32).reshape(-1, 3)
             counts.append(len(points))
+            if cloud.at_border:
+                at_border.append(index)
             if max_points is not None and len(points) > max_points:  # as tracking.tracker.subsample
                 points = points[np.sort(rng.choice(len(points), max_points, replace=False))]
             clouds.append(points)
@@ -76,7 +81,7 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
             if clouds_dir is not None:
                 write_cloud_ply(clouds_dir / f"{index:06d}.ply", cloud)
             progress.step(note=f"{len(cloud.points)} points")
-    summary = {"points_per_frame": counts,
+    summary = {"points_per_frame": counts, "frames_at_image_border": at_border,
                "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
     processor.close()
     return clouds, folder.rig, summary
@@ -156,12 +161,15 @@ def run_track(job: TrackJob) -> Track:
         out.abort()
         raise
     if not job.quiet:
-        print(run_summary(track, stereo_s + tracking_s, job.output_dir))
+        print(run_summary(track, stereo_s + tracking_s, job.output_dir,
+                          at_border=stereo_summary["frames_at_image_border"]))
     return track
 
 
-def run_summary(track: Track, seconds: float, output_dir: Path) -> str:
-    """The closing lines of `strider track`: frames, flagged frames by kind, time, where the files are."""
+def run_summary(track: Track, seconds: float, output_dir: Path, *, at_border: list[int] = ()) -> str:
+    """The closing lines of `strider track`: frames, flagged frames by kind, time, where the files are.
+
+    at_border: frames where stereo found the person at the edge of camera 0's image (partly out of view)."""
     lost = [t for t, f in enumerate(track.flags) if "lost" in f]
     diverged = [t for t, f in enumerate(track.flags) if "diverged" in f]
     lines = [f"tracked {track.n_frames} frames in {seconds:.1f} s → {output_dir}"]
@@ -170,6 +178,9 @@ def run_summary(track: Track, seconds: float, output_dir: Path) -> str:
     if diverged:
         lines.append(f"  {len(diverged)} frames with a poor fit (residual or inliers beyond threshold): "
                      f"{_ranges(diverged)}")
+    if at_border:
+        lines.append(f"  {len(at_border)} frames with the person partly out of view (at the edge of the image; "
+                     f"their poses are less certain): {_ranges(list(at_border))}")
     return "\n".join(lines)
 
 

@@ -57,12 +57,14 @@ FAIL_MM = 45.0
 class Variation:
     """A sequence to render and track. args: ``strider synth`` arguments (without -o); derive: a name of a
     change made to the rendered folder afterwards (:func:`derive`); rig: a rig file to build first
-    (:func:`build_rig`), passed as ``--rig-yaml``."""
+    (:func:`build_rig`), passed as ``--rig-yaml``; shape: BodyShape parameters, written to a JSON file passed
+    as ``--body-shape``."""
 
     name: str
     args: tuple[str, ...]
     derive: str = ""
     rig: str = ""
+    shape: dict | None = None
 
 
 def _walk(*extra: str) -> tuple[str, ...]:
@@ -81,14 +83,14 @@ VARIATIONS = (
     Variation("heading-across", _walk("--heading", "0")),
     Variation("height-1.25", _walk("--height", "1.25")),
     Variation("height-1.95", _walk("--height", "1.95")),
-    Variation("shape-heavy", _walk("--body-shape", json.dumps({
+    Variation("shape-heavy", _walk(), shape=dict({
         "pelvis_width": 2.0, "pelvis_depth": 0.85, "waist_width": 1.05, "waist_depth": 0.9, "chest_width": 1.1,
         "chest_depth": 0.9, "thigh_radius": 0.28, "calf_radius": 0.16, "upper_arm_radius": 0.2,
-        "forearm_radius": 0.26}))),
-    Variation("shape-thin", _walk("--body-shape", json.dumps({
+        "forearm_radius": 0.26})),
+    Variation("shape-thin", _walk(), shape=dict({
         "pelvis_width": 1.45, "pelvis_depth": 0.5, "waist_width": 0.6, "waist_depth": 0.45, "chest_width": 0.75,
         "chest_depth": 0.52, "thigh_radius": 0.16, "calf_radius": 0.1, "knee_radius": 0.1,
-        "upper_arm_radius": 0.12, "forearm_radius": 0.17}))),
+        "upper_arm_radius": 0.12, "forearm_radius": 0.17})),
     Variation("capsules", _walk("--body-model", "capsules")),
     Variation("baseline-0.3", _walk("--baseline", "0.3")),
     Variation("camera-low-0.5", _walk("--camera-height", "0.5")),
@@ -195,6 +197,10 @@ def prepare(v: Variation) -> Path:
         rig_path = CACHE / f"robust-rig-{v.rig}.yaml"
         build_rig(v.rig, rig_path)
         args += ["--rig-yaml", str(rig_path)]
+    if v.shape:
+        shape_path = CACHE / f"robust-shape-{v.name}.json"
+        shape_path.write_text(json.dumps(v.shape, indent=1) + "\n")
+        args += ["--body-shape", str(shape_path)]
     if v.derive:
         base = CACHE / "robust-reference" if tuple(args) == REFERENCE else CACHE / f"robust-{v.name}.src"
         if not (base / "rig.yaml").exists():
@@ -285,8 +291,11 @@ def run(v: Variation, model, stereo_eval: bool) -> Row:
         part = in_view < 1.0
         full = ~part
         err = ev.per_frame_lower * 1000
+        border = np.zeros(len(part), bool)
+        border[summary.get("frames_at_image_border", [])] = True
         notes.append(f"partly out of view {row.out_of_view} fr: {np.mean(err[part]):.0f} mm there, "
-                     f"{np.mean(err[full]):.0f} mm in view; flagged there {int(flagged[part].sum())}")
+                     f"{np.mean(err[full]):.0f} mm in view; tracker flagged {int(flagged[part].sum())} of them, "
+                     f"stereo marked {int((border & part).sum())} at the image edge (+{int((border & full).sum())})")
     elif row.flagged:
         notes.append(f"{row.flagged} frames flagged")
     if row.min_points < 500:

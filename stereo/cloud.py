@@ -22,7 +22,9 @@ class Cloud:
     points: (N, 3) float32, world frame (Z up), metres. colors: (N, 3) float32 RGB in 0..1 (from camera 0),
     or None. n_raw: points before the clean-up (voxel grid, outliers, clustering). timings_ms: milliseconds
     per stage (``rectify``, ``mask``, ``sgbm_h``, ``sgbm_v``, ``sgbm`` (wall time of both), ``fuse``,
-    ``filter``, ``total``).
+    ``filter``, ``total``). at_border: the person's foreground in camera 0 reaches the edge of the image, so
+    they are probably partly out of view and the cloud lacks what lies outside
+    (:func:`stereo.segment.touches_border`).
     """
 
     frame: int
@@ -30,6 +32,7 @@ class Cloud:
     colors: np.ndarray | None = None
     n_raw: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
+    at_border: bool = False
 
 
 def write_cloud_ply(path: str | os.PathLike[str], cloud: Cloud) -> None:

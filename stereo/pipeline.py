@@ -49,6 +49,7 @@ from stereo.segment import (
     mask_roi,
     median_background,
     sample_indices,
+    touches_border,
 )
 from stereo.triangulate import FusionParams, fuse_ranges, points_at, range_from_disparity, ray_norms
 
@@ -183,9 +184,11 @@ class StereoProcessor:
             clock = now
 
         ref_img = images[self.reference]
+        at_border = False
         if self._background_blurred is not None:
             fg = foreground_mask(ref_img, self._background_blurred, cfg.foreground,
                                  background_blurred=True).astype(np.uint8)
+            at_border = touches_border(fg.astype(bool))
             fg_rect = [remap(fg, p.maps_left, interpolation=cv2.INTER_NEAREST).astype(bool) for p in pairs]
         else:
             fg_rect = [np.ones((p.size[1], p.size[0]), dtype=bool) for p in pairs]
@@ -214,7 +217,8 @@ class StereoProcessor:
             t["fuse"] = t["filter"] = 0.0
             t["total"] = (time.perf_counter() - t_start) * 1e3
             return Cloud(frame=frame, points=np.zeros((0, 3), np.float32),
-                         colors=np.zeros((0, 3), np.float32) if cfg.colors else None, n_raw=0, timings_ms=t)
+                         colors=np.zeros((0, 3), np.float32) if cfg.colors else None, n_raw=0, timings_ms=t,
+                         at_border=at_border)
         fused, sigma, d_sigma = self._ranges(0, results[0][0], results[0][1], boxes[0])
         for k in range(1, len(pairs)):
             h_k, w_k = pairs[k].size[1], pairs[k].size[0]
@@ -236,7 +240,8 @@ class StereoProcessor:
         cleaned, cleaned_colours = clean_cloud(points, colours, cfg.clean)
         lap("filter")
         t["total"] = (time.perf_counter() - t_start) * 1e3
-        return Cloud(frame=frame, points=cleaned, colors=cleaned_colours, n_raw=len(points), timings_ms=t)
+        return Cloud(frame=frame, points=cleaned, colors=cleaned_colours, n_raw=len(points), timings_ms=t,
+                     at_border=at_border)
 
 
 def _transfer(stack: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

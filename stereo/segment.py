@@ -160,6 +160,15 @@ def mask_roi(mask: np.ndarray, margin_px: int = 8) -> tuple[int, int, int, int] 
             min(h, int(y1) + margin_px))
 
 
+def touches_border(mask: np.ndarray, *, margin_px: int = 2, min_pixels: int = 15) -> bool:
+    """True when at least ``min_pixels`` pixels of a (H, W) bool foreground mask lie within ``margin_px`` of
+    the image's edge: the person runs out of the picture (a few stray pixels do not count)."""
+    m = margin_px
+    edge = (np.count_nonzero(mask[:m]) + np.count_nonzero(mask[-m:]) + np.count_nonzero(mask[m:-m, :m])
+            + np.count_nonzero(mask[m:-m, -m:]))
+    return edge >= min_pixels
+
+
 def depth_gate(range_m: np.ndarray, mask: np.ndarray, *, min_m: float, max_m: float, gate_m: float) -> np.ndarray:
     """Mask (H, W) bool of foreground pixels whose range lies in [min_m, max_m] and within ``gate_m`` of their median.
 

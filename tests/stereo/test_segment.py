@@ -170,3 +170,19 @@ def test_grid_clusters_and_both_clusterings_agree() -> None:
     assert len(grid) == 2000
     with pytest.raises(ValueError):
         clean_cloud(pts, None, CleanParams(cluster="kmeans"))
+
+
+def test_touches_border() -> None:
+    from stereo.segment import touches_border
+
+    m = np.zeros((100, 200), bool)
+    assert not touches_border(m)
+    m[20:80, 50:90] = True
+    assert not touches_border(m)
+    m[0, 100:105] = True  # a few stray pixels on the top row
+    assert not touches_border(m)
+    m[30:70, 0:20] = True  # a blob cut by the left edge
+    assert touches_border(m)
+    m[:] = False
+    m[99, 10:60] = True  # the bottom row (feet cut off)
+    assert touches_border(m)

@@ -144,3 +144,16 @@ def test_pairs_need_equal_image_sizes(rig) -> None:
     small = Camera(c.name, 320, 240, c.K, c.dist, c.R, c.t)
     with pytest.raises(InputError, match="camera cam1: image size 320×240 differs from cam0's 640×480"):
         StereoProcessor(Rig((rig.cameras[0], small, rig.cameras[2]), rig.fps))
+
+
+def test_a_person_partly_out_of_view_is_marked_at_border(rig, box_scene) -> None:
+    # the robustness benchmark's walk into view: stereo now says which frames are cut by the image's edge
+    # (the tracker fitted them at 61 mm against 17 mm in view, unflagged)
+    _, images, _, background = box_scene
+    half_width = 3.0 * 320 / 500  # camera 0's half field at the box's depth (f = 500 px, 640 wide)
+    edge_box = box((-half_width, 0.0, 0.9), (0.4, 0.3, 1.2))
+    edge_images, _ = render(rig, room() + [edge_box], noise_std=2.0, seed=0)
+    with StereoProcessor(rig, StereoConfig(), background) as proc:
+        inside, cut, empty = proc.process(images), proc.process(edge_images), proc.process(background)
+    assert not inside.at_border and not empty.at_border
+    assert cut.at_border and len(cut.points) > 0
