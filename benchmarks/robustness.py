@@ -110,8 +110,12 @@ VARIATIONS = (
                             "--distance", "4.5")),
     Variation("walk-08_06-enters", (f"{MOCAP}/08/08_06.bvh", "--seed", "45", "--frames", "30", "--heading", "0",
                                     "--distance", "3")),
+    Variation("size-320x240", _walk("--size", "320x240")),
+    Variation("rig-linear", _walk(), rig="linear"),
     Variation("no-background", _walk(), derive="no-background"),
     Variation("background-exposure", _walk(), derive="background-exposure"),
+    Variation("exposure-flicker", _walk(), derive="exposure-flicker"),
+    Variation("grey-images", _walk(), derive="grey-images"),
 )
 QUICK = ("reference", "heading-toward", "no-background")
 
@@ -122,7 +126,8 @@ def build_rig(kind: str, path: Path) -> None:
     ``mirrored``: 752×480, 70° field of view, camera 1 to the *left* of camera 0 and camera 2 *below* it
     (12 cm baselines), camera 0 at (1.2, −0.6, 1.7) m looking 25° off the world's Y axis, rolled 4°, with
     stronger barrel distortion. ``toed-in``: a general trinocular layout — camera 1 25 cm to the right and
-    turned 4° inwards, camera 2 18 cm above and 6 cm to the side, pitched 3° down.
+    turned 4° inwards, camera 2 18 cm above and 6 cm to the side, pitched 3° down. ``linear``: three cameras in
+    a row (camera 1 12 cm and camera 2 24 cm to the right of camera 0), no vertical baseline at all.
     """
     import cv2
 
@@ -143,6 +148,13 @@ def build_rig(kind: str, path: Path) -> None:
         offsets = [np.zeros(3), 0.25 * R0[0], -0.18 * R0[1] + 0.06 * R0[0]]
         turns = [np.zeros(3), np.array([0.0, np.radians(-4.0), 0.0]), np.array([np.radians(3.0), 0.0, 0.0])]
         dist = np.array([-0.08, 0.02, 0.0, 0.0, 0.0])
+    elif kind == "linear":
+        w, h, hfov = 640, 480, 60.0
+        centre0 = np.array([0.0, 0.0, 1.3])
+        R0, _ = look_at(centre0, np.array([0.0, 3.5, 0.9]))
+        offsets = [np.zeros(3), 0.12 * R0[0], 0.24 * R0[0]]
+        turns = [np.zeros(3)] * 3
+        dist = np.array([-0.08, 0.02, 0.0, 0.0, 0.0])
     else:
         raise ValueError(kind)
     f = 0.5 * w / np.tan(np.radians(hfov) / 2)
@@ -161,7 +173,9 @@ def derive(kind: str, source: Path, target: Path) -> None:
 
     ``no-background``: ``background/`` deleted (the stereo stage takes a median of the frames).
     ``background-exposure``: the background images re-rendered 25 % brighter than the frames (the lighting or
-    the camera's auto-exposure changed between the empty shot and the capture).
+    the camera's auto-exposure changed between the empty shot and the capture). ``exposure-flicker``: every
+    image scaled by its own gain in 0.85–1.15 (unsynchronised auto-exposure; JPEG quality 92 again).
+    ``grey-images``: every image and background converted to one grey channel (a monochrome rig).
     """
     tmp = target.with_name(target.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -176,6 +190,18 @@ def derive(kind: str, source: Path, target: Path) -> None:
         shutil.rmtree(tmp / "background")
         shutil.copytree(brighter / "background", tmp / "background")
         shutil.rmtree(brighter)
+    elif kind in ("exposure-flicker", "grey-images"):
+        import cv2
+
+        rng = np.random.default_rng(7)
+        images = sorted(p for p in tmp.glob("*/*") if p.suffix in (".jpg", ".png") and p.parent.name != "truth")
+        for path in images:
+            img = cv2.imread(str(path))
+            if kind == "grey-images":
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            elif path.parent.name != "background":
+                img = np.clip(img * rng.uniform(0.85, 1.15), 0, 255).round().astype(np.uint8)
+            cv2.imwrite(str(path), img, [cv2.IMWRITE_JPEG_QUALITY, 92] if path.suffix == ".jpg" else [])
     else:
         raise ValueError(kind)
     tmp.rename(target)

@@ -26,10 +26,14 @@ class ForegroundParams:
     the person covering well under half the image). ``reference_level = 0`` keeps the threshold fixed. When the
     frame is uniformly brighter or darker than the background (the light or the camera's exposure changed since
     the empty shot), the background is first scaled by the per-channel gain :func:`exposure_gain` measures, if
-    it is more than ``gain_tolerance`` from 1 (0: never).
+    it is more than ``gain_tolerance`` from 1 (0: never). Grey images (one channel, or three equal ones: a
+    monochrome camera read as BGR) use ``grey_threshold`` instead of ``threshold``: their difference is one
+    channel's, not the largest of three, so both the noise and the contrast it sees are smaller (a monochrome
+    copy of the robustness benchmark's walk kept 85 % of the body at 18, 97 % at 10, precision as colour's).
     """
 
     threshold: float = 18.0
+    grey_threshold: float = 10.0
     reference_level: float = 50.0
     noise_factor: float = 4.0
     gain_tolerance: float = 0.03
@@ -101,9 +105,10 @@ def foreground_mask(image: np.ndarray, background: np.ndarray, params: Foregroun
         if np.any(np.abs(gain - 1.0) > params.gain_tolerance):
             b = np.clip(b * gain.astype(np.float32), 0, 255).round().astype(np.uint8)
     diff = cv2.absdiff(a, b)
+    grey = a.ndim == 2 or is_grey(a)
     if diff.ndim == 3:  # max over channels; np.max(axis=2) is 20× slower on (H, W, 3) uint8
         diff = np.maximum(np.maximum(diff[..., 0], diff[..., 1]), diff[..., 2])
-    mask = (diff > effective_threshold(diff, b, params)).astype(np.uint8)
+    mask = (diff > effective_threshold(diff, b, params, grey=grey)).astype(np.uint8)
     if params.open_px > 1:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((params.open_px, params.open_px), np.uint8))
     if params.close_px > 1:
@@ -133,19 +138,27 @@ def exposure_gain(image: np.ndarray, background: np.ndarray, *, step: int = 8) -
     return gains
 
 
-def effective_threshold(diff: np.ndarray, background_blurred: np.ndarray, params: ForegroundParams) -> float:
-    """The grey-level threshold for this frame: ``params.threshold``, lowered over a dark background
-    (:class:`ForegroundParams`). diff: (H, W) uint8 largest channel difference; background_blurred: (H, W, 3)
-    or (H, W) uint8."""
+def is_grey(image: np.ndarray, *, step: int = 8) -> bool:
+    """True when a (H, W, 3) uint8 image's three channels are equal (on every ``step``-th pixel each way)."""
+    sample = image[::step, ::step]
+    return bool(np.array_equal(sample[..., 0], sample[..., 1]) and np.array_equal(sample[..., 0], sample[..., 2]))
+
+
+def effective_threshold(diff: np.ndarray, background_blurred: np.ndarray, params: ForegroundParams, *,
+                        grey: bool = False) -> float:
+    """The grey-level threshold for this frame: ``params.threshold`` (``grey_threshold`` for grey images),
+    lowered over a dark background (:class:`ForegroundParams`). diff: (H, W) uint8 largest channel
+    difference; background_blurred: (H, W, 3) or (H, W) uint8."""
+    base = params.grey_threshold if grey else params.threshold
     if params.reference_level <= 0:
-        return params.threshold
+        return base
     mean = cv2.mean(background_blurred)
     channels = background_blurred.shape[2] if background_blurred.ndim == 3 else 1
     level = sum(mean[:channels]) / channels
     if level >= params.reference_level:
-        return params.threshold
+        return base
     noise = float(np.median(diff[::4, ::4]))  # a sample is enough for a median over the whole frame
-    return max(params.threshold * level / params.reference_level, params.noise_factor * noise, 1.0)
+    return max(base * level / params.reference_level, params.noise_factor * noise, 1.0)
 
 
 def mask_roi(mask: np.ndarray, margin_px: int = 8) -> tuple[int, int, int, int] | None:

@@ -56,9 +56,10 @@ def test_foreground_mask_finds_the_person_and_ignores_noise() -> None:
 
 
 def exposed(scene_level: np.ndarray, exposure: float, rng: np.random.Generator, noise: float = 2.0) -> np.ndarray:
-    """8-bit image of a (H, W) linear scene (grey levels at exposure 1) at another exposure, with sensor noise."""
-    img = scene_level * exposure + rng.normal(scale=noise, size=scene_level.shape)
-    return np.repeat(np.clip(np.rint(img), 0, 255).astype(np.uint8)[..., None], 3, axis=2)
+    """8-bit BGR image of a (H, W) linear scene (grey levels at exposure 1) at another exposure, with sensor noise
+    of its own in each channel."""
+    img = scene_level[..., None] * exposure + rng.normal(scale=noise, size=(*scene_level.shape, 3))
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
 def textured_room(rng: np.random.Generator) -> np.ndarray:
@@ -106,6 +107,23 @@ def test_foreground_mask_ignores_an_exposure_change_since_the_background() -> No
     assert mask[35:95, 65:85].all()
     assert abs(int(mask.sum()) - 70 * 30) < 0.15 * 70 * 30
     assert foreground_mask(exposed(person, 1.0, rng), bg, ForegroundParams(gain_tolerance=0.0)).mean() > 0.5
+
+
+def test_foreground_mask_of_a_monochrome_camera() -> None:
+    # one grey channel read as BGR: the person's contrast of 14 grey levels is found (the colour threshold, 18,
+    # is for the largest of three channel differences)
+    from stereo.segment import is_grey
+
+    rng = np.random.default_rng(6)
+    room = textured_room(rng)
+    person = room.copy()
+    person[30:100, 60:90] += 14
+    grey = [np.repeat(exposed(s, 1.0, rng, noise=1.0)[..., :1], 3, axis=2) for s in (person, room)]
+    assert is_grey(grey[0]) and not is_grey(exposed(room, 1.0, rng))
+    mask = foreground_mask(*grey)
+    assert mask[35:95, 65:85].all()
+    assert abs(int(mask.sum()) - 70 * 30) < 0.15 * 70 * 30
+    assert not foreground_mask(grey[1], grey[1]).any()
 
 
 def test_mask_roi() -> None:
