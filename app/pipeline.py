@@ -53,14 +53,18 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     clouds kept for the whole sequence cost at most ``max_points`` points a frame. ``clouds_dir`` PLYs and the
     summary's point counts are of the full clouds. The summary's ``frames_at_image_border`` lists the frames
     where the person's foreground reaches the edge of camera 0's image (partly out of view; their clouds are
-    incomplete, see :attr:`stereo.cloud.Cloud.at_border`).
+    incomplete, see :attr:`stereo.cloud.Cloud.at_border`); ``background_median_frames`` is 0 when camera 0's
+    background image was given, else how many frames its estimate (a per-pixel median) was taken from.
     """
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
     from stereo.pipeline import StereoProcessor
+    from stereo.segment import sample_indices
 
     folder = open_input_folder(input_dir)
     processor = StereoProcessor.for_folder(folder)
+    given = folder.background_paths is not None and folder.rig.cameras[0].name in folder.background_paths
+    median_frames = 0 if given else len(sample_indices(folder.n_frames, processor.config.background_frames))
     clouds: list[np.ndarray] = []
     counts: list[int] = []
     at_border: list[int] = []
@@ -82,6 +86,7 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
                 write_cloud_ply(clouds_dir / f"{index:06d}.ply", cloud)
             progress.step(note=f"{len(cloud.points)} points")
     summary = {"points_per_frame": counts, "frames_at_image_border": at_border,
+               "background_median_frames": median_frames,
                "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
     processor.close()
     return clouds, folder.rig, summary
@@ -161,15 +166,17 @@ def run_track(job: TrackJob) -> Track:
         out.abort()
         raise
     if not job.quiet:
-        print(run_summary(track, stereo_s + tracking_s, job.output_dir,
-                          at_border=stereo_summary["frames_at_image_border"]))
+        print(run_summary(track, stereo_s + tracking_s, job.output_dir, stereo=stereo_summary))
     return track
 
 
-def run_summary(track: Track, seconds: float, output_dir: Path, *, at_border: list[int] = ()) -> str:
+def run_summary(track: Track, seconds: float, output_dir: Path, *, stereo: dict | None = None) -> str:
     """The closing lines of `strider track`: frames, flagged frames by kind, time, where the files are.
 
-    at_border: frames where stereo found the person at the edge of camera 0's image (partly out of view)."""
+    stereo: :func:`compute_clouds`'s summary, for the frames where the person is at the edge of camera 0's
+    image (partly out of view) and whether the background was estimated from the frames."""
+    stereo = stereo or {}
+    at_border = list(stereo.get("frames_at_image_border", []))
     lost = [t for t, f in enumerate(track.flags) if "lost" in f]
     diverged = [t for t, f in enumerate(track.flags) if "diverged" in f]
     lines = [f"tracked {track.n_frames} frames in {seconds:.1f} s → {output_dir}"]
@@ -180,7 +187,11 @@ def run_summary(track: Track, seconds: float, output_dir: Path, *, at_border: li
                      f"{_ranges(diverged)}")
     if at_border:
         lines.append(f"  {len(at_border)} frames with the person partly out of view (at the edge of the image; "
-                     f"their poses are less certain): {_ranges(list(at_border))}")
+                     f"their poses are less certain): {_ranges(at_border)}")
+    if stereo.get("background_median_frames"):
+        lines.append(f"  no background image of camera 0: the empty scene is the median of "
+                     f"{stereo['background_median_frames']} frames (a person who stays in one place is partly "
+                     f"missed; add background/<camera>.png, a shot of the empty scene)")
     return "\n".join(lines)
 
 

@@ -114,6 +114,10 @@ VARIATIONS = (
     Variation("rig-linear", _walk(), rig="linear"),
     Variation("no-background", _walk(), derive="no-background"),
     Variation("background-exposure", _walk(), derive="background-exposure"),
+    Variation("turn-45", _walk("--turn", "45")),
+    Variation("turn-90", _walk("--turn", "90")),
+    Variation("treadmill", _walk("--treadmill", "--heading", "-60")),
+    Variation("treadmill-no-background", _walk("--treadmill", "--heading", "-60"), derive="no-background"),
     Variation("exposure-flicker", _walk(), derive="exposure-flicker"),
     Variation("grey-images", _walk(), derive="grey-images"),
 )
