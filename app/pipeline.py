@@ -92,6 +92,16 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     return clouds, folder.rig, summary
 
 
+def check_person_found(clouds: list[np.ndarray], min_points: int, input_dir: Path) -> None:
+    """InputError (one line naming the folder) unless some frame's cloud has ``min_points`` points or more:
+    with nobody found in any frame there is nothing to track, and the tracker would fail with a traceback."""
+    largest = max((len(c) for c in clouds), default=0)
+    if largest < min_points:
+        raise InputError(f"{input_dir}: no person found in any of the {len(clouds)} frames (largest cloud "
+                         f"{largest} points, the tracker needs {min_points}): is the person in camera 0's "
+                         f"view, and are the background/ images of this scene, without them?")
+
+
 def tracker_input(clouds: list[np.ndarray]) -> list[np.ndarray]:
     """The clouds as the tracker holds them: float64 (N, 3), converted in place one at a time.
 
@@ -140,6 +150,7 @@ def run_track(job: TrackJob) -> Track:
             clouds_dir.mkdir()
         clouds, rig, stereo_summary = compute_clouds(job.input_dir, quiet=job.quiet, clouds_dir=clouds_dir,
                                                      max_points=job.options.max_points, seed=job.options.seed)
+        check_person_found(clouds, job.options.min_points, job.input_dir)
         fps = rig.fps
         stereo_s = time.perf_counter() - clock
         clock = time.perf_counter()

@@ -32,3 +32,24 @@ def test_compute_clouds_lists_border_frames_and_the_background(tmp_path: Path) -
     track = SimpleNamespace(n_frames=3, flags=((),) * 3)
     assert "median of 3 frames" in run_summary(track, 1.0, Path("out"), stereo=summary)
     assert "background" not in run_summary(track, 1.0, Path("out"), stereo={"background_median_frames": 0})
+
+
+def test_nobody_in_any_frame_is_one_clear_error(tmp_path: Path, capfd) -> None:
+    # every frame the empty scene (wrong folder, person never in view): was a ValueError traceback from the
+    # tracker; now exit 2, one line naming the folder, no output left
+    import cv2
+
+    from app.cli import main
+
+    folder = cut_sample(tmp_path / "empty", 3)
+    for cam in ("cam0", "cam1", "cam2"):
+        empty = cv2.imread(str(folder / "background" / f"{cam}.png"))
+        for p in sorted((folder / cam).iterdir()):
+            cv2.imwrite(str(p), empty)
+    code = main(["track", str(folder), "-o", str(tmp_path / "out"), "--no-video", "--quiet"])
+    _, err = capfd.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert lines[0].startswith("strider: error: ") and "no person found in any of the 3 frames" in lines[0]
+    assert str(folder) in lines[0]
+    assert [p.name for p in tmp_path.iterdir()] == ["empty"]  # neither OUT nor a hidden partial
