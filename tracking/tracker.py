@@ -578,16 +578,17 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
 
 
 def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.ndarray:
-    """α (T, m) per frame, linear between the centres of the variable style's windows (constant beyond the
-    first and last centre), so that the activity read from it changes at the frame where the style
-    crosses between activities, not only at a window's edge. Steady style: unchanged."""
-    if options.style != "variable" or options.window_frames <= 1 or len(alpha) < 2:
+    """α (T, m) per frame, linear between the centres of the variable style's windows (the runs of frames
+    that share one α, however the chunks cut them; constant beyond the first and last centre), so that the
+    activity read from it changes at the frame where the style crosses between activities, not only at a
+    window's edge. Steady style: unchanged."""
+    if options.style != "variable" or len(alpha) < 2:
         return alpha
-    window = _windows(len(alpha), "variable", options.window_frames)
+    starts = np.concatenate([[0], np.flatnonzero(np.any(np.diff(alpha, axis=0) != 0, axis=1)) + 1])
+    stops = np.append(starts[1:], len(alpha))
+    centres = 0.5 * (starts + stops - 1)
     frames = np.arange(len(alpha))
-    centres = np.array([frames[window == w].mean() for w in range(int(window.max()) + 1)])
-    per_window = np.array([alpha[window == w][0] for w in range(len(centres))])
-    return np.stack([np.interp(frames, centres, per_window[:, k]) for k in range(alpha.shape[1])], axis=1)
+    return np.stack([np.interp(frames, centres, alpha[starts, k]) for k in range(alpha.shape[1])], axis=1)
 
 
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
