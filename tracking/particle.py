@@ -190,7 +190,8 @@ def track_condensation(clouds: list[np.ndarray], fps: float, model: MotionModel,
     angles = model.joint_angles(model.theta(est_mu, est_alpha), body.skeleton)
     activity = tuple(str(a) for a in model.classify(est_alpha))
     return assemble_track(body, clouds, est_g, est_mu, est_alpha, activity, angles, init.lost,
-                          f"condensation-{particles}", {"evaluations": objective.evaluations}, timings, options, fps)
+                          f"condensation-{particles}", {"evaluations": objective.evaluations}, timings, options, fps,
+                          init)
 
 
 def track_annealed(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions | None = None,
@@ -242,4 +243,4 @@ def track_annealed(clouds: list[np.ndarray], fps: float, model: MotionModel, opt
     m = model.n_components
     return assemble_track(body, clouds, est[:, :6], np.full(t_count, np.nan), np.full((t_count, m), np.nan),
                           ("unknown",) * t_count, angles, init.lost, f"annealed-{particles}x{layers}",
-                          {"evaluations": objective.evaluations}, timings, options, fps)
+                          {"evaluations": objective.evaluations}, timings, options, fps, init)

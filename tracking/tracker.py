@@ -574,7 +574,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     angles = model.joint_angles(theta, body.skeleton)
     activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
     return assemble_track(body, clouds, g, mu, alpha, activity, angles, init.lost, "deterministic-" + options.style,
-                          iterations, timings, options, fps)
+                          iterations, timings, options, fps, init)
 
 
 def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.ndarray:
@@ -678,13 +678,14 @@ def track_without_model(clouds: list[np.ndarray], fps: float, model: MotionModel
     timings["per_frame_fit"] = time.perf_counter() - clock
     angles = model.joint_angles(thetas, body.skeleton)
     return assemble_track(body, clouds, g, np.full(t_count, np.nan), np.full((t_count, model.n_components), np.nan),
-                     ("unknown",) * t_count, angles, init.lost, "no-motion-model",
-                     {"per_frame": total_iterations}, timings, options, fps)
+                          ("unknown",) * t_count, angles, init.lost, "no-motion-model",
+                          {"per_frame": total_iterations}, timings, options, fps, init)
 
 
 def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, iterations, timings, options,
-                   fps) -> Track:
-    """A :class:`Track` from per-frame estimates, with residuals, attached points and flags measured."""
+                   fps, init: Initialisation | None = None) -> Track:
+    """A :class:`Track` from per-frame estimates, with residuals, attached points and flags measured;
+    ``init``'s findings (stature, heading and where it came from, gait frequency) go into the settings."""
     t_count = len(clouds)
     _, positions = forward_kinematics(body.skeleton, g, angles)
     rms = np.full(t_count, np.nan)
@@ -706,6 +707,13 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
     settings = {k: v for k, v in options.__dict__.items() if k not in ("priors", "skeleton")}
     settings["skeleton"] = "given" if options.skeleton is not None else "generic, scaled to the stature"
     settings["priors"] = dict(options.priors.__dict__)
+    if init is not None:
+        settings["initialisation"] = {
+            "stature_m": round(float(init.height_m), 4),
+            "heading_rad": round(float(init.global_poses[0, 5]), 4),
+            "heading_from": ("given (--heading)" if options.heading is not None else
+                             "searched: the person stays in place" if init.in_place else "the direction of travel"),
+            "gait_frequency_hz": round(float(init.frequency_hz), 3), "main_activity": init.activity}
     return Track(
         skeleton=body.skeleton, times_s=np.arange(t_count) / fps, global_poses=g, phases=mu, coefficients=alpha,
         activity=tuple(activity), joint_angles=angles, joint_positions=positions, residual_rms=rms,

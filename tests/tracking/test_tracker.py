@@ -34,6 +34,7 @@ def test_tracks_a_walk_within_tolerance(walk):
     assert np.mean(np.abs(d)) < 0.04 and np.max(np.abs(d)) < 0.2, np.round(d, 2)
     assert all(a == "walk" for a in track.activity)
     assert max(track.iterations.values()) <= 15
+    assert track.settings["initialisation"]["heading_from"] == "the direction of travel"
 
 
 def test_walking_in_place_heading_searched():
@@ -44,6 +45,7 @@ def test_walking_in_place_heading_searched():
     hips = truth[:, list(names).index("Hips"), :2]
     assert np.ptp(hips, axis=0).max() < 0.15   # in place
     track = track_sequence(clouds, 14.0, load_motion_model("multi"), TrackerOptions(viewpoint=tuple(VIEWPOINT)))
+    assert track.settings["initialisation"]["heading_from"] == "searched: the person stays in place"
     heading_error = np.angle(np.exp(1j * (track.global_poses[:, 5] - 2.2)))
     assert np.max(np.abs(heading_error)) < np.radians(15), np.degrees(heading_error)
     ev = evaluate(track.joint_positions, track.skeleton.names, truth, names)
