@@ -161,9 +161,10 @@ def test_full_disk_while_writing_leaves_nothing(small_input: Path, tmp_path: Pat
     import app.pipeline as pipeline
 
     def fake_clouds(input_dir, **kwargs):
+        # a point cloud in every frame (a capture with nobody in it is refused before tracking)
         from stereo.frames import open_input_folder
 
-        return [np.zeros((0, 3), np.float32)] * FRAMES, open_input_folder(input_dir).rig, {}
+        return [np.zeros((200, 3), np.float32)] * FRAMES, open_input_folder(input_dir).rig, {}
 
     def fake_write(folder, track, model, extra):
         (folder / "joints.csv").write_text("frame,time_s,joint,x,y,z\n0,0.0,Hi")
