@@ -54,7 +54,11 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     summary's point counts are of the full clouds. The summary's ``frames_at_image_border`` lists the frames
     where the person's foreground reaches the edge of camera 0's image (partly out of view; their clouds are
     incomplete, see :attr:`stereo.cloud.Cloud.at_border`); ``background_median_frames`` is 0 when camera 0's
-    background image was given, else how many frames its estimate (a per-pixel median) was taken from.
+    background image was given, else how many frames its estimate (a per-pixel median) was taken from;
+    ``person_disparity_px`` is the disparity f·B/Z of the person over the rig's widest pair (Z the median
+    distance of the clouds' points from camera 0, median over the frames; None with nobody found): under
+    :data:`LOW_DISPARITY_PX` the depth noise swamps the limbs (robustness benchmark: 6 m, a 90° lens or
+    320×240 images, 8–9 px, gave 46–58 mm against 15–23 mm at 16–47 px).
     """
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
@@ -65,6 +69,9 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     processor = StereoProcessor.for_folder(folder)
     given = folder.background_paths is not None and folder.rig.cameras[0].name in folder.background_paths
     median_frames = 0 if given else len(sample_indices(folder.n_frames, processor.config.background_frames))
+    focal_baseline = max(p.focal_px * p.baseline_m for p in processor.pairs)
+    centre = folder.rig.cameras[0].center_world.astype(np.float32)
+    distances: list[float] = []
     clouds: list[np.ndarray] = []
     counts: list[int] = []
     at_border: list[int] = []
@@ -77,6 +84,8 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
             counts.append(len(points))
             if cloud.at_border:
                 at_border.append(index)
+            if len(points):
+                distances.append(float(np.median(np.linalg.norm(points - centre, axis=1))))
             if max_points is not None and len(points) > max_points:  # as tracking.tracker.subsample
                 points = points[np.sort(rng.choice(len(points), max_points, replace=False))]
             clouds.append(points)
@@ -87,9 +96,13 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
             progress.step(note=f"{len(cloud.points)} points")
     summary = {"points_per_frame": counts, "frames_at_image_border": at_border,
                "background_median_frames": median_frames,
+               "person_disparity_px": focal_baseline / float(np.median(distances)) if distances else None,
                "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
     processor.close()
     return clouds, folder.rig, summary
+
+
+LOW_DISPARITY_PX = 10.0  # below it `strider track` warns that the stereo depth is too coarse for the limbs
 
 
 def check_person_found(clouds: list[np.ndarray], min_points: int, input_dir: Path) -> None:
@@ -199,6 +212,11 @@ def run_summary(track: Track, seconds: float, output_dir: Path, *, stereo: dict 
     if at_border:
         lines.append(f"  {len(at_border)} frames with the person partly out of view (at the edge of the image; "
                      f"their poses are less certain): {_ranges(at_border)}")
+    disparity = stereo.get("person_disparity_px")
+    if disparity is not None and disparity < LOW_DISPARITY_PX:
+        lines.append(f"  the person's stereo disparity is only {disparity:.1f} px (under {LOW_DISPARITY_PX:.0f}): "
+                     f"depth too coarse for the limbs, expect large errors; move the cameras closer, widen the "
+                     f"baseline or use a longer lens or larger images")
     if stereo.get("background_median_frames"):
         lines.append(f"  no background image of camera 0: the empty scene is the median of "
                      f"{stereo['background_median_frames']} frames (a person who stays in one place is partly "

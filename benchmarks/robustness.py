@@ -120,6 +120,7 @@ VARIATIONS = (
     Variation("treadmill-no-background", _walk("--treadmill", "--heading", "-60"), derive="no-background"),
     Variation("exposure-flicker", _walk(), derive="exposure-flicker"),
     Variation("grey-images", _walk(), derive="grey-images"),
+    Variation("two-cameras", _walk(), derive="two-cameras"),
 )
 QUICK = ("reference", "heading-toward", "no-background")
 
@@ -180,6 +181,7 @@ def derive(kind: str, source: Path, target: Path) -> None:
     the camera's auto-exposure changed between the empty shot and the capture). ``exposure-flicker``: every
     image scaled by its own gain in 0.85–1.15 (unsynchronised auto-exposure; JPEG quality 92 again).
     ``grey-images``: every image and background converted to one grey channel (a monochrome rig).
+    ``two-cameras``: camera 2 removed from the rig and the folder (a binocular rig: the horizontal pair only).
     """
     tmp = target.with_name(target.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -194,6 +196,13 @@ def derive(kind: str, source: Path, target: Path) -> None:
         shutil.rmtree(tmp / "background")
         shutil.copytree(brighter / "background", tmp / "background")
         shutil.rmtree(brighter)
+    elif kind == "two-cameras":
+        from stereo.rig import read_rig_yaml
+
+        rig = read_rig_yaml(tmp / "rig.yaml")
+        write_rig_yaml(tmp / "rig.yaml", Rig(rig.cameras[:2], rig.fps))
+        shutil.rmtree(tmp / rig.cameras[2].name)
+        (tmp / "background" / f"{rig.cameras[2].name}.png").unlink()
     elif kind in ("exposure-flicker", "grey-images"):
         import cv2
 
@@ -257,18 +266,21 @@ class Row:
     cloud_median_mm: float = float("nan")
     coverage: float = float("nan")
     min_points: int = 0
+    disparity_px: float = float("nan")
     note: str = ""
 
     def line(self) -> str:
         return (f"{self.name:22s} MPJPE-lower {self.mpjpe_mm:6.1f} mm  knee-RMSE {self.knee_deg:5.2f} deg  "
                 f"swaps {self.swaps:2d}  flagged {self.flagged:2d}/{self.frames:2d} (out of view {self.out_of_view:2d})"
                 f"  {self.ms_per_frame:6.0f} ms/frame  activity {self.activity_ok:4.0%}  "
-                f"cloud {self.cloud_median_mm:5.1f} mm cov {self.coverage:4.0%}  {self.note}")
+                f"cloud {self.cloud_median_mm:5.1f} mm cov {self.coverage:4.0%} disparity {self.disparity_px:4.1f} px  "
+                f"{self.note}")
 
     def markdown(self) -> str:
         return (f"| {self.name} | {self.mpjpe_mm:.1f} | {self.knee_deg:.2f} | {self.swaps} "
                 f"| {self.flagged}/{self.frames} | {self.out_of_view} | {self.ms_per_frame:.0f} "
-                f"| {self.activity_ok:.0%} | {self.cloud_median_mm:.1f} | {self.coverage:.0%} | {self.note} |")
+                f"| {self.activity_ok:.0%} | {self.cloud_median_mm:.1f} | {self.coverage:.0%} "
+                f"| {self.disparity_px:.1f} | {self.note} |")
 
 
 def run(v: Variation, model, stereo_eval: bool) -> Row:
@@ -286,6 +298,7 @@ def run(v: Variation, model, stereo_eval: bool) -> Row:
         clouds, rig, summary = compute_clouds(folder, quiet=True, max_points=options.max_points, seed=options.seed)
         row.frames = len(clouds)
         row.min_points = int(min(summary["points_per_frame"]))
+        row.disparity_px = summary.get("person_disparity_px") or float("nan")
         options = replace(options, viewpoint=tuple(rig.cameras[0].center_world))
         clock = time.perf_counter()
         track = track_sequence(tracker_input(clouds), rig.fps, model, options)
@@ -336,8 +349,8 @@ def run(v: Variation, model, stereo_eval: bool) -> Row:
 
 def write_readme(rows: list[Row], command: str) -> None:
     table = ["| variation | MPJPE-lower (mm) | knee RMSE (°) | swaps | flagged/frames | partly out of view | "
-             "ms/frame | activity right | cloud median (mm) | cloud coverage | note |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "ms/frame | activity right | cloud median (mm) | cloud coverage | disparity (px) | note |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     table += [r.markdown() for r in rows]
     marker = "<!-- robustness-table -->"
     block = f"{marker}\n`{command}`\n\n" + "\n".join(table) + f"\n{marker}"

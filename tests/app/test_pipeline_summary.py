@@ -34,6 +34,16 @@ def test_compute_clouds_lists_border_frames_and_the_background(tmp_path: Path) -
     assert "background" not in run_summary(track, 1.0, Path("out"), stereo={"background_median_frames": 0})
 
 
+def test_summary_warns_of_a_low_disparity(tmp_path: Path) -> None:
+    track = SimpleNamespace(n_frames=3, flags=((),) * 3)
+    assert "disparity is only 8.5 px" in run_summary(track, 1.0, Path("out"), stereo={"person_disparity_px": 8.5})
+    for fine in (15.0, None):
+        assert "disparity" not in run_summary(track, 1.0, Path("out"), stereo={"person_disparity_px": fine})
+    # the sample walk: f = 554 px, 10 cm baseline, 2.9–4.2 m → about 15 px
+    _, _, summary = compute_clouds(cut_sample(tmp_path / "walk3", 3), quiet=True)
+    assert 12 < summary["person_disparity_px"] < 20
+
+
 def test_nobody_in_any_frame_is_one_clear_error(tmp_path: Path, capfd) -> None:
     # every frame the empty scene (wrong folder, person never in view): was a ValueError traceback from the
     # tracker; now exit 2, one line naming the folder, no output left
