@@ -436,19 +436,21 @@ class SequenceRefineProblem:
 
 class _MeritCache:
     """The attachments found by the last few merit evaluations, so that re-attaching at a point the solver
-    accepted (:func:`tracking.solver.levenberg_marquardt`) costs nothing."""
+    accepted (:func:`tracking.solver.levenberg_marquardt`: the last or the one before) costs nothing. Kept
+    as int8 (part indices < 128), a sixteenth of the memory of the solver's own arrays."""
 
-    def __init__(self, size: int = 4) -> None:
+    def __init__(self, size: int = 3) -> None:
         self.size = size
         self._entries: dict[bytes, list[np.ndarray]] = {}
 
     def store(self, x: np.ndarray, attachments: list[np.ndarray]) -> None:
         if len(self._entries) >= self.size:
             self._entries.pop(next(iter(self._entries)))
-        self._entries[np.asarray(x, dtype=float).tobytes()] = attachments
+        self._entries[np.asarray(x, dtype=float).tobytes()] = [a.astype(np.int8) for a in attachments]
 
     def attachments(self, x: np.ndarray) -> list[np.ndarray] | None:
-        return self._entries.get(np.asarray(x, dtype=float).tobytes())
+        found = self._entries.get(np.asarray(x, dtype=float).tobytes())
+        return None if found is None else [a.astype(np.intp) for a in found]
 
     def sequence_merit(self, x: np.ndarray, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray,
                        clouds: list[np.ndarray], max_distance_m: float, prior_residuals: np.ndarray) -> float:
