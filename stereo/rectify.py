@@ -75,11 +75,16 @@ def _baseline_rotation(direction: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z])
 
 
-def rectify_pair(left: Camera, right: Camera, *, alpha: float = 0.0) -> RectifiedPair:
+def rectify_pair(left: Camera, right: Camera, *, alpha: float = 0.0, max_zoom: float = 1.15) -> RectifiedPair:
     """Rectify (``left``, ``right``): maps, shared intrinsics and frames (see module docstring).
 
     alpha: cv2.stereoRectify's free scaling, 0 (only valid pixels, zoomed in) … 1 (every source pixel kept).
-    Both cameras must have the same image size.
+    Both cameras must have the same image size. When keeping only valid pixels would zoom in by more than
+    ``max_zoom`` over ``left``'s focal length (a baseline far from horizontal or vertical, cameras turned
+    against each other), most of ``left``'s view would be lost, and with it a person off the centre; the
+    rectified grid then keeps ``left``'s focal length and grows to hold all of ``left``'s image (its corners
+    lie outside ``right``'s view, where nothing matches). The robustness benchmark's toed-in rig (camera 2
+    18 cm up, 6 cm aside, pitched 3°) zoomed 2.2× and kept about a fifth of camera 0's view.
     """
     if (left.width, left.height) != (right.width, right.height):
         raise ValueError(f"cameras {left.name} and {right.name} differ in image size")
@@ -100,15 +105,32 @@ def rectify_pair(left: Camera, right: Camera, *, alpha: float = 0.0) -> Rectifie
     turned = corners @ S[:2, :2].T
     c_new = -turned.min(axis=0)
     span = turned.max(axis=0) - turned.min(axis=0)
+    R1n, R2n = S @ R1, S @ R2
+    f_left = float(np.sqrt(left.K[0, 0] * left.K[1, 1]))
+    if f > max_zoom * f_left:
+        f, c_new, span = f_left, *_covering_grid(left, R1n, f_left)
     size_new = (int(round(span[0])) + 1, int(round(span[1])) + 1)
     K_rect = np.array([[f, 0.0, c_new[0]], [0.0, f, c_new[1]], [0.0, 0.0, 1.0]])
-    R1n, R2n = S @ R1, S @ R2
     maps_l = cv2.initUndistortRectifyMap(left.K, left.dist, R1n, K_rect, size_new, cv2.CV_16SC2)
     maps_r = cv2.initUndistortRectifyMap(right.K, right.dist, R2n, K_rect, size_new, cv2.CV_16SC2)
     return RectifiedPair(
         left=left.name, right=right.name, vertical=bool(vertical), size=size_new, K_rect=K_rect,
         baseline_m=float(np.linalg.norm(T_rel)), rect_R=R1n @ left.R, rect_t=R1n @ left.t,
         rect_from_cam=R1n, maps_left=maps_l, maps_right=maps_r)
+
+
+def _covering_grid(camera: Camera, rect_from_cam: np.ndarray, f: float) -> tuple[np.ndarray, np.ndarray]:
+    """Principal point (2,) and span (2,) px of a rectified grid of focal ``f`` that holds all of ``camera``'s
+    image: the bounding box of its border pixels, undistorted and turned by ``rect_from_cam`` (each side at
+    most twice the image's longer side)."""
+    w, h = camera.width, camera.height
+    xs, ys = np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25)
+    border = np.concatenate([np.stack([xs, np.zeros_like(xs)], 1), np.stack([xs, np.full_like(xs, h - 1)], 1),
+                             np.stack([np.zeros_like(ys), ys], 1), np.stack([np.full_like(ys, w - 1), ys], 1)])
+    rect = cv2.undistortPoints(border.reshape(-1, 1, 2), camera.K, camera.dist, R=rect_from_cam).reshape(-1, 2) * f
+    lo, hi = rect.min(axis=0), rect.max(axis=0)
+    span = np.minimum(hi - lo, 2.0 * max(w, h))
+    return -lo, span
 
 
 def remap(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], *,

@@ -82,3 +82,38 @@ def test_grid_transfer_maps_follow_rays(rig) -> None:
     np.testing.assert_allclose(target, q[:, :2] / q[:, 2:], atol=0.51)
     with pytest.raises(ValueError):
         grid_transfer_maps(rectify_pair(rig.cameras[1], rig.cameras[2]), p0)
+
+
+def test_a_skewed_pair_keeps_camera0s_whole_view() -> None:
+    """Camera 2 18 cm up, 6 cm aside and pitched 3° (the robustness benchmark's toed-in rig): keeping only
+    valid pixels zoomed 2.2× and kept a fifth of camera 0's view; now the grid holds all of it, at camera 0's
+    focal length, and rows are still epipolar lines with disparity f·B/Z."""
+    from stereo.rig import Camera
+
+    base = trinocular_rig(dist=DIST)
+    a = base.cameras[0]
+    centre = a.center_world - 0.18 * a.R[1] + 0.06 * a.R[0]
+    R = cv2.Rodrigues(np.array([np.radians(3.0), 0.0, 0.0]))[0] @ a.R
+    b = Camera(name="cam2", width=a.width, height=a.height, K=a.K.copy(), dist=a.dist.copy(), R=R, t=-R @ centre)
+    pair = rectify_pair(a, b)
+    assert pair.focal_px == pytest.approx(np.sqrt(a.K[0, 0] * a.K[1, 1]), rel=1e-9)
+    # every pixel of camera 0 lands inside the rectified grid (its rays, turned into the rectified frame)
+    u, v = np.meshgrid(np.arange(0, a.width, 7.0), np.arange(0, a.height, 7.0))
+    rays = cv2.undistortPoints(np.stack([u.ravel(), v.ravel()], 1).reshape(-1, 1, 2), a.K, a.dist).reshape(-1, 2)
+    x_rect = np.concatenate([rays, np.ones((len(rays), 1))], 1) @ pair.rect_from_cam.T
+    q = x_rect @ pair.K_rect.T
+    q = q[:, :2] / q[:, 2:]
+    w, h = pair.size
+    assert (q >= -0.5).all() and (q[:, 0] <= w - 0.5).all() and (q[:, 1] <= h - 0.5).all()
+    # rows are epipolar lines: a point at depth Z seen at (u, v) on the left is at (u − f·B/Z, v) on the right
+    rng = np.random.default_rng(5)
+    d = rng.integers(8, 30, size=200).astype(float)
+    uu, vv = rng.integers(w // 3, 2 * w // 3, 200).astype(float), rng.integers(h // 3, 2 * h // 3, 200).astype(float)
+    z = pair.focal_px * pair.baseline_m / d
+    x_world = pair.rect_to_world((np.stack([uu, vv, np.ones_like(uu)], 1) @ np.linalg.inv(pair.K_rect).T)
+                                 * z[:, None]).astype(np.float64)
+    lx, ly = float_maps(pair.maps_left)
+    rx, ry = float_maps(pair.maps_right)
+    ui, vi, ri = uu.astype(int), vv.astype(int), (uu - d).astype(int)
+    np.testing.assert_allclose(np.stack([lx[vi, ui], ly[vi, ui]], 1), a.project(x_world), atol=0.05)
+    np.testing.assert_allclose(np.stack([rx[vi, ri], ry[vi, ri]], 1), b.project(x_world), atol=0.05)
