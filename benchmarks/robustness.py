@@ -368,17 +368,21 @@ def write_readme(rows: list[Row], command: str) -> None:
 SECTION = """## Robustness (the pipeline on captures unlike sample_data/)
 
 ```
-.venv/bin/python -P benchmarks/robustness.py            # all variations (renders missing ones first)
+.venv/bin/python -P benchmarks/robustness.py            # all variations (renders missing ones first; ~9 min cached)
 .venv/bin/python -P benchmarks/robustness.py --quick    # reference, heading towards the camera, no background/
+.venv/bin/python -P benchmarks/robustness.py --only far-6m,turn-90   # named rows (--list names them)
 ```
 
 Each row is one `strider synth` sequence (cached under `benchmarks/.cache/robust-*`): the reference walk
-(CMU 07_03, 24 frames at 14 fps, 3.5 m, heading −30°, the built-in rig) with one thing changed, runs of three
-other clips, and edge inputs (a person walking into view, no `background/`, a background shot 25 % brighter
-than the frames). Stereo, then the tracker with `strider track`'s defaults, then `strider eval`'s metrics.
-*Flagged* counts frames the tracker marked lost or diverged; *partly out of view* the frames where the truth
-has joints outside camera 0's image. *Cloud median* is the stereo cloud's median distance to the true skin and
-*coverage* the visible skin with a cloud point within 3 cm (`python -m app.stereo_eval`).
+(CMU 07_03, 24 frames at 14 fps, 3.5 m, heading −30°, the built-in rig) with one thing changed — rate, image
+size, lens, heading, body, rig (including two rig files of other layouts built by the script, three cameras in
+a row and a two-camera rig), imaging, distance, path — runs of three other clips, and edge inputs (a person
+walking into view, no `background/`, a background shot 25 % brighter than the frames, per-image exposure
+flicker, monochrome images). Stereo, then the tracker with `strider track`'s defaults, then `strider eval`'s
+metrics. *Flagged* counts frames the tracker marked lost or diverged; *partly out of view* the frames where
+the truth has joints outside camera 0's image. *Cloud median* is the stereo cloud's median distance to the
+true skin and *coverage* the visible skin with a cloud point within 3 cm (`python -m app.stereo_eval`);
+*disparity* is f·B/Z of the person over the widest pair (`compute_clouds`' `person_disparity_px`).
 """
 
 
