@@ -4,7 +4,8 @@ Steps (:func:`track_sequence`):
 
 1. **Initialisation without a hand** (:func:`initialise`). Stature from the clouds (ground at z = 0) →
    the generic skeleton's scale; root position per frame from the cloud's median; heading from the
-   cloud's motion over the sequence (the person faces where they go) — or, when the root stays in place
+   cloud's motion about each frame (the person faces where they go; a curved course is followed) — or,
+   when the root stays in place
    (a treadmill: :func:`_in_place`), by a search over headings of each one's best fit
    (:func:`_search_heading`), the speed then no cue to the activity; phases μ_t and the activity of
    every frame by a dynamic programme over (activity, phase, cadence) scored by every frame against the
@@ -223,10 +224,11 @@ def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options
     g[:, :2] = centres
     g[:, 2] = root_z
     if options.heading is not None:
-        heading = options.heading
+        g[:, 5] = heading = options.heading
     elif in_place:
-        heading = _search_heading(body, model, clouds, g, lost, options)
-    g[:, 5] = heading
+        g[:, 5] = heading = _search_heading(body, model, clouds, g, lost, options)
+    else:
+        g[:, 5] = local_headings(centres, ~lost, fps, heading)
     if in_place:
         speed = None
     path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options)
@@ -319,15 +321,38 @@ def _cadence_range(model: MotionModel, activity: str) -> tuple[float, float]:
     return float(frequency.min()), float(frequency.max())
 
 
-def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
-    """(T,) horizontal speed (m/s) of the root track (T, 2): a straight-line fit over ±``half_window_s``."""
+def _local_velocity(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
+    """(T, 2) horizontal velocity (m/s) of the root track (T, 2): a straight-line fit over ±``half_window_s``
+    (at least ±2 frames) about each frame, its valid frames only."""
     t_count = len(centres)
     half = max(2, int(round(half_window_s * fps)))
-    out = np.zeros(t_count)
+    out = np.zeros((t_count, 2))
     for t in range(t_count):
         lo, hi = max(0, t - half), min(t_count, t + half + 1)
-        out[t] = heading_from_track(centres[lo:hi], valid[lo:hi], fps)[1]
+        frames = np.flatnonzero(valid[lo:hi])
+        if len(frames) >= 2:
+            a = np.vstack([(lo + frames) / fps, np.ones(len(frames))]).T
+            out[t] = np.linalg.lstsq(a, centres[lo:hi][frames], rcond=None)[0][0]
     return out
+
+
+def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
+    """(T,) horizontal speed (m/s) of the root track (T, 2), from :func:`_local_velocity`."""
+    return np.linalg.norm(_local_velocity(centres, valid, fps, half_window_s), axis=1)
+
+
+def local_headings(centres: np.ndarray, valid: np.ndarray, fps: float, heading: float) -> np.ndarray:
+    """(T,) heading (rad, 0 = facing −Y) of each frame from its local direction of travel
+    (:func:`_local_velocity`), so a curved course is followed; unwrapped about ``heading`` (the whole
+    track's), and ``heading`` itself where the person barely moves (under 0.2 m/s)."""
+    velocity = _local_velocity(centres, valid, fps)
+    moving = np.linalg.norm(velocity, axis=1) > 0.2
+    if not np.any(moving):
+        return np.full(len(centres), heading)
+    local = np.arctan2(velocity[:, 1], velocity[:, 0]) + np.pi / 2
+    local = heading + np.angle(np.exp(1j * (local - heading)))   # nearest turn to the overall heading
+    t = np.arange(len(centres))
+    return np.interp(t, t[moving], np.unwrap(local[moving]))
 
 
 def _speed_ranges(model: MotionModel, activities: tuple[str, ...], leg_length_m: float

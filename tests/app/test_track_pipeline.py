@@ -79,3 +79,16 @@ def test_another_rig_and_another_body(tmp_path, capsys):
     assert ev.mpjpe_lower < 0.045, ev.summary_line()
     assert np.rad2deg(ev.knee_rmse) < 7.0, ev.summary_line()
     assert ev.swaps == 0
+
+
+def test_a_walk_that_turns_a_quarter_circle(tmp_path):
+    """The course bends by 90° over the sequence: each frame's heading comes from its local direction of
+    travel. With one straight-line heading for the whole course (45° off at both ends) the phase search
+    swapped the legs in 18 of these 24 frames (205 mm; ``benchmarks/robustness.py`` row turn-90)."""
+    capture, out = tmp_path / "capture", tmp_path / "out"
+    assert main(["synth", str(MOCAP_DIR / "07" / "07_03.bvh"), "-o", str(capture), "--frames", "24", "--seed", "41",
+                 "--turn", "90", "--quiet"]) == 0
+    assert main(["track", str(capture), "-o", str(out), "--no-video", "--quiet"]) == 0
+    ev = evaluate_folders(out, capture / "truth")
+    # 17.4 mm when written (session 3)
+    assert ev.mpjpe_lower < 0.03 and ev.swaps == 0, ev.summary_line()

@@ -56,13 +56,14 @@ def sampled_transition(first, second, frames, blend_at, viewpoint, n, fps=14.0, 
     return clouds, truth, m.skeleton.names, seq.activity
 
 
-def sampled_walk(frames, viewpoint, n, fps=14.0, treadmill=False, yaw=0.0):
-    """CMU 07_03 (walking) resampled to ``fps`` from 0.4 s on (in place with ``treadmill``; turned by
-    ``yaw`` rad from its +X course), moved 1.5 m along +Y, dressed in the soft-object body with the
-    subject's own skeleton, and seen from ``viewpoint`` (:func:`visible_cloud`, ≤ n points a frame, 1 cm
-    noise, seed 11). Returns clouds T × (≤ n, 3), true joints (T, J, 3), joint names, true phases (T,)."""
+def sampled_walk(frames, viewpoint, n, fps=14.0, treadmill=False, yaw=0.0, turn_deg=0.0):
+    """CMU 07_03 (walking) resampled to ``fps`` from 0.4 s on (in place with ``treadmill``; bent into an arc
+    turning by ``turn_deg`` degrees; turned by ``yaw`` rad from its +X course), moved 1.5 m along +Y,
+    dressed in the soft-object body with the subject's own skeleton, and seen from ``viewpoint``
+    (:func:`visible_cloud`, ≤ n points a frame, 1 cm noise, seed 11). Returns clouds T × (≤ n, 3), true
+    joints (T, J, 3), joint names, true phases (T,)."""
     seq = synth_motion(load_clip(MOCAP_DIR / "07" / "07_03.bvh"), fps=fps, frames=frames, start_s=0.4)
-    m = turned(shape_path(seq.motion, treadmill=treadmill), yaw)
+    m = turned(shape_path(seq.motion, treadmill=treadmill, turn_deg=turn_deg), yaw)
     g, angles = m.global_poses(), m.rotations
     g[:, :2] += [0.0, 1.5]
     body = BodyModel(m.skeleton)
