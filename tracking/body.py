@@ -40,6 +40,7 @@ only evaluated against the primitives of the part it is attached to. The chain r
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -104,13 +105,47 @@ class BodyModel:
     """
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape | None = None) -> None:
-        self.skeleton = skeleton
-        self.shape = shape if shape is not None else BodyShape.default()
         self.level = 1.0
-        self._fk_cache: dict[bytes, tuple] = {}
         self._fk_cache_size = 256
         self.part_names = PART_NAMES
         self.part_joint = np.array([skeleton.index(PART_JOINT_NAMES[b]) for b in PART_NAMES])
+        self._dof_cache: dict[bytes, np.ndarray] = {}
+        # kinematics: only the joints that carry parts and their ancestors
+        n_joints = skeleton.n_joints
+        anc = skeleton.ancestors_mask()
+        anc[0, :] = False  # the root's own angles are ignored by forward kinematics
+        self._anc_part = anc[:, self.part_joint]  # (J, B): DOFs of joint j move part b
+        anc_full = skeleton.ancestors_mask()
+        needed = anc_full[:, self.part_joint].any(axis=1)
+        self._needed_joints = np.flatnonzero(needed)
+        # forward kinematics by pointer jumping over the needed joints (compact indices 0..K−1, K = an
+        # identity): after step s, joint k holds the product of the 2^(s+1) transforms ending at it
+        n_needed = len(self._needed_joints)
+        compact = np.full(n_joints, n_needed)
+        compact[self._needed_joints] = np.arange(n_needed)
+        ptr = np.append(compact[np.maximum(skeleton.parents[self._needed_joints], 0)], n_needed)
+        ptr[compact[0]] = n_needed
+        self._fk_steps: list[np.ndarray] = []
+        while (ptr[:n_needed] != n_needed).any():
+            self._fk_steps.append(ptr)
+            ptr = ptr[ptr]
+        order_axes = np.array([["XYZ".index(c) for c in o] for o in skeleton.orders])  # (J, 3)
+        self._order_axes = order_axes
+        eye = np.eye(3)
+        self._k1 = _skew(eye[order_axes])  # (J, 3 slots, 3, 3)
+        self._k2 = self._k1 @ self._k1
+        self._rodrigues_base = eye + self._k2  # R = (I + K²) + sin θ K − cos θ K²
+        self._neg_k2 = -self._k2
+        self._parent0 = np.maximum(skeleton.parents, 0)
+        self._set_geometry(skeleton, shape if shape is not None else BodyShape.default())
+
+    def _set_geometry(self, skeleton: Skeleton, shape: BodyShape) -> None:
+        """Everything that depends on the bone lengths and the girths (not on the tree): the primitives and
+        their constants, the forward-kinematics template; the caches emptied."""
+        self.skeleton = skeleton
+        self.shape = shape
+        self._fk_cache: dict[bytes, tuple] = {}
+        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         prims = build_primitives(skeleton, self.shape)
         self.primitives = prims
         n_prim, n_parts = len(prims.part), len(PART_NAMES)
@@ -139,39 +174,23 @@ class BodyModel:
         self._sqrt_a_scaled_axes = self._scaled_axes * np.sqrt(self._a[:-1])[:, None, None]
         self._log_b_plus_a = np.full(n_prim + 1, -np.inf)
         self._log_b_plus_a[:-1] = np.log(self._b[:-1]) + self._a[:-1]
-        self._dof_cache: dict[bytes, np.ndarray] = {}
-        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-        # kinematics: only the joints that carry parts and their ancestors
-        n_joints = skeleton.n_joints
-        anc = skeleton.ancestors_mask()
-        anc[0, :] = False  # the root's own angles are ignored by forward kinematics
-        self._anc_part = anc[:, self.part_joint]  # (J, B): DOFs of joint j move part b
-        anc_full = skeleton.ancestors_mask()
-        needed = anc_full[:, self.part_joint].any(axis=1)
-        self._needed_joints = np.flatnonzero(needed)
-        # forward kinematics by pointer jumping over the needed joints (compact indices 0..K−1, K = an
-        # identity): after step s, joint k holds the product of the 2^(s+1) transforms ending at it
         n_needed = len(self._needed_joints)
-        compact = np.full(n_joints, n_needed)
-        compact[self._needed_joints] = np.arange(n_needed)
-        ptr = np.append(compact[np.maximum(skeleton.parents[self._needed_joints], 0)], n_needed)
-        ptr[compact[0]] = n_needed
-        self._fk_steps: list[np.ndarray] = []
-        while (ptr[:n_needed] != n_needed).any():
-            self._fk_steps.append(ptr)
-            ptr = ptr[ptr]
         self._fk_template = np.zeros((n_needed + 1, 4, 4))  # local homogeneous transforms [R_local, offset]
         self._fk_template[:, 3, 3] = 1.0
         self._fk_template[n_needed, :3, :3] = np.eye(3)
         self._fk_template[:n_needed, :3, 3] = skeleton.offsets[self._needed_joints]
-        order_axes = np.array([["XYZ".index(c) for c in o] for o in skeleton.orders])  # (J, 3)
-        self._order_axes = order_axes
-        eye = np.eye(3)
-        self._k1 = _skew(eye[order_axes])  # (J, 3 slots, 3, 3)
-        self._k2 = self._k1 @ self._k1
-        self._rodrigues_base = eye + self._k2  # R = (I + K²) + sin θ K − cos θ K²
-        self._neg_k2 = -self._k2
-        self._parent0 = np.maximum(skeleton.parents, 0)
+
+    def resized(self, skeleton: Skeleton, shape: BodyShape) -> BodyModel:
+        """This body on ``skeleton`` (the same tree, other bone lengths) with girths ``shape``: equal to
+        ``BodyModel(skeleton, shape)``, without redoing the tree's tables (for fits of the proportions)."""
+        same_tree = (skeleton.names == self.skeleton.names and skeleton.orders == self.skeleton.orders
+                     and np.array_equal(skeleton.parents, self.skeleton.parents))
+        if not same_tree:
+            return BodyModel(skeleton, shape)
+        out = copy.copy(self)
+        out._dof_cache = dict(self._dof_cache)
+        out._set_geometry(skeleton, shape)
+        return out
 
     # ---------------------------------------------------------------- kinematics
     def relevant_dofs(self) -> list[tuple[int, int]]:

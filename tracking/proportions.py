@@ -4,8 +4,9 @@ Beyond the paper (which used a body model fitted beforehand): the generic skelet
 gets every bone length wrong by a few per cent, which costs centimetres of joint error. With the poses of
 a first batch fit held, we fit s = (log-scales of segment groups, a common vertical offset of the root)
 to Eq. 7 by Levenberg–Marquardt. The few (≤ 7) shape parameters each change the whole skeleton, so their
-Jacobian columns are taken by central differences of the exact residuals (7 × 2 evaluations of Eq. 7
-per iteration, cheap next to the pose fit; the pose Jacobians stay analytic). A Gaussian prior on the
+Jacobian columns are taken by forward differences of the exact residuals (one evaluation of Eq. 7 per
+parameter and iteration, on :meth:`BodyModel.resized` bodies, cheap next to the pose fit; the pose
+Jacobians stay analytic). A Gaussian prior on the
 log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions.
 
 Groups (left and right alike): pelvis width (hip joints), thigh (hip → knee), shank (knee → ankle),
@@ -96,11 +97,12 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     pick = np.array(usable)[np.unique(np.linspace(0, len(usable) - 1, min(frames, len(usable))).astype(int))]
     n_groups = len(SEGMENT_GROUPS) + 2   # segment groups, then trunk and limb girth
     attachments: list[np.ndarray] = []
+    base = BodyModel(skeleton, shape)
 
     def unpack(x):
         g = global_poses[pick].copy()
         g[:, 2] += x[n_groups]
-        return BodyModel(rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1])), g
+        return base.resized(rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1])), g
 
     def reattach(x):
         body, g = unpack(x)
@@ -120,12 +122,11 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     def residuals_and_jacobian(x):
         r = residuals(x)
         jac = np.empty((len(r), len(x)))
+        h = 1e-5
         for i in range(len(x)):
-            h = 1e-4
-            xp, xm = x.copy(), x.copy()
+            xp = x.copy()
             xp[i] += h
-            xm[i] -= h
-            jac[:, i] = (residuals(xp) - residuals(xm)) / (2 * h)
+            jac[:, i] = (residuals(xp) - r) / h
         return r, jac
 
     x0 = np.zeros(n_groups + 1)
