@@ -597,12 +597,30 @@ class BodyModel:
         and J_dofs (n, K) with respect to ``joint_angles[j, slot]`` for each (j, slot) in ``dofs``
         (analytic, through forward kinematics; the root's own angles get zero columns)."""
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
+        d = self._check_dofs(dofs)
+        x, att, mask = self._select_attached(x, att)
+        r, screw, twists = self._screws(g, a, x, att, d)
+        j_global = np.empty((len(x), 6))
+        j_global[:, :3] = -screw[:3].T
+        j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
+        j_dofs = self._masked_dof_jacobian(screw.T, twists[:, 3:], att, self._dof_part_mask(d))
+        w = self._weights(weights, mask, len(x))
+        if w is not None:
+            r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
+        return r, j_global, j_dofs
+
+    def _check_dofs(self, dofs: list[tuple[int, int]]) -> np.ndarray:
         d = np.asarray(dofs, dtype=int).reshape(-1, 2)
         if len(d) and (d[:, 0].min() < 0 or d[:, 0].max() >= self.skeleton.n_joints
                        or d[:, 1].min() < 0 or d[:, 1].max() > 2):
             raise InputError(f"dofs: expected (joint in [0, {self.skeleton.n_joints}), slot in 0..2) pairs, "
                              f"found {dofs!r}")
-        x, att, mask = self._select_attached(x, att)
+        return d
+
+    def _screws(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, att: np.ndarray,
+                d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Residuals f^b − C (n,) of the attached points x (n, 3), their screws [g; X × g] (6, n) (g = ∇_X f^b)
+        and the DOF twists (6, 3 + K) of :meth:`_dof_twists` (module docstring, "Jacobian")."""
         rot, pos, factors, partial = self._kinematics(g, a)
         f, grad = self._attached_field(x, att, self._field_table(rot, pos), gradient=True)
         r = f - self.level
@@ -613,14 +631,47 @@ class BodyModel:
         screw[3] = xt[1] * grad[2] - xt[2] * grad[1]
         screw[4] = xt[2] * grad[0] - xt[0] * grad[2]
         screw[5] = xt[0] * grad[1] - xt[1] * grad[0]
-        j_global = np.empty((len(x), 6))
-        j_global[:, :3] = -grad.T
-        j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
-        j_dofs = self._masked_dof_jacobian(screw.T, twists[:, 3:], att, self._dof_part_mask(d))
-        w = self._weights(weights, mask, len(x))
-        if w is not None:
-            r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
-        return r, j_global, j_dofs
+        return r, screw, twists
+
+    def normal_statistics(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                          attachment: np.ndarray, dofs: list[tuple[int, int]]
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Eq. 4's residuals and its Gauss–Newton normal equations without the Jacobian (§4.4).
+
+        Row i of J = [J_global, J_dofs] (:meth:`residuals_and_jacobian`) is s_iᵀ E_b, s_i = [g; X × g] the
+        point's screw and E_b (6, 6 + K) the twists of (tx, ty, tz, θx, θy, θz, dofs…) with the DOFs that do
+        not move the point's part b zeroed. So JᵀJ = Σ_b E_bᵀ H_b E_b and Jᵀr = Σ_b E_bᵀ S_b with the part
+        moments H_b = Σ_{i∈b} s_i s_iᵀ and S_b = Σ_{i∈b} r_i s_i: O(36 n) work a frame instead of O(n K²).
+
+        Returns r (n,) as :meth:`residuals` (attached points, their order), E (B, 6, 6 + K), H (B, 6, 6),
+        S (B, 6).
+        """
+        g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
+        d = self._check_dofs(dofs)
+        x, att, _ = self._select_attached(x, att)
+        n_parts = len(self.part_names)
+        k = len(d)
+        moments = np.zeros((n_parts, 6, 6))
+        weighted = np.zeros((n_parts, 6))
+        twists_b = np.empty((n_parts, 6, 6 + k))
+        order = np.argsort(att, kind="stable")
+        x, att = np.take(x, order, axis=0), att[order]
+        r_sorted, screw, twists = self._screws(g, a, x, att, d)
+        ends = np.cumsum(np.bincount(att, minlength=n_parts))
+        start = 0
+        for b in range(n_parts):
+            if ends[b] > start:
+                block = screw[:, start:ends[b]]
+                np.matmul(block, block.T, out=moments[b])
+                np.matmul(block, r_sorted[start:ends[b]], out=weighted[b])
+            start = ends[b]
+        twists_b[:, :3, :3] = -np.eye(3)
+        twists_b[:, 3:, :3] = 0.0
+        twists_b[:, :, 3:6] = twists[:, :3]
+        np.multiply(twists[None, :, 3:], self._dof_part_mask(d)[:, None, :], out=twists_b[:, :, 6:])
+        r = np.empty(len(r_sorted))
+        r[order] = r_sorted
+        return r, twists_b, moments, weighted
 
     def objective(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                   attachment: np.ndarray) -> float:

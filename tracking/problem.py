@@ -92,6 +92,14 @@ class GlobalPoseProblem:
         s = self._scale()
         return r * s, jg * s
 
+    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, JᵀJ (6, 6), Jᵀr (6,)) from the part moments (:meth:`BodyModel.normal_statistics`)."""
+        r, twists, moments, weighted = self.body.normal_statistics(x, self.joint_angles, self.points,
+                                                                   self.attachment, [])
+        s = self._scale()
+        a, v = _moment_normal(twists, moments, weighted)
+        return r * s, a * s**2, v * s**2
+
 
 class FramePoseProblem:
     """The no-motion-model baseline (§4.1): x = [G_t (6), θ (ndof)] for one frame.
@@ -282,8 +290,9 @@ class SequenceProblem:
         return np.concatenate(residual_parts), sp.vstack([data_j, self._prior_matrix]).tocsr()
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(r, JᵀJ (n, n) dense, Jᵀr (n,)) assembled frame by frame from the (n_t, 7 + m) blocks of
-        :meth:`residuals_and_jacobian` without forming J (n = 7T + W·m is a few hundred per chunk)."""
+        """(r, JᵀJ (n, n) dense, Jᵀr (n,)) assembled frame by frame from the part moments of
+        :meth:`BodyModel.normal_statistics` without forming J (n = 7T + W·m is a few hundred per chunk):
+        frame t's twists E_b over (G_t, θ) are mapped to (G_t, μ_t, α) by the chain rule of Eq. 9."""
         g, mu, alpha, angles = self.frame_angles(x)
         t_count, m = self.n_frames, self.m
         dtheta_dmu = self.model.dtheta_dphase(mu, alpha)
@@ -294,16 +303,20 @@ class SequenceProblem:
         prior_r = self._prior_matrix @ x - self._prior_offset
         jtr = self._prior_matrix.T @ prior_r
         parts = []
-        for t, r, block in _frame_blocks(self.body, g, angles, self.clouds, self.attachments, self.dofs, scales,
-                                         lambda t, jg, jt: np.hstack([jg, (jt @ dtheta_dmu[t])[:, None],
-                                                                      jt @ dtheta_dalpha[t]])):
-            parts.append(r)
-            if block is None:
+        for t, r, twists, moments, weighted in _frame_statistics(self.body, g, angles, self.clouds, self.attachments,
+                                                                 self.dofs):
+            s = scales[t]
+            parts.append(r * s)
+            if len(r) == 0:
                 continue
+            chain = np.empty((twists.shape[0], 6, 7 + m))  # E_b ∂(G, θ)/∂(G_t, μ_t, α)
+            chain[:, :, :6] = twists[:, :, :6]
+            np.matmul(twists[:, :, 6:], np.column_stack([dtheta_dmu[t], dtheta_dalpha[t]]), out=chain[:, :, 6:])
+            a, v = _moment_normal(chain, moments, weighted)
             col = np.concatenate([6 * t + np.arange(6), [6 * t_count + t],
                                   7 * t_count + self.window[t] * m + np.arange(m)])
-            jtj[np.ix_(col, col)] += block.T @ block
-            jtr[col] += block.T @ r
+            jtj[np.ix_(col, col)] += a * s**2
+            jtr[col] += v * s**2
         parts.append(prior_r)
         assert jtj.shape == (n, n)
         return np.concatenate(parts), jtj, jtr
@@ -404,23 +417,26 @@ class SequenceRefineProblem:
         return np.concatenate(parts)
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
-        """(r, JᵀJ sparse (n, n), Jᵀr (n,)) from each frame's (n_t, 6 + ndof) block and the prior rows."""
+        """(r, JᵀJ sparse (n, n), Jᵀr (n,)) from each frame's (6 + ndof)² block (from the part moments of
+        :meth:`BodyModel.normal_statistics`) and the prior rows."""
         g, _, angles = self.frame_angles(x)
         t_count, k = self.n_frames, self.n_dofs
         scales = self._scales()
         prior_r = self._prior_matrix @ x - self._prior_offset
         jtr = self._prior_matrix.T @ prior_r
         parts, rows, cols, vals = [], [], [], []
-        for t, r, block in _frame_blocks(self.body, g, angles, self.clouds, self.attachments, self.dofs, scales,
-                                         lambda t, jg, jt: np.hstack([jg, jt])):
-            parts.append(r)
-            if block is None:
+        for t, r, twists, moments, weighted in _frame_statistics(self.body, g, angles, self.clouds, self.attachments,
+                                                                 self.dofs):
+            s = scales[t]
+            parts.append(r * s)
+            if len(r) == 0:
                 continue
+            a, v = _moment_normal(twists, moments, weighted)
             col = np.concatenate([6 * t + np.arange(6), 6 * t_count + k * t + np.arange(k)])
             rows.append(np.repeat(col, len(col)))
             cols.append(np.tile(col, len(col)))
-            vals.append((block.T @ block).ravel())
-            jtr[col] += block.T @ r
+            vals.append((a * s**2).ravel())
+            jtr[col] += v * s**2
         parts.append(prior_r)
         n = self.n_parameters
         data = sp.csr_matrix((np.concatenate(vals) if vals else np.zeros(0),
@@ -473,11 +489,19 @@ def _reattach_moved(body: BodyModel, global_poses: np.ndarray, angles: np.ndarra
         attached_at[t] = (rot, pos)
 
 
-def _frame_blocks(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],
-                  attachments: list[np.ndarray], dofs: list[tuple[int, int]], scales: np.ndarray, block_of):
-    """Per frame t: (t, scaled residuals (n_t,), scaled Jacobian block (n_t, k) or None when no point is
-    attached), the block being ``block_of(t, J_global, J_dofs)`` — the columns of the caller's parameters."""
+def _frame_statistics(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],
+                      attachments: list[np.ndarray], dofs: list[tuple[int, int]]):
+    """Per frame t: (t, residuals (n_t,), twists E (B, 6, 6 + K), moments H (B, 6, 6), S (B, 6)) of
+    :meth:`BodyModel.normal_statistics`, unscaled."""
     for t in range(len(clouds)):
-        r, jg, jt = body.residuals_and_jacobian(global_poses[t], angles[t], clouds[t], attachments[t], dofs)
-        s = scales[t]
-        yield t, r * s, (block_of(t, jg, jt) * s if len(r) else None)
+        yield (t, *body.normal_statistics(global_poses[t], angles[t], clouds[t], attachments[t], dofs))
+
+
+def _moment_normal(twists: np.ndarray, moments: np.ndarray, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """JᵀJ = Σ_b E_bᵀ H_b E_b (q, q) and Jᵀr = Σ_b E_bᵀ S_b (q,) from twists E (B, 6, q), moments H (B, 6, 6)
+    and S (B, 6) (:meth:`BodyModel.normal_statistics`); parts without points (H_b = 0) are skipped."""
+    used = np.flatnonzero(moments[:, 0, 0] > 0.0) if len(moments) else np.zeros(0, dtype=int)
+    e = twists[used]
+    he = np.matmul(moments[used], e)
+    flat = e.reshape(-1, e.shape[2])
+    return flat.T @ he.reshape(-1, e.shape[2]), flat.T @ weighted[used].reshape(-1)

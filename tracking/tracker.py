@@ -370,7 +370,7 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
             start[2:] = previous[2:]
         problem = GlobalPoseProblem(body, clouds[t], angles[t], max_distance_m=options.max_distance_m)
         problem.reattach(start)
-        result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, start,
+        result = levenberg_marquardt(problem.residuals, None, start, normal_equations=problem.normal_equations,
                                      max_iterations=options.max_iterations, on_accept=problem.reattach,
                                      merit=problem.merit)
         g[t] = result.x
