@@ -383,33 +383,65 @@ class BodyModel:
         """Eq. 3 for points x (N, 3): the part (N,) (−1 for outliers) and f^b (N,) of the part nearest C.
 
         Every primitive's exponent comes from one (P, 10) @ (10, n) product (:meth:`_attach_form`), then
-        one exp and one (n, P) @ (P, B) product give the fields; no per-primitive temporaries. Outliers:
-        a point with E'_i ≥ 0 for some i is within ``max_distance_m`` (:meth:`_attach_form`); for the others
-        (every ρ_i > 1) the radial distances |q_i| (1 − 1/ρ_i) come from the same features, with
-        ρ_i² = (a_i + s_i − E'_i) / a_i and |q_i|² = |Y − d_i|², the squared distance to the centre.
+        one exp and one (B, P) @ (P, n) product give the fields; no per-primitive temporaries. The argmin over
+        parts is one integer min: |f^b − C| ≥ 0, as float32 bits, orders like its value, so with the part
+        index written into its lowest bits the smallest key names the part (near-ties closer than 2⁻¹⁹
+        relative broken by index). Outliers: a point with E'_i ≥ 10⁻³ for some i is within
+        ``max_distance_m`` (:meth:`_attach_form`); for the others (every ρ_i > 1 or nearly) the radial
+        distances |q_i| (1 − 1/ρ_i) come from the same features, with ρ_i² = (a_i + s_i − E'_i) / a_i and
+        |q_i|² = |Y − d_i|², the squared distance to the centre.
+
+        In float32: this decides a discrete attachment and values the line search's merit, where a relative
+        error of ~10⁻⁴ in f^b (from the expansion's cancellation, |E'_i| terms of a few hundred) is harmless
+        (the merit of a frame moves by ~10⁻⁶ relative), and it halves the time of the solver's most frequent
+        kernel. The residuals and Jacobians of the normal equations stay float64 (:meth:`_attached_field`).
         """
         coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
         n, n_parts = len(x), weights.shape[1]
+        coef32 = coef.astype(np.float32)
+        weights32 = np.ascontiguousarray(weights.T, dtype=np.float32)  # (B, P)
+        low = (1 << max(1, (n_parts - 1).bit_length())) - 1
+        code = np.arange(n_parts, dtype=np.int32)[:, None]
         part = np.empty(n, dtype=np.intp)
-        f_part = np.empty(n)
+        f_part = np.empty(n, dtype=np.float32)
         near = np.empty(n, dtype=bool)
-        yt = (x - root).T
-        phi = np.empty((10, min(chunk, n)))
+        faint = np.empty(n, dtype=bool)
+        faint_key = np.array(1.0 - 1e-3, dtype=np.float32).view(np.int32) & ~low
+        yt = (x - root).T.astype(np.float32)
+        phi = np.empty((10, min(chunk, n)), dtype=np.float32)
         phi[9] = 1.0
-        row = np.arange(min(chunk, n)) * n_parts
+        dev = np.empty((n_parts, min(chunk, n)), dtype=np.float32)
+        column = np.arange(min(chunk, n))
         for i in range(0, n, chunk):
             y = yt[:, i:i + chunk]
             m = y.shape[1]
-            e = coef @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
-            np.greater_equal(e.max(axis=0), 0.0, out=near[i:i + m])
-            np.maximum(e, -600.0, out=e)  # exp is several times slower where it underflows
+            e = coef32 @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
+            np.greater_equal(e.max(axis=0), 1e-3, out=near[i:i + m])
+            np.maximum(e, -50.0, out=e)  # exp is several times slower where it underflows
             np.exp(e, out=e)
-            f = e.T @ weights  # (m, B): f^b
-            dev = np.subtract(f, self.level)
-            np.abs(dev, out=dev)
-            p = np.argmin(dev, axis=1)
+            f = weights32 @ e  # (B, m): f^b
+            d = np.subtract(f, self.level, out=dev[:, :m])
+            np.abs(d, out=d)
+            key = d.view(np.int32)
+            key &= ~low
+            key |= code
+            p = key.min(axis=0)
+            faint[i:i + m] = p >= faint_key
+            p &= low
             part[i:i + m] = p
-            np.take(f, row[:m] + p, out=f_part[i:i + m], mode="clip")  # indices valid; "raise" would buffer out
+            p *= m
+            p += column[:m]
+            np.take(f.reshape(-1), p, out=f_part[i:i + m], mode="clip")  # indices valid; "raise" would buffer
+        faint_idx = np.flatnonzero(faint)
+        if len(faint_idx):  # every field below 10⁻³: float32's 1 − f^b cannot tell them apart; redo in float64
+            ph = np.empty((10, len(faint_idx)))
+            ph[9] = 1.0
+            e = coef @ self._quadratic_features(yt[:, faint_idx].astype(float), ph)
+            np.maximum(e, -600.0, out=e)
+            f = np.exp(e, out=e).T @ weights  # (k, B)
+            p = np.argmin(np.abs(f - self.level), axis=1)
+            part[faint_idx] = p
+            f_part[faint_idx] = f[np.arange(len(p)), p]
         far = np.flatnonzero(~near)
         n_prim = self._n_prim
         if len(far):
@@ -419,17 +451,19 @@ class BodyModel:
             dist_coef[n_prim:, :3] = 1.0
             dist_coef[n_prim:, 6:9] = -2.0 * centres
             dist_coef[n_prim:, 9] = (centres * centres).sum(axis=1)
+            dist_coef = dist_coef.astype(np.float32)
         for i in range(0, len(far), chunk):
             idx = far[i:i + chunk]
-            ph = np.empty((10, len(idx)))
+            ph = np.empty((10, len(idx)), dtype=np.float32)
             ph[9] = 1.0
             r2 = dist_coef @ self._quadratic_features(yt[:, idx], ph)  # (2P, m)
-            np.sqrt(r2, out=r2)  # outside every ellipsoid: ρ_i > 1 and |q_i| ≥ r_min,i ρ_i > 0
+            np.maximum(r2, 1e-12, out=r2)  # ρ_i ≳ 1 and |q_i| ≥ r_min,i ρ_i > 0 here; guards rounding only
+            np.sqrt(r2, out=r2)
             q, rho = r2[n_prim:], r2[:n_prim]
             np.divide(q, rho, out=rho)
             q -= rho  # |q_i| (1 − 1/ρ_i)
             part[idx[q.min(axis=0) > max_distance_m]] = -1
-        return part, f_part
+        return part, f_part.astype(float)
 
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
                               chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:

@@ -72,7 +72,8 @@ def test_attach_and_residuals_equals_the_two_calls(walk, seed):
     att, r = body.attach_and_residuals(g, a, x, max_distance_m=max_distance_m)
     np.testing.assert_array_equal(att, body.attach(g, a, x, max_distance_m=max_distance_m))
     assert r.shape == (np.count_nonzero(att >= 0),)
-    np.testing.assert_allclose(r, body.residuals(g, a, x, att), rtol=0, atol=1e-12)
+    # the attachment's fields are float32 (BodyModel._attach_points): ~1e-4 of C, a few micrometres
+    np.testing.assert_allclose(r, body.residuals(g, a, x, att), rtol=0, atol=5e-4)
 
 
 def test_attach_chunks_and_edge_cases():
@@ -86,7 +87,7 @@ def test_attach_chunks_and_edge_cases():
     for chunk in (1, 64, 699):
         part, f = body._attach_points(x, rot, pos, 0.1, chunk=chunk)
         np.testing.assert_array_equal(part, whole[0])
-        np.testing.assert_allclose(f, whole[1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f, whole[1], rtol=0, atol=5e-4)  # float32 products blocked differently
     att, r = body.attach_and_residuals(g, a, np.zeros((0, 3)))
     assert att.shape == (0,) and r.shape == (0,)
     far = np.full((3, 3), 50.0, dtype=np.float32)  # every exponent underflows
