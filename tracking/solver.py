@@ -12,7 +12,8 @@ hook re-attaches after every accepted step; the next cost is then measured with 
 Converged when the relative decrease of the cost or the relative step is below tolerance.
 
 With a ``merit(x)`` (the problem's true objective, its points re-attached at ``x``), an accepted step is
-then lengthened (2δ, 4δ, … up to ``max_extrapolation``·δ) while the merit keeps decreasing: the
+then lengthened (2δ, 4δ, … up to ``max_extrapolation``·δ, starting from the previous step's lengthening,
+see ``_lengthen``) while the merit keeps decreasing: the
 attachment moves with the pose, and the Gauss–Newton step of the fixed-attachment residuals undershoots —
 points far outside the skin sit where the field has flattened (f ≈ 0), barely pull, and without it the
 pose creeps towards them by one or two per cent of the cost per iteration.
@@ -62,18 +63,31 @@ def _solve(jtj, g: np.ndarray, damping: float) -> np.ndarray:
 
 
 def _lengthen(merit: Callable[[np.ndarray], float], x: np.ndarray, step: np.ndarray, longest: float,
-              nfev: int) -> tuple[np.ndarray, int]:
-    """x + s·δ for the s in 1, 2, 4, … ≤ ``longest`` after which ``merit`` stops decreasing."""
-    best, best_scale, scale = merit(x + step), 1.0, 2.0
+              first: float, reference: float | None, nfev: int) -> tuple[np.ndarray, float, float, int]:
+    """x + s·δ for s among 1, 2, 4, … ≤ ``longest``: from ``first`` (the scale the previous step chose),
+    doubled while ``merit`` keeps decreasing; halved instead (down to 1) while the merit at ``first`` is not
+    below ``reference`` (the merit at x, when known) and keeps decreasing. Returns the point, its scale, its
+    merit and the evaluation count. Late steps of one problem tend to want the same lengthening (about 2×
+    in the batch fits), so starting there saves one merit evaluation (a re-attachment of every frame) a
+    step."""
+    scale = min(max(first, 1.0), longest)
+    best = merit(x + scale * step)
     nfev += 1
-    while scale <= longest:
-        value = merit(x + scale * step)
+    grown = False
+    while 2.0 * scale <= longest:
+        value = merit(x + 2.0 * scale * step)
         nfev += 1
         if not value < best:
             break
-        best, best_scale = value, scale
-        scale *= 2.0
-    return x + best_scale * step, nfev
+        best, scale, grown = value, 2.0 * scale, True
+    if not grown and reference is not None and not best < reference:
+        while scale > 1.0:
+            value = merit(x + 0.5 * scale * step)
+            nfev += 1
+            if not value < best:
+                break
+            best, scale = value, 0.5 * scale
+    return x + scale * step, scale, best, nfev
 
 
 def levenberg_marquardt(
@@ -90,12 +104,13 @@ def levenberg_marquardt(
     max_retries: int = 8,
     merit: Callable[[np.ndarray], float] | None = None,
     max_extrapolation: float = 8.0,
+    extrapolate_from_last: bool = False,
 ) -> Result:
     """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method.
 
     ``normal_equations(x) -> (r, JᵀJ, Jᵀr)`` may replace ``residuals_and_jacobian`` for problems that
     assemble the normal equations block by block without forming J. ``merit(x)``: see the module
-    docstring.
+    docstring; ``extrapolate_from_last``: start each lengthening from the previous step's (else from 1).
     """
     if (residuals_and_jacobian is None) == (normal_equations is None):
         raise ValueError("give exactly one of residuals_and_jacobian and normal_equations")
@@ -115,6 +130,7 @@ def levenberg_marquardt(
     cost = 0.5 * float(r @ r)
     history = [cost]
     damping = initial_damping
+    scale, merit_x = 1.0, None  # the last lengthening and the merit at x (see _lengthen)
     status, message = 0, "maximum number of iterations reached"
     iteration = 0
     while iteration < max_iterations:
@@ -137,7 +153,8 @@ def levenberg_marquardt(
             status, message = 2, "no decrease along the damped step (at a minimum)"
             break
         if merit is not None:
-            x_new, nfev = _lengthen(merit, x, step, max_extrapolation, nfev)
+            x_new, scale, merit_x, nfev = _lengthen(merit, x, step, max_extrapolation,
+                                                    scale if extrapolate_from_last else 1.0, merit_x, nfev)
         decrease = (cost - cost_new) / max(cost, 1e-300)
         small_step = np.linalg.norm(x_new - x) <= xtol * (np.linalg.norm(x) + xtol)
         x = x_new

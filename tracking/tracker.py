@@ -408,7 +408,7 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
     problem.reattach(x0)
     result = levenberg_marquardt(problem.residuals, None, x0, normal_equations=problem.normal_equations,
                                  max_iterations=options.max_iterations, on_accept=problem.reattach,
-                                 merit=problem.merit)
+                                 merit=problem.merit, extrapolate_from_last=True)
     g, mu, alpha_w = problem.unpack(result.x)
     return g.copy(), mu.copy(), alpha_w[window].copy(), result.iterations
 
@@ -562,7 +562,7 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         problem.reattach(x)
         result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,
                                      max_iterations=options.max_iterations, on_accept=problem.reattach,
-                                     merit=problem.merit)
+                                     merit=problem.merit, extrapolate_from_last=True)
         g_c, theta_c = problem.unpack(result.x)
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], theta[keep_from:keep_to] = g_c[keep], theta_c[keep]
