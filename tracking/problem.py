@@ -364,6 +364,14 @@ class SequenceRefineProblem:
     def n_parameters(self) -> int:
         return self.n_frames * (6 + self.n_dofs)
 
+    @property
+    def band_order(self) -> np.ndarray:
+        """The unknowns frame by frame, [G_t, θ_t] for t = 1..T: JᵀJ is then banded (half-bandwidth
+        2·(6 + ndof), the second differences of G), for :func:`tracking.solver.levenberg_marquardt`."""
+        t, k = self.n_frames, self.n_dofs
+        return np.concatenate([np.concatenate([6 * f + np.arange(6), 6 * t + k * f + np.arange(k)])
+                               for f in range(t)]) if t else np.zeros(0, dtype=int)
+
     def pack(self, global_poses: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return np.concatenate([np.ravel(global_poses), np.ravel(theta)])
 

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -47,12 +48,37 @@ class Result:
         return self.status > 0
 
 
-def _solve(jtj, g: np.ndarray, damping: float) -> np.ndarray:
+def _banded_solve(a: sp.spmatrix, rhs: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """a x = rhs for a symmetric positive definite sparse ``a`` that is banded once its unknowns are put in
+    ``order`` (a permutation): a banded Cholesky (LAPACK pbsv) of the (bandwidth + 1, n) upper band.
+    LinAlgError when ``a`` is not positive definite."""
+    n = len(rhs)
+    inverse = np.empty(n, dtype=np.intp)
+    inverse[order] = np.arange(n)
+    coo = a.tocoo()
+    row, col = inverse[coo.row], inverse[coo.col]
+    upper = row <= col
+    row, col = row[upper], col[upper]
+    width = int((col - row).max(initial=0))
+    band = np.zeros((width + 1, n))
+    band[width + row - col, col] = coo.data[upper]
+    y = sla.solveh_banded(band, rhs[order], check_finite=False)
+    out = np.empty(n)
+    out[order] = y
+    return out
+
+
+def _solve(jtj, g: np.ndarray, damping: float, band_order: np.ndarray | None = None) -> np.ndarray:
     if sp.issparse(jtj):
         d = jtj.diagonal()
         scale = np.maximum(d, 1e-9 * max(float(d.max(initial=0.0)), 1e-12))
-        a = (jtj + sp.diags(damping * scale)).tocsc()
-        return spla.spsolve(a, -g)
+        a = jtj + sp.diags(damping * scale)
+        if band_order is not None:
+            try:
+                return _banded_solve(a, -g, band_order)
+            except np.linalg.LinAlgError:
+                pass
+        return spla.spsolve(a.tocsc(), -g)
     d = np.diag(jtj)
     scale = np.maximum(d, 1e-9 * max(float(d.max(initial=0.0)), 1e-12))
     a = jtj + np.diag(damping * scale)
@@ -105,12 +131,15 @@ def levenberg_marquardt(
     merit: Callable[[np.ndarray], float] | None = None,
     max_extrapolation: float = 8.0,
     extrapolate_from_last: bool = False,
+    band_order: np.ndarray | None = None,
 ) -> Result:
     """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method.
 
     ``normal_equations(x) -> (r, JᵀJ, Jᵀr)`` may replace ``residuals_and_jacobian`` for problems that
     assemble the normal equations block by block without forming J. ``merit(x)``: see the module
     docstring; ``extrapolate_from_last``: start each lengthening from the previous step's (else from 1).
+    ``band_order``: a permutation of the unknowns that makes a sparse JᵀJ banded (e.g. frame by frame):
+    the steps are then solved by a banded Cholesky instead of a general sparse LU.
     """
     if (residuals_and_jacobian is None) == (normal_equations is None):
         raise ValueError("give exactly one of residuals_and_jacobian and normal_equations")
@@ -140,7 +169,7 @@ def levenberg_marquardt(
             break
         accepted = False
         for _ in range(max_retries):
-            step = _solve(jtj, g, damping)
+            step = _solve(jtj, g, damping, band_order)
             x_new = x + step
             r_new = residuals(x_new)
             nfev += 1

@@ -562,7 +562,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         problem.reattach(x)
         result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,
                                      max_iterations=options.max_iterations, on_accept=problem.reattach,
-                                     merit=problem.merit, extrapolate_from_last=True)
+                                     merit=problem.merit, extrapolate_from_last=True,
+                                     band_order=problem.band_order)
         g_c, theta_c = problem.unpack(result.x)
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], theta[keep_from:keep_to] = g_c[keep], theta_c[keep]

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
-from tracking.solver import levenberg_marquardt
+from tracking.solver import _banded_solve, levenberg_marquardt
 
 
 def _rosenbrock():
@@ -81,3 +82,21 @@ def test_merit_stops_lengthening_where_it_rises():
                                  merit=lambda x: float((x[0] - 1.0) ** 2))
     # steps 0.1, 0.2, 0.4, 0.8 decrease; x = 1.6 (16·0.1) is never tried, 0.8 is kept
     assert result.x[0] == pytest.approx(0.8, rel=1e-2)
+
+
+def test_banded_solve_matches_sparse_lu():
+    rng = np.random.default_rng(3)
+    n_frames, k = 7, 5
+    blocks = []
+    for _ in range(n_frames):
+        b = rng.normal(size=(k + 2, k))
+        blocks.append(b.T @ b)
+    a = sp.block_diag(blocks).tolil()
+    for t in range(n_frames - 1):  # neighbouring frames coupled
+        i, j = t * k + rng.integers(k), (t + 1) * k + rng.integers(k)
+        a[i, j] = a[j, i] = 0.1
+    order = rng.permutation(n_frames * k)
+    a = a.tocsr()[order][:, order]  # scattered unknowns; ``inverse`` puts them back frame by frame
+    inverse = np.argsort(order)
+    rhs = rng.normal(size=n_frames * k)
+    np.testing.assert_allclose(_banded_solve(a, rhs, inverse), spla.spsolve(a.tocsc(), rhs), rtol=1e-9, atol=1e-12)
