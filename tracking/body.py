@@ -407,7 +407,8 @@ class BodyModel:
         near = np.empty(n, dtype=bool)
         faint = np.empty(n, dtype=bool)
         faint_key = np.array(1.0 - 1e-3, dtype=np.float32).view(np.int32) & ~low
-        yt = (x - root).T.astype(np.float32)
+        yt = np.empty((3, n), dtype=np.float32)
+        np.subtract(x.T, root[:, None], out=yt, casting="same_kind")
         phi = np.empty((10, min(chunk, n)), dtype=np.float32)
         phi[9] = 1.0
         dev = np.empty((n_parts, min(chunk, n)), dtype=np.float32)
@@ -417,8 +418,7 @@ class BodyModel:
             m = y.shape[1]
             e = coef32 @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
             np.greater_equal(e.max(axis=0), 1e-3, out=near[i:i + m])
-            np.maximum(e, -50.0, out=e)  # exp is several times slower where it underflows
-            np.exp(e, out=e)
+            np.exp(e, out=e)  # float32 exp underflows to 0 without slowing (unlike float64's)
             f = weights32 @ e  # (B, m): f^b
             d = np.subtract(f, self.level, out=dev[:, :m])
             np.abs(d, out=d)
