@@ -217,7 +217,8 @@ class BodyModel:
         return out
 
     def _kinematics_uncached(self, global_pose: np.ndarray, joint_angles: np.ndarray):
-        """Forward kinematics of the needed joints (see :meth:`_kinematics`).
+        """Forward kinematics of the needed joints (see :meth:`_kinematics`) of one pose; as
+        :meth:`_kinematics_many` with scalar trigonometry for the root (a third faster for one pose).
 
         The root's rotation R_z R_y R_x and its factors come from scalar trigonometry; each joint slot's
         rotation from Rodrigues' formula (I + K²) + sin θ K − cos θ K² with the slot's constant axis
@@ -251,6 +252,65 @@ class BodyModel:
         rot[needed] = t[:k, :3, :3]
         pos[needed] = t[:k, :3, 3]
         return rot, pos, (root[0], root[1]), (e[:, 0], e01)
+
+    def prefetch_kinematics(self, global_poses: np.ndarray, joint_angles: np.ndarray) -> None:
+        """Forward kinematics of T poses, G (T, 6) and Θ (T, J, 3), in one vectorised pass, kept for the
+        calls that follow (a sequence problem evaluates every frame at each new x)."""
+        g = np.asarray(global_poses, dtype=float)
+        a = np.asarray(joint_angles, dtype=float)
+        keys = [g[t].tobytes() + a[t].tobytes() for t in range(len(g))]
+        todo = [t for t, key in enumerate(keys) if key not in self._fk_cache]
+        if len(todo) < 2 or len(todo) > self._fk_cache_size // 2:
+            return
+        rot, pos, (rz, rzy), (e0, e01) = self._kinematics_many(g[todo], a[todo])
+        for i, t in enumerate(todo):
+            if len(self._fk_cache) >= self._fk_cache_size:
+                self._fk_cache.pop(next(iter(self._fk_cache)))
+            self._fk_cache[keys[t]] = (rot[i], pos[i], (rz[i], rzy[i]), (e0[i], e01[i]))
+
+    def _kinematics_many(self, global_poses: np.ndarray, joint_angles: np.ndarray):
+        """Forward kinematics of T poses (T, 6), (T, J, 3): rotations (T, J, 3, 3), positions (T, J, 3) of
+        the needed joints (zeros elsewhere), the root's factors R_z, R_z R_y (T, 3, 3) each, and each joint's
+        E_0 and E_0 E_1 (T, J, 3, 3) each.
+
+        The root's rotation R_z R_y R_x and its factors come from its angles' sines and cosines; each joint
+        slot's rotation from Rodrigues' formula (I + K²) + sin θ K − cos θ K² with the slot's constant axis
+        matrix K; the world transforms by ⌈log₂ depth⌉ pointer-jumping steps over stacked 4×4 homogeneous
+        transforms (three steps for the CMU tree) instead of one step per tree level.
+        """
+        g = global_poses
+        n_poses = len(g)
+        cx, cy, cz = np.cos(g[:, 3:]).T
+        sx, sy, sz = np.sin(g[:, 3:]).T
+        czy, szy = cz * sy, sz * sy
+        rz = np.zeros((n_poses, 3, 3))
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cz, -sz, sz, cz, 1.0
+        rzy = np.empty((n_poses, 3, 3))
+        rzy[:, 0, 0], rzy[:, 0, 1], rzy[:, 0, 2] = cz * cy, -sz, czy
+        rzy[:, 1, 0], rzy[:, 1, 1], rzy[:, 1, 2] = sz * cy, cz, szy
+        rzy[:, 2, 0], rzy[:, 2, 1], rzy[:, 2, 2] = -sy, 0.0, cy
+        needed = self._needed_joints
+        k = len(needed)
+        t = np.repeat(self._fk_template[None], n_poses, axis=0)
+        rzyx = t[:, 0, :3, :3]  # R_z R_y R_x
+        rzyx[:, 0, 0], rzyx[:, 0, 1], rzyx[:, 0, 2] = cz * cy, czy * sx - sz * cx, czy * cx + sz * sx
+        rzyx[:, 1, 0], rzyx[:, 1, 1], rzyx[:, 1, 2] = sz * cy, szy * sx + cz * cx, szy * cx - cz * sx
+        rzyx[:, 2, 0], rzyx[:, 2, 1], rzyx[:, 2, 2] = -sy, cy * sx, cy * cx
+        e = np.sin(joint_angles)[..., None, None] * self._k1  # (T, J, 3, 3, 3): Rodrigues per slot
+        e += np.cos(joint_angles)[..., None, None] * self._neg_k2
+        e += self._rodrigues_base
+        e01 = e[:, :, 0] @ e[:, :, 1]
+        rest = needed[1:]  # the root (compact index 0) turns by G, not by its own angles
+        np.matmul(e01[:, rest], e[:, rest, 2], out=t[:, 1:k, :3, :3])
+        t[:, 0, :3, 3] = g[:, :3] + self.skeleton.offsets[0]
+        for ptr in self._fk_steps:
+            t = t[:, ptr] @ t
+        n = self.skeleton.n_joints
+        rot = np.zeros((n_poses, n, 3, 3))
+        pos = np.zeros((n_poses, n, 3))
+        rot[:, needed] = t[:, :k, :3, :3]
+        pos[:, needed] = t[:, :k, :3, 3]
+        return rot, pos, (rz, rzy), (e[:, :, 0], e01)
 
     def _dof_twists(self, rot, pos, factors, partial, dofs: np.ndarray) -> np.ndarray:
         """(6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``.

@@ -203,7 +203,9 @@ class SequenceProblem:
         g, mu, alpha_w = self.unpack(x)
         alpha = alpha_w[self.window]
         theta = self.model.theta(mu, alpha)
-        return g, mu, alpha, self.model.joint_angles(theta, self.body.skeleton)
+        angles = self.model.joint_angles(theta, self.body.skeleton)
+        self.body.prefetch_kinematics(g, angles)
+        return g, mu, alpha, angles
 
     # -- attachment (Eq. 3) ----------------------------------------------------------------------------
     def reattach(self, x: np.ndarray) -> None:
@@ -399,7 +401,9 @@ class SequenceRefineProblem:
 
     def frame_angles(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         g, theta = self.unpack(x)
-        return g, theta, self.model.joint_angles(theta, self.body.skeleton)
+        angles = self.model.joint_angles(theta, self.body.skeleton)
+        self.body.prefetch_kinematics(g, angles)
+        return g, theta, angles
 
     def reattach(self, x: np.ndarray) -> None:
         """Eq. 3 for the frames whose body moved by more than the tolerance (see :class:`SequenceProblem`)."""

@@ -29,6 +29,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+GROW_EVERY = 1
 
 @dataclass(frozen=True)
 class Result:
@@ -89,18 +90,19 @@ def _solve(jtj, g: np.ndarray, damping: float, band_order: np.ndarray | None = N
 
 
 def _lengthen(merit: Callable[[np.ndarray], float], x: np.ndarray, step: np.ndarray, longest: float,
-              first: float, reference: float | None, nfev: int) -> tuple[np.ndarray, float, float, int]:
+              first: float, reference: float | None, nfev: int, grow: bool = True
+              ) -> tuple[np.ndarray, float, float, int]:
     """x + s·δ for s among 1, 2, 4, … ≤ ``longest``: from ``first`` (the scale the previous step chose),
     doubled while ``merit`` keeps decreasing; halved instead (down to 1) while the merit at ``first`` is not
     below ``reference`` (the merit at x, when known) and keeps decreasing. Returns the point, its scale, its
     merit and the evaluation count. Late steps of one problem tend to want the same lengthening (about 2×
     in the batch fits), so starting there saves one merit evaluation (a re-attachment of every frame) a
-    step."""
+    step. ``grow=False``: no doubling tried."""
     scale = min(max(first, 1.0), longest)
     best = merit(x + scale * step)
     nfev += 1
     grown = False
-    while 2.0 * scale <= longest:
+    while grow and 2.0 * scale <= longest:
         value = merit(x + 2.0 * scale * step)
         nfev += 1
         if not value < best:
@@ -137,7 +139,8 @@ def levenberg_marquardt(
 
     ``normal_equations(x) -> (r, JᵀJ, Jᵀr)`` may replace ``residuals_and_jacobian`` for problems that
     assemble the normal equations block by block without forming J. ``merit(x)``: see the module
-    docstring; ``extrapolate_from_last``: start each lengthening from the previous step's (else from 1).
+    docstring; ``extrapolate_from_last``: start each lengthening from the previous step's (else from 1),
+    and try doubling it only every other step or after a step whose lengthening grew.
     ``band_order``: a permutation of the unknowns that makes a sparse JᵀJ banded (e.g. frame by frame):
     the steps are then solved by a banded Cholesky instead of a general sparse LU.
     """
@@ -159,7 +162,7 @@ def levenberg_marquardt(
     cost = 0.5 * float(r @ r)
     history = [cost]
     damping = initial_damping
-    scale, merit_x = 1.0, None  # the last lengthening and the merit at x (see _lengthen)
+    scale, merit_x, grew = 1.0, None, False  # the last lengthening, the merit at x (see _lengthen)
     status, message = 0, "maximum number of iterations reached"
     iteration = 0
     while iteration < max_iterations:
@@ -182,8 +185,11 @@ def levenberg_marquardt(
             status, message = 2, "no decrease along the damped step (at a minimum)"
             break
         if merit is not None:
+            previous = scale
+            grow = not extrapolate_from_last or iteration % 2 == 1 or grew
             x_new, scale, merit_x, nfev = _lengthen(merit, x, step, max_extrapolation,
-                                                    scale if extrapolate_from_last else 1.0, merit_x, nfev)
+                                                    scale if extrapolate_from_last else 1.0, merit_x, nfev, grow)
+            grew = scale > previous
         decrease = (cost - cost_new) / max(cost, 1e-300)
         small_step = np.linalg.norm(x_new - x) <= xtol * (np.linalg.norm(x) + xtol)
         x = x_new

@@ -130,6 +130,21 @@ def test_kinematics_match_direct_products(walk, which):
             np.testing.assert_allclose(e01[j], ref0 @ _axis_rotation(axes[1], a[j, 1]), rtol=0, atol=1e-15)
 
 
+
+def test_prefetched_kinematics_equal_one_pose_at_a_time(walk):
+    motion, body = walk
+    rng = np.random.default_rng(12)
+    g = np.concatenate([rng.normal(scale=2.0, size=(5, 3)), rng.uniform(-np.pi, np.pi, size=(5, 3))], axis=1)
+    a = rng.uniform(-np.pi, np.pi, size=(5, body.skeleton.n_joints, 3))
+    fresh = BodyModel(motion.skeleton)
+    fresh.prefetch_kinematics(g, a)
+    assert len(fresh._fk_cache) == 5
+    for t in range(5):
+        one = body._kinematics_uncached(g[t], a[t])
+        many = fresh._kinematics(g[t], a[t])
+        for x, y in zip((one[0], one[1], *one[2], *one[3]), (many[0], many[1], *many[2], *many[3]), strict=True):
+            np.testing.assert_allclose(y, x, rtol=0, atol=1e-12)
+
 def test_jacobian_blocks_agree_with_small_calls(walk):
     """J_dofs is masked in row blocks (BodyModel._masked_dof_jacobian): a call on ~2600 points (several blocks)
     equals the stacked results of 100-point calls (one block each), rows being independent."""
