@@ -29,7 +29,6 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-GROW_EVERY = 1
 
 @dataclass(frozen=True)
 class Result:
