@@ -413,20 +413,22 @@ class BodyModel:
         exp(E')ᵀ @ weights = f^b. (The expansion costs accuracy: E' is exact to about 1e-12, against 1e-14
         for the per-primitive evaluation of :meth:`_fields_and_distances`.)
 
-        Returns coef (P, 10), weights (P, B), the root position p_root (3,) and the centres d (P, 3).
+        Returns coef (P, 10), weights (P, B), the root position p_root (3,) and the centres d (P, 3); for
+        T poses at once (rot (T, J, 3, 3), pos (T, J, 3)), coef (T, P, 10), p_root (T, 3) and d (T, P, 3).
         """
         const, weights = self._attach_constants(max_distance_m)
         pj = self.primitives.joint
-        rj = rot[pj]
-        root = pos[0]
-        d = pos[pj] - root + (rj @ self.primitives.centres[:, :, None])[:, :, 0]
-        m = rj @ self._metric_bone_a @ rj.transpose(0, 2, 1)  # (P, 3, 3): −a_i M_i
-        md = (m @ d[:, :, None])[:, :, 0]
-        coef = np.empty((self._n_prim, 10))
-        np.multiply(np.take(m.reshape(-1, 9), self._upper, axis=1), self._upper_factor, out=coef[:, :6])
-        np.multiply(md, -2.0, out=coef[:, 6:9])
-        coef[:, 9] = (d * md).sum(axis=1)
-        coef[:, 9] += const
+        rj = rot[..., pj, :, :]
+        root = pos[..., 0, :]
+        d = pos[..., pj, :] - root[..., None, :] + (rj @ self.primitives.centres[:, :, None])[..., 0]
+        m = rj @ self._metric_bone_a @ np.swapaxes(rj, -1, -2)  # (…, P, 3, 3): −a_i M_i
+        md = (m @ d[..., None])[..., 0]
+        coef = np.empty(d.shape[:-1] + (10,))
+        np.multiply(np.take(m.reshape(*m.shape[:-2], 9), self._upper, axis=-1), self._upper_factor,
+                    out=coef[..., :6])
+        np.multiply(md, -2.0, out=coef[..., 6:9])
+        coef[..., 9] = (d * md).sum(axis=-1)
+        coef[..., 9] += const
         return coef, weights, root, d
 
     @staticmethod
@@ -439,7 +441,7 @@ class BodyModel:
         return out
 
     def _attach_points(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray, max_distance_m: float,
-                       chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+                       chunk: int = 2048, form: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 3 for points x (N, 3): the part (N,) (−1 for outliers) and f^b (N,) of the part nearest C.
 
         Every primitive's exponent comes from one (P, 10) @ (10, n) product (:meth:`_attach_form`), then
@@ -455,8 +457,9 @@ class BodyModel:
         error of ~10⁻⁴ in f^b (from the expansion's cancellation, |E'_i| terms of a few hundred) is harmless
         (the merit of a frame moves by ~10⁻⁶ relative), and it halves the time of the solver's most frequent
         kernel. The residuals and Jacobians of the normal equations stay float64 (:meth:`_attached_field`).
+        ``form``: :meth:`_attach_form`'s result for this pose, when already computed (then rot, pos unused).
         """
-        coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
+        coef, weights, root, centres = form if form is not None else self._attach_form(rot, pos, max_distance_m)
         n, n_parts = len(x), weights.shape[1]
         coef32 = coef.astype(np.float32)
         weights32 = np.ascontiguousarray(weights.T, dtype=np.float32)  # (B, P)
@@ -582,6 +585,36 @@ class BodyModel:
             return 0.0, np.zeros(0, dtype=int)
         attachment, r = self.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
         return (float(r @ r) + (len(points) - len(r)) * float(self.level) ** 2) / len(points), attachment
+
+    def attached_costs(self, global_poses: np.ndarray, joint_angles: np.ndarray, clouds: list[np.ndarray],
+                       max_distance_m: float) -> tuple[np.ndarray, list[np.ndarray]]:
+        """:meth:`attached_cost` of T poses, G (T, 6) and Θ (T, J, 3), each with its cloud (T × (N_t, 3)):
+        the costs (T,) and attachments (T × (N_t,)), the kinematics and attachment forms of all poses computed
+        in one vectorised pass (a sequence's merit evaluates every frame at once)."""
+        g = np.asarray(global_poses, dtype=float)
+        a = np.asarray(joint_angles, dtype=float)
+        if g.shape != (len(clouds), 6) or a.shape != (len(clouds), self.skeleton.n_joints, 3):
+            raise InputError(f"global_poses, joint_angles: expected ({len(clouds)}, 6) and "
+                             f"({len(clouds)}, {self.skeleton.n_joints}, 3), found {g.shape} and {a.shape}")
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        costs = np.zeros(len(clouds))
+        attachments = [np.zeros(0, dtype=int)] * len(clouds)
+        used = [t for t, c in enumerate(clouds) if len(c)]
+        if not used:
+            return costs, attachments
+        self.prefetch_kinematics(g[used], a[used])
+        kinematics = [self._kinematics(g[t], a[t]) for t in used]
+        coef, weights, root, centres = self._attach_form(np.stack([k[0] for k in kinematics]),
+                                                         np.stack([k[1] for k in kinematics]), max_distance_m)
+        for i, t in enumerate(used):
+            x = np.asarray(clouds[t], dtype=float)
+            part, f_part = self._attach_points(x, None, None, max_distance_m,
+                                               form=(coef[i], weights, root[i], centres[i]))
+            r = f_part[part >= 0] - self.level
+            costs[t] = (float(r @ r) + (len(x) - len(r)) * float(self.level) ** 2) / len(x)
+            attachments[t] = part
+        return costs, attachments
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:

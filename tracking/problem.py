@@ -475,10 +475,9 @@ class _MeritCache:
 
     def sequence_merit(self, x: np.ndarray, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray,
                        clouds: list[np.ndarray], max_distance_m: float, prior_residuals: np.ndarray) -> float:
-        costs = [body.attached_cost(global_poses[t], angles[t], clouds[t], max_distance_m)
-                 for t in range(len(clouds))]
-        self.store(x, [a for _, a in costs])
-        return 0.5 * (sum(c for c, _ in costs) + float(prior_residuals @ prior_residuals))
+        costs, attachments = body.attached_costs(global_poses, angles, clouds, max_distance_m)
+        self.store(x, attachments)
+        return 0.5 * (float(costs.sum()) + float(prior_residuals @ prior_residuals))
 
 
 def _reattach_moved(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],

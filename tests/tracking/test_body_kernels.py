@@ -160,3 +160,18 @@ def test_jacobian_blocks_agree_with_small_calls(walk):
     np.testing.assert_allclose(jg, np.vstack([p[1] for p in parts]), rtol=0, atol=1e-12)
     np.testing.assert_allclose(jd, np.vstack([p[2] for p in parts]), rtol=0, atol=1e-12)
     assert np.count_nonzero(jd) < 0.6 * jd.size  # the mask zeroes the DOFs that do not move a part
+
+
+def test_attached_costs_equal_one_frame_at_a_time(walk):
+    motion, body = walk
+    rng = np.random.default_rng(13)
+    scenes = [_scene(motion, body, rng, n=300) for _ in range(4)]
+    g = np.array([s[0] for s in scenes])
+    a = np.array([s[1] for s in scenes])
+    clouds = [s[2] for s in scenes]
+    clouds[2] = clouds[2][:0]
+    costs, attachments = body.attached_costs(g, a, clouds, 0.1)
+    for t in range(4):
+        cost, att = body.attached_cost(g[t], a[t], clouds[t], 0.1)
+        np.testing.assert_array_equal(attachments[t], att)
+        assert costs[t] == pytest.approx(cost, rel=1e-12, abs=1e-15)
