@@ -146,6 +146,7 @@ class BodyModel:
         self.shape = shape
         self._fk_cache: dict[bytes, tuple] = {}
         self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._rigid_forms: dict[bytes, tuple] = {}
         prims = build_primitives(skeleton, self.shape)
         self.primitives = prims
         n_prim, n_parts = len(prims.part), len(PART_NAMES)
@@ -615,6 +616,36 @@ class BodyModel:
             costs[t] = (float(r @ r) + (len(x) - len(r)) * float(self.level) ** 2) / len(x)
             attachments[t] = part
         return costs, attachments
+
+    def rigidly_attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                              max_distance_m: float) -> tuple[float, np.ndarray]:
+        """:meth:`attached_cost` for calls that change only G (the recursive global pose): Eq. 3 does not
+        change when body and points move together, so the body is posed once at G = 0 (its attachment form
+        kept for the last few joint angles) and the points are brought into its frame,
+        X' = R(G)ᵀ (X − p_root(G)) + p_root(0), instead of posing the body at every G."""
+        g, a, x = self._check(global_pose, joint_angles, points)
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        if len(x) == 0:
+            return 0.0, np.zeros(0, dtype=int)
+        key = a.tobytes() + np.float64(max_distance_m).tobytes()
+        form = self._rigid_forms.get(key)
+        if form is None:
+            rot, pos, _, _ = self._kinematics(np.zeros(6), a)
+            form = self._attach_form(rot, pos, max_distance_m)
+            if len(self._rigid_forms) >= 4:
+                self._rigid_forms.pop(next(iter(self._rigid_forms)))
+            self._rigid_forms[key] = form
+        cx, sx, cy, sy, cz, sz = (math.cos(g[3]), math.sin(g[3]), math.cos(g[4]), math.sin(g[4]),
+                                  math.cos(g[5]), math.sin(g[5]))
+        r = np.array([[cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],  # R_z R_y R_x
+                      [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
+                      [-sy, cy * sx, cy * cx]])
+        offset = self.skeleton.offsets[0]
+        moved = (x - (g[:3] + offset)) @ r + offset
+        part, f_part = self._attach_points(moved, None, None, max_distance_m, form=form)
+        res = f_part[part >= 0] - self.level
+        return (float(res @ res) + (len(x) - len(res)) * float(self.level) ** 2) / len(x), part
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:

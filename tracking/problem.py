@@ -76,8 +76,9 @@ class GlobalPoseProblem:
             x, self.joint_angles, self.points, max_distance_m=self.max_distance_m)
 
     def merit(self, x: np.ndarray) -> float:
-        """½ F_t/N_t, the points re-attached at x, outliers charged C² (:meth:`BodyModel.attached_cost`)."""
-        cost, attachment = self.body.attached_cost(x, self.joint_angles, self.points, self.max_distance_m)
+        """½ F_t/N_t, the points re-attached at x, outliers charged C² (:meth:`BodyModel.attached_cost`,
+        by :meth:`BodyModel.rigidly_attached_cost`: only G moves)."""
+        cost, attachment = self.body.rigidly_attached_cost(x, self.joint_angles, self.points, self.max_distance_m)
         self._merits.store(x, [attachment])
         return 0.5 * cost
 

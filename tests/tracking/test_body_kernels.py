@@ -175,3 +175,15 @@ def test_attached_costs_equal_one_frame_at_a_time(walk):
         cost, att = body.attached_cost(g[t], a[t], clouds[t], 0.1)
         np.testing.assert_array_equal(attachments[t], att)
         assert costs[t] == pytest.approx(cost, rel=1e-12, abs=1e-15)
+
+
+def test_rigidly_attached_cost_equals_attached_cost(walk):
+    motion, body = walk
+    rng = np.random.default_rng(14)
+    g, a, x = _scene(motion, body, rng, n=400)
+    for _ in range(3):
+        g_t = g + np.concatenate([rng.normal(scale=0.05, size=3), rng.normal(scale=0.2, size=3)])
+        cost, att = body.attached_cost(g_t, a, x, 0.1)
+        cost_r, att_r = body.rigidly_attached_cost(g_t, a, x, 0.1)
+        assert np.mean(att_r == att) > 0.998  # float32 fields: near-ties may go either way
+        assert cost_r == pytest.approx(cost, rel=1e-5)
