@@ -175,7 +175,8 @@ def test_merits_charge_outliers_and_hand_their_attachment_to_reattach(setup):
     x = sequence.pack(g, mu, alpha[None])
     prior = sequence._prior_matrix @ x - sequence._prior_offset
     frames = [GlobalPoseProblem(body, clouds[t], angles[t]).merit(g[t]) for t in range(len(clouds))]
-    assert sequence.merit(x) == pytest.approx(sum(frames) + 0.5 * prior @ prior)
+    # float32 attachment fields, the frame merits in the body's G = 0 frame: equal to ~1e-6
+    assert sequence.merit(x) == pytest.approx(sum(frames) + 0.5 * prior @ prior, rel=1e-5)
     sequence.reattach(x)
     for t in range(len(clouds)):
         np.testing.assert_array_equal(sequence.attachments[t], body.attach(g[t], angles[t], clouds[t]))
