@@ -496,16 +496,6 @@ class BodyModel:
             p *= m
             p += column[:m]
             np.take(f.reshape(-1), p, out=f_part[i:i + m], mode="clip")  # indices valid; "raise" would buffer
-        faint_idx = np.flatnonzero(faint)
-        if len(faint_idx):  # every field below 10⁻³: float32's 1 − f^b cannot tell them apart; redo in float64
-            ph = np.empty((10, len(faint_idx)))
-            ph[9] = 1.0
-            e = coef @ self._quadratic_features(yt[:, faint_idx].astype(float), ph)
-            np.maximum(e, -600.0, out=e)
-            f = np.exp(e, out=e).T @ weights  # (k, B)
-            p = np.argmin(np.abs(f - self.level), axis=1)
-            part[faint_idx] = p
-            f_part[faint_idx] = f[np.arange(len(p)), p]
         far = np.flatnonzero(~near)
         n_prim = self._n_prim
         if len(far):
@@ -527,6 +517,16 @@ class BodyModel:
             np.divide(q, rho, out=rho)
             q -= rho  # |q_i| (1 − 1/ρ_i)
             part[idx[q.min(axis=0) > max_distance_m]] = -1
+        faint_idx = np.flatnonzero(faint & (part >= 0))  # outliers stay outliers whatever their part
+        if len(faint_idx):  # every field below 10⁻³: float32's 1 − f^b cannot tell them apart; redo in float64
+            ph = np.empty((10, len(faint_idx)))
+            ph[9] = 1.0
+            e = coef @ self._quadratic_features(yt[:, faint_idx].astype(float), ph)
+            np.maximum(e, -600.0, out=e)
+            f = np.exp(e, out=e).T @ weights  # (k, B)
+            p = np.argmin(np.abs(f - self.level), axis=1)
+            part[faint_idx] = p
+            f_part[faint_idx] = f[np.arange(len(p)), p]
         return part, f_part.astype(float)
 
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
