@@ -60,6 +60,7 @@ def _no_progress(stage: str, done: int, total: int) -> None:
 
 PROPORTION_POINTS = 1000  # points a frame for the segment-length fit (12 frames, a few shape parameters)
 RECURSIVE_POINTS = 800    # points a frame for the recursive global pose (it only starts the batch fit)
+REFINE_FTOL = 5e-4        # the refinement stops below this relative decrease a step (its last steps gain ~0.03 %)
 PHASE_POINTS = 200     # points a frame for the phase search
 PHASE_SAMPLES = 24     # phases per cycle in the phase search's cost table
 SPEED_SCALE = 0.5      # leg-normalised speed (1/s) outside an activity's range that costs one table spread
@@ -561,8 +562,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         x = problem.pack(g[sl], theta[sl])
         problem.reattach(x)
         result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,
-                                     max_iterations=options.max_iterations, on_accept=problem.reattach,
-                                     merit=problem.merit, extrapolate_from_last=True,
+                                     max_iterations=options.max_iterations, ftol=REFINE_FTOL,
+                                     on_accept=problem.reattach, merit=problem.merit, extrapolate_from_last=True,
                                      band_order=problem.band_order)
         g_c, theta_c = problem.unpack(result.x)
         keep = slice(keep_from - start, keep_to - start)
