@@ -61,6 +61,15 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def _root_rotation(g: np.ndarray) -> np.ndarray:
+    """R_z R_y R_x (3, 3) of a global pose g (6,) (angles g[3:], radians)."""
+    cx, sx, cy, sy, cz, sz = (math.cos(g[3]), math.sin(g[3]), math.cos(g[4]), math.sin(g[4]),
+                              math.cos(g[5]), math.sin(g[5]))
+    return np.array([[cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
+                     [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
+                     [-sy, cy * sx, cy * cx]])
+
+
 _SINGLE_THREAD_MNK = 2**18
 
 
@@ -636,16 +645,40 @@ class BodyModel:
             if len(self._rigid_forms) >= 4:
                 self._rigid_forms.pop(next(iter(self._rigid_forms)))
             self._rigid_forms[key] = form
-        cx, sx, cy, sy, cz, sz = (math.cos(g[3]), math.sin(g[3]), math.cos(g[4]), math.sin(g[4]),
-                                  math.cos(g[5]), math.sin(g[5]))
-        r = np.array([[cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],  # R_z R_y R_x
-                      [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
-                      [-sy, cy * sx, cy * cx]])
         offset = self.skeleton.offsets[0]
-        moved = (x - (g[:3] + offset)) @ r + offset
+        moved = (x - (g[:3] + offset)) @ _root_rotation(g) + offset
         part, f_part = self._attach_points(moved, None, None, max_distance_m, form=form)
         res = f_part[part >= 0] - self.level
         return (float(res @ res) + (len(x) - len(res)) * float(self.level) ** 2) / len(x), part
+
+    def attached_cost_table(self, global_poses: np.ndarray, joint_angles: np.ndarray, clouds: list[np.ndarray],
+                            max_distance_m: float) -> np.ndarray:
+        """:meth:`attached_cost` of every frame t (G_t (T, 6), cloud T × (N_t, 3)) with every angle set k
+        (Θ_k (K, J, 3)): the table (T, K) of a phase search. As in :meth:`rigidly_attached_cost`, the body is
+        posed at G = 0 once per angle set and each frame's points are moved into its frame once; no forward
+        kinematics per (t, k)."""
+        g = np.asarray(global_poses, dtype=float).reshape(-1, 6)
+        a = np.asarray(joint_angles, dtype=float)
+        if len(g) != len(clouds) or a.ndim != 3 or a.shape[1:] != (self.skeleton.n_joints, 3):
+            raise InputError(f"global_poses, joint_angles: expected ({len(clouds)}, 6) and "
+                             f"(K, {self.skeleton.n_joints}, 3), found {g.shape} and {a.shape}")
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        rot, pos, _, _ = self._kinematics_many(np.zeros((len(a), 6)), a)
+        coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
+        offset = self.skeleton.offsets[0]
+        table = np.zeros((len(g), len(a)))
+        for t, cloud in enumerate(clouds):
+            x = np.asarray(cloud, dtype=float)
+            if len(x) == 0:
+                continue
+            moved = (x - (g[t, :3] + offset)) @ _root_rotation(g[t]) + offset
+            for k in range(len(a)):
+                part, f_part = self._attach_points(moved, None, None, max_distance_m,
+                                                   form=(coef[k], weights, root[k], centres[k]))
+                r = f_part[part >= 0] - self.level
+                table[t, k] = (float(r @ r) + (len(x) - len(r)) * float(self.level) ** 2) / len(x)
+        return table
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:

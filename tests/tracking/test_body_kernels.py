@@ -187,3 +187,19 @@ def test_rigidly_attached_cost_equals_attached_cost(walk):
         cost_r, att_r = body.rigidly_attached_cost(g_t, a, x, 0.1)
         assert np.mean(att_r == att) > 0.998  # float32 fields: near-ties may go either way
         assert cost_r == pytest.approx(cost, rel=1e-5)
+
+
+def test_attached_cost_table_equals_one_call_each(walk):
+    motion, body = walk
+    rng = np.random.default_rng(15)
+    scenes = [_scene(motion, body, rng, n=200) for _ in range(3)]
+    g = np.array([s[0] for s in scenes])
+    clouds = [s[2] for s in scenes]
+    clouds[1] = clouds[1][:0]
+    angles = np.array([s[1] for s in scenes] + [motion.rotations[5]])
+    table = body.attached_cost_table(g, angles, clouds, 0.2)
+    assert table.shape == (3, 4)
+    for t in range(3):
+        for k in range(4):
+            assert table[t, k] == pytest.approx(body.attached_cost(g[t], angles[k], clouds[t], 0.2)[0],
+                                                rel=1e-5, abs=1e-12)
