@@ -845,7 +845,7 @@ class BodyModel:
         moments = np.zeros((n_parts, 6, 6))
         weighted = np.zeros((n_parts, 6))
         twists_b = np.empty((n_parts, 6, 6 + k))
-        order = np.argsort(att, kind="stable")
+        order = np.argsort(att.astype(np.int8 if n_parts < 128 else np.int32), kind="stable")  # int8: radix sort
         x, att = np.take(x, order, axis=0), att[order]
         r_sorted, screw, twists = self._screws(g, a, x, att, d)
         ends = np.cumsum(np.bincount(att, minlength=n_parts))
