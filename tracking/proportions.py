@@ -57,10 +57,15 @@ def sole_heights(body: BodyModel, global_poses: np.ndarray, joint_angles: np.nda
 
     The lowest point of an ellipsoid with centre c and semi-axes M = R·A·diag(r) is c_z − ‖Mᵀ e_z‖.
     """
+    rotations, positions = forward_kinematics(body.skeleton, global_poses, joint_angles)
+    return _soles(body, rotations, positions)
+
+
+def _soles(body: BodyModel, rotations: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """:func:`sole_heights` from the joints' world rotations (T, J, 3, 3) and positions (T, J, 3)."""
     prims = body.primitives
     feet = [body.part_names.index(n) for n in FOOT_PARTS if n in body.part_names]
     sel = np.flatnonzero(np.isin(prims.part, feet))
-    rotations, positions = forward_kinematics(body.skeleton, global_poses, joint_angles)
     r = rotations[:, prims.joint[sel]]                                   # (T, P, 3, 3)
     centre_z = positions[:, prims.joint[sel], 2] + np.einsum("tpk,pk->tp", r[:, :, 2, :], prims.centres[sel])
     axes_z = np.einsum("tpk,pkl->tpl", r[:, :, 2, :], prims.axes[sel]) * prims.radii[sel][None]   # (T, P, 3)
@@ -98,26 +103,43 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     n_groups = len(SEGMENT_GROUPS) + 2   # segment groups, then trunk and limb girth
     attachments: list[np.ndarray] = []
     base = BodyModel(skeleton, shape)
+    built: dict[bytes, BodyModel] = {}  # the last body built (the root offset x[-1] changes no body)
+    last: dict[bytes, np.ndarray] = {}  # the last residuals (the solver asks for them twice at each x)
+    angles = joint_angles[pick]
 
     def unpack(x):
         g = global_poses[pick].copy()
         g[:, 2] += x[n_groups]
-        return base.resized(rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1])), g
+        key = x[:n_groups].tobytes()
+        if key not in built:
+            built.clear()
+            built[key] = base.resized(rescale(skeleton, x[:n_groups - 2]),
+                                      regirth(shape, x[n_groups - 2], x[n_groups - 1]))
+        body = built[key]
+        body.prefetch_kinematics(g, angles)
+        return body, g
 
     def reattach(x):
         body, g = unpack(x)
         attachments[:] = [body.attach(g[k], joint_angles[t], clouds[t], max_distance_m=max_distance_m)
                           for k, t in enumerate(pick)]
+        last.clear()  # the residuals depend on the attachment
 
     def residuals(x):
+        key = x.tobytes()
+        if key in last:
+            return last[key]
         body, g = unpack(x)
         parts = [body.residuals(g[k], joint_angles[t], clouds[t], attachments[k]) / np.sqrt(
             max(len(attachments[k][attachments[k] >= 0]), 1)) for k, t in enumerate(pick)]
         parts.append(x[:n_groups] / prior_sigma * 0.1)
         # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
-        soles = np.sort(sole_heights(body, g, joint_angles[pick]))[: max(1, len(pick) // 3)]
-        parts.append(floor_weight * soles)
-        return np.concatenate(parts)
+        kinematics = [body._kinematics(g[k], angles[k]) for k in range(len(pick))]  # prefetched by unpack
+        heights = _soles(body, np.stack([kin[0] for kin in kinematics]), np.stack([kin[1] for kin in kinematics]))
+        parts.append(floor_weight * np.sort(heights)[: max(1, len(pick) // 3)])
+        last.clear()
+        last[key] = np.concatenate(parts)
+        return last[key]
 
     def residuals_and_jacobian(x):
         r = residuals(x)
