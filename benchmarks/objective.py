@@ -3,7 +3,8 @@
 Run: .venv/bin/python benchmarks/objective.py [--repeat R]
 
 One frame of CMU clip 07_01 (walking), the default body, N points sampled on the skin plus 1 cm of noise,
-attached once (Eq. 3). F = ``BodyModel.residuals``; F+J = ``BodyModel.residuals_and_jacobian`` with all
+attached once (Eq. 3). F = ``BodyModel.residuals``; F+J = ``BodyModel.residuals_and_jacobian`` (and
+F+JᵀJ moments = ``BodyModel.normal_statistics``, what the tracker's normal equations use) with all
 the DOFs that move a body part: the 6 of the global pose and the 3 Euler angles of each of the 22 joints
 that carry a part or are an ancestor of one (66), 72 in all. Both calls include forward kinematics.
 Attachment (Eq. 3) of 1500 of those points: ``attach`` alone, ``attach`` then ``residuals`` (two calls) and
@@ -65,8 +66,9 @@ def main() -> None:
         att = body.attach(g, a, x)
         f_ms = per_call_ms(lambda x=x, att=att: body.residuals(g, a, x, att), args.repeat)
         fj_ms = per_call_ms(lambda x=x, att=att: body.residuals_and_jacobian(g, a, x, att, dofs), args.repeat)
-        print(f"objective {n} points: F {f_ms:.3f} ms, F+J {fj_ms:.3f} ms, ratio {fj_ms / f_ms:.2f}"
-              f"  ({np.count_nonzero(att >= 0)} attached)")
+        ns_ms = per_call_ms(lambda x=x, att=att: body.normal_statistics(g, a, x, att, dofs), args.repeat)
+        print(f"objective {n} points: F {f_ms:.3f} ms, F+J {fj_ms:.3f} ms, ratio {fj_ms / f_ms:.2f}, "
+              f"F+JᵀJ moments {ns_ms:.3f} ms  ({np.count_nonzero(att >= 0)} attached)")
     x = points[rng.permutation(len(points))[:1500]]
     att_ms = per_call_ms(lambda: body.attach(g, a, x), args.repeat)
     two_ms = per_call_ms(lambda: body.residuals(g, a, x, body.attach(g, a, x)), args.repeat)
