@@ -71,6 +71,7 @@ def _root_rotation(g: np.ndarray) -> np.ndarray:
 
 
 _SINGLE_THREAD_MNK = 2**18
+_FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
 
 
 def _thin_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -471,31 +472,40 @@ class BodyModel:
         """
         coef, weights, root, centres = form if form is not None else self._attach_form(rot, pos, max_distance_m)
         n, n_parts = len(x), weights.shape[1]
-        coef32 = coef.astype(np.float32)
-        weights32 = np.ascontiguousarray(weights.T, dtype=np.float32)  # (B, P)
+        # float32 pays from a few hundred points; below, the float64 path (no faint points to redo) is faster
+        real, whole = (np.float32, np.int32) if n >= _FLOAT32_POINTS else (np.float64, np.int64)
+        coef_r = coef.astype(real, copy=False)
+        weights_r = np.ascontiguousarray(weights.T, dtype=real) if real is np.float32 else None  # (B, P)
         low = (1 << max(1, (n_parts - 1).bit_length())) - 1
-        code = np.arange(n_parts, dtype=np.int32)[:, None]
+        code, faint_key = self._key_constants(real, whole, n_parts, low)
         part = np.empty(n, dtype=np.intp)
-        f_part = np.empty(n, dtype=np.float32)
+        f_part = np.empty(n, dtype=real)
         near = np.empty(n, dtype=bool)
-        faint = np.empty(n, dtype=bool)
-        faint_key = np.array(1.0 - 1e-3, dtype=np.float32).view(np.int32) & ~low
-        yt = np.empty((3, n), dtype=np.float32)
+        faint = np.zeros(n, dtype=bool) if real is np.float32 else None
+        yt = np.empty((3, n), dtype=real)
         np.subtract(x.T, root[:, None], out=yt, casting="same_kind")
-        phi = np.empty((10, min(chunk, n)), dtype=np.float32)
+        phi = np.empty((10, min(chunk, n)), dtype=real)
         phi[9] = 1.0
-        dev = np.empty((n_parts, min(chunk, n)), dtype=np.float32)
+        dev = np.empty((n_parts, min(chunk, n)), dtype=real)
         column = np.arange(min(chunk, n))
         for i in range(0, n, chunk):
             y = yt[:, i:i + chunk]
             m = y.shape[1]
-            e = coef32 @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
+            e = coef_r @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
             np.greater_equal(e.max(axis=0), 1e-3, out=near[i:i + m])
-            np.exp(e, out=e)  # float32 exp underflows to 0 without slowing (unlike float64's)
-            f = weights32 @ e  # (B, m): f^b
+            if real is np.float64:
+                np.maximum(e, -600.0, out=e)  # float64 exp is several times slower where it underflows
+            np.exp(e, out=e)  # float32's underflows to 0 without slowing
+            if real is np.float64:  # few points: argmin over the (m, B) fields, the fewest calls
+                f = e.T @ weights  # (m, B): f^b
+                p = np.argmin(np.abs(f - self.level), axis=1)
+                part[i:i + m] = p
+                f_part[i:i + m] = f[column[:m], p]
+                continue
+            f = weights_r @ e  # (B, m): f^b
             d = np.subtract(f, self.level, out=dev[:, :m])
             np.abs(d, out=d)
-            key = d.view(np.int32)
+            key = d.view(whole)
             key &= ~low
             key |= code
             p = key.min(axis=0)
@@ -514,10 +524,10 @@ class BodyModel:
             dist_coef[n_prim:, :3] = 1.0
             dist_coef[n_prim:, 6:9] = -2.0 * centres
             dist_coef[n_prim:, 9] = (centres * centres).sum(axis=1)
-            dist_coef = dist_coef.astype(np.float32)
+            dist_coef = dist_coef.astype(real)
         for i in range(0, len(far), chunk):
             idx = far[i:i + chunk]
-            ph = np.empty((10, len(idx)), dtype=np.float32)
+            ph = np.empty((10, len(idx)), dtype=real)
             ph[9] = 1.0
             r2 = dist_coef @ self._quadratic_features(yt[:, idx], ph)  # (2P, m)
             np.maximum(r2, 1e-12, out=r2)  # ρ_i ≳ 1 and |q_i| ≥ r_min,i ρ_i > 0 here; guards rounding only
@@ -526,7 +536,7 @@ class BodyModel:
             np.divide(q, rho, out=rho)
             q -= rho  # |q_i| (1 − 1/ρ_i)
             part[idx[q.min(axis=0) > max_distance_m]] = -1
-        faint_idx = np.flatnonzero(faint & (part >= 0))  # outliers stay outliers whatever their part
+        faint_idx = np.flatnonzero(faint & (part >= 0)) if faint is not None else ()  # outliers stay outliers
         if len(faint_idx):  # every field below 10⁻³: float32's 1 − f^b cannot tell them apart; redo in float64
             ph = np.empty((10, len(faint_idx)))
             ph[9] = 1.0
@@ -536,7 +546,19 @@ class BodyModel:
             p = np.argmin(np.abs(f - self.level), axis=1)
             part[faint_idx] = p
             f_part[faint_idx] = f[np.arange(len(p)), p]
-        return part, f_part.astype(float)
+        return part, f_part.astype(float, copy=False)
+
+    _key_cache: dict = {}
+
+    @staticmethod
+    def _key_constants(real, whole, n_parts: int, low: int) -> tuple[np.ndarray, np.ndarray]:
+        """The part codes (B, 1) and the key of |f − C| = 1 − 10⁻³ for :meth:`_attach_points` keys."""
+        key = (real, n_parts)
+        hit = BodyModel._key_cache.get(key)
+        if hit is None:
+            hit = BodyModel._key_cache[key] = (np.arange(n_parts, dtype=whole)[:, None],
+                                               np.array(1.0 - 1e-3, dtype=real).view(whole) & ~low)
+        return hit
 
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
                               chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
