@@ -40,6 +40,7 @@ only evaluated against the primitives of the part it is attached to. The chain r
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -60,7 +61,17 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def _root_rotation(g: np.ndarray) -> np.ndarray:
+    """R_z R_y R_x (3, 3) of a global pose g (6,) (angles g[3:], radians)."""
+    cx, sx, cy, sy, cz, sz = (math.cos(g[3]), math.sin(g[3]), math.cos(g[4]), math.sin(g[4]),
+                              math.cos(g[5]), math.sin(g[5]))
+    return np.array([[cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
+                     [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
+                     [-sy, cy * sx, cy * cx]])
+
+
 _SINGLE_THREAD_MNK = 2**18
+_FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
 
 
 def _thin_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -104,13 +115,48 @@ class BodyModel:
     """
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape | None = None) -> None:
-        self.skeleton = skeleton
-        self.shape = shape if shape is not None else BodyShape.default()
         self.level = 1.0
-        self._fk_cache: dict[bytes, tuple] = {}
         self._fk_cache_size = 256
         self.part_names = PART_NAMES
         self.part_joint = np.array([skeleton.index(PART_JOINT_NAMES[b]) for b in PART_NAMES])
+        self._dof_cache: dict[bytes, np.ndarray] = {}
+        # kinematics: only the joints that carry parts and their ancestors
+        n_joints = skeleton.n_joints
+        anc = skeleton.ancestors_mask()
+        anc[0, :] = False  # the root's own angles are ignored by forward kinematics
+        self._anc_part = anc[:, self.part_joint]  # (J, B): DOFs of joint j move part b
+        anc_full = skeleton.ancestors_mask()
+        needed = anc_full[:, self.part_joint].any(axis=1)
+        self._needed_joints = np.flatnonzero(needed)
+        # forward kinematics by pointer jumping over the needed joints (compact indices 0..K−1, K = an
+        # identity): after step s, joint k holds the product of the 2^(s+1) transforms ending at it
+        n_needed = len(self._needed_joints)
+        compact = np.full(n_joints, n_needed)
+        compact[self._needed_joints] = np.arange(n_needed)
+        ptr = np.append(compact[np.maximum(skeleton.parents[self._needed_joints], 0)], n_needed)
+        ptr[compact[0]] = n_needed
+        self._fk_steps: list[np.ndarray] = []
+        while (ptr[:n_needed] != n_needed).any():
+            self._fk_steps.append(ptr)
+            ptr = ptr[ptr]
+        order_axes = np.array([["XYZ".index(c) for c in o] for o in skeleton.orders])  # (J, 3)
+        self._order_axes = order_axes
+        eye = np.eye(3)
+        self._k1 = _skew(eye[order_axes])  # (J, 3 slots, 3, 3)
+        self._k2 = self._k1 @ self._k1
+        self._rodrigues_base = eye + self._k2  # R = (I + K²) + sin θ K − cos θ K²
+        self._neg_k2 = -self._k2
+        self._parent0 = np.maximum(skeleton.parents, 0)
+        self._set_geometry(skeleton, shape if shape is not None else BodyShape.default())
+
+    def _set_geometry(self, skeleton: Skeleton, shape: BodyShape) -> None:
+        """Everything that depends on the bone lengths and the girths (not on the tree): the primitives and
+        their constants, the forward-kinematics template; the caches emptied."""
+        self.skeleton = skeleton
+        self.shape = shape
+        self._fk_cache: dict[bytes, tuple] = {}
+        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._rigid_forms: dict[bytes, tuple] = {}
         prims = build_primitives(skeleton, self.shape)
         self.primitives = prims
         n_prim, n_parts = len(prims.part), len(PART_NAMES)
@@ -139,39 +185,23 @@ class BodyModel:
         self._sqrt_a_scaled_axes = self._scaled_axes * np.sqrt(self._a[:-1])[:, None, None]
         self._log_b_plus_a = np.full(n_prim + 1, -np.inf)
         self._log_b_plus_a[:-1] = np.log(self._b[:-1]) + self._a[:-1]
-        self._dof_cache: dict[bytes, np.ndarray] = {}
-        self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-        # kinematics: only the joints that carry parts and their ancestors
-        n_joints = skeleton.n_joints
-        anc = skeleton.ancestors_mask()
-        anc[0, :] = False  # the root's own angles are ignored by forward kinematics
-        self._anc_part = anc[:, self.part_joint]  # (J, B): DOFs of joint j move part b
-        anc_full = skeleton.ancestors_mask()
-        needed = anc_full[:, self.part_joint].any(axis=1)
-        self._needed_joints = np.flatnonzero(needed)
-        # forward kinematics by pointer jumping over the needed joints (compact indices 0..K−1, K = an
-        # identity): after step s, joint k holds the product of the 2^(s+1) transforms ending at it
         n_needed = len(self._needed_joints)
-        compact = np.full(n_joints, n_needed)
-        compact[self._needed_joints] = np.arange(n_needed)
-        ptr = np.append(compact[np.maximum(skeleton.parents[self._needed_joints], 0)], n_needed)
-        ptr[compact[0]] = n_needed
-        self._fk_steps: list[np.ndarray] = []
-        while (ptr[:n_needed] != n_needed).any():
-            self._fk_steps.append(ptr)
-            ptr = ptr[ptr]
         self._fk_template = np.zeros((n_needed + 1, 4, 4))  # local homogeneous transforms [R_local, offset]
         self._fk_template[:, 3, 3] = 1.0
         self._fk_template[n_needed, :3, :3] = np.eye(3)
         self._fk_template[:n_needed, :3, 3] = skeleton.offsets[self._needed_joints]
-        order_axes = np.array([["XYZ".index(c) for c in o] for o in skeleton.orders])  # (J, 3)
-        self._order_axes = order_axes
-        eye = np.eye(3)
-        self._k1 = _skew(eye[order_axes])  # (J, 3 slots, 3, 3)
-        self._k2 = self._k1 @ self._k1
-        self._rodrigues_base = eye + self._k2  # R = (I + K²) + sin θ K − cos θ K²
-        self._neg_k2 = -self._k2
-        self._parent0 = np.maximum(skeleton.parents, 0)
+
+    def resized(self, skeleton: Skeleton, shape: BodyShape) -> BodyModel:
+        """This body on ``skeleton`` (the same tree, other bone lengths) with girths ``shape``: equal to
+        ``BodyModel(skeleton, shape)``, without redoing the tree's tables (for fits of the proportions)."""
+        same_tree = (skeleton.names == self.skeleton.names and skeleton.orders == self.skeleton.orders
+                     and np.array_equal(skeleton.parents, self.skeleton.parents))
+        if not same_tree:
+            return BodyModel(skeleton, shape)
+        out = copy.copy(self)
+        out._dof_cache = dict(self._dof_cache)
+        out._set_geometry(skeleton, shape)
+        return out
 
     # ---------------------------------------------------------------- kinematics
     def relevant_dofs(self) -> list[tuple[int, int]]:
@@ -198,7 +228,8 @@ class BodyModel:
         return out
 
     def _kinematics_uncached(self, global_pose: np.ndarray, joint_angles: np.ndarray):
-        """Forward kinematics of the needed joints (see :meth:`_kinematics`).
+        """Forward kinematics of the needed joints (see :meth:`_kinematics`) of one pose; as
+        :meth:`_kinematics_many` with scalar trigonometry for the root (a third faster for one pose).
 
         The root's rotation R_z R_y R_x and its factors come from scalar trigonometry; each joint slot's
         rotation from Rodrigues' formula (I + K²) + sin θ K − cos θ K² with the slot's constant axis
@@ -232,6 +263,65 @@ class BodyModel:
         rot[needed] = t[:k, :3, :3]
         pos[needed] = t[:k, :3, 3]
         return rot, pos, (root[0], root[1]), (e[:, 0], e01)
+
+    def prefetch_kinematics(self, global_poses: np.ndarray, joint_angles: np.ndarray) -> None:
+        """Forward kinematics of T poses, G (T, 6) and Θ (T, J, 3), in one vectorised pass, kept for the
+        calls that follow (a sequence problem evaluates every frame at each new x)."""
+        g = np.asarray(global_poses, dtype=float)
+        a = np.asarray(joint_angles, dtype=float)
+        keys = [g[t].tobytes() + a[t].tobytes() for t in range(len(g))]
+        todo = [t for t, key in enumerate(keys) if key not in self._fk_cache]
+        if len(todo) < 2 or len(todo) > self._fk_cache_size // 2:
+            return
+        rot, pos, (rz, rzy), (e0, e01) = self._kinematics_many(g[todo], a[todo])
+        for i, t in enumerate(todo):
+            if len(self._fk_cache) >= self._fk_cache_size:
+                self._fk_cache.pop(next(iter(self._fk_cache)))
+            self._fk_cache[keys[t]] = (rot[i], pos[i], (rz[i], rzy[i]), (e0[i], e01[i]))
+
+    def _kinematics_many(self, global_poses: np.ndarray, joint_angles: np.ndarray):
+        """Forward kinematics of T poses (T, 6), (T, J, 3): rotations (T, J, 3, 3), positions (T, J, 3) of
+        the needed joints (zeros elsewhere), the root's factors R_z, R_z R_y (T, 3, 3) each, and each joint's
+        E_0 and E_0 E_1 (T, J, 3, 3) each.
+
+        The root's rotation R_z R_y R_x and its factors come from its angles' sines and cosines; each joint
+        slot's rotation from Rodrigues' formula (I + K²) + sin θ K − cos θ K² with the slot's constant axis
+        matrix K; the world transforms by ⌈log₂ depth⌉ pointer-jumping steps over stacked 4×4 homogeneous
+        transforms (three steps for the CMU tree) instead of one step per tree level.
+        """
+        g = global_poses
+        n_poses = len(g)
+        cx, cy, cz = np.cos(g[:, 3:]).T
+        sx, sy, sz = np.sin(g[:, 3:]).T
+        czy, szy = cz * sy, sz * sy
+        rz = np.zeros((n_poses, 3, 3))
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cz, -sz, sz, cz, 1.0
+        rzy = np.empty((n_poses, 3, 3))
+        rzy[:, 0, 0], rzy[:, 0, 1], rzy[:, 0, 2] = cz * cy, -sz, czy
+        rzy[:, 1, 0], rzy[:, 1, 1], rzy[:, 1, 2] = sz * cy, cz, szy
+        rzy[:, 2, 0], rzy[:, 2, 1], rzy[:, 2, 2] = -sy, 0.0, cy
+        needed = self._needed_joints
+        k = len(needed)
+        t = np.repeat(self._fk_template[None], n_poses, axis=0)
+        rzyx = t[:, 0, :3, :3]  # R_z R_y R_x
+        rzyx[:, 0, 0], rzyx[:, 0, 1], rzyx[:, 0, 2] = cz * cy, czy * sx - sz * cx, czy * cx + sz * sx
+        rzyx[:, 1, 0], rzyx[:, 1, 1], rzyx[:, 1, 2] = sz * cy, szy * sx + cz * cx, szy * cx - cz * sx
+        rzyx[:, 2, 0], rzyx[:, 2, 1], rzyx[:, 2, 2] = -sy, cy * sx, cy * cx
+        e = np.sin(joint_angles)[..., None, None] * self._k1  # (T, J, 3, 3, 3): Rodrigues per slot
+        e += np.cos(joint_angles)[..., None, None] * self._neg_k2
+        e += self._rodrigues_base
+        e01 = e[:, :, 0] @ e[:, :, 1]
+        rest = needed[1:]  # the root (compact index 0) turns by G, not by its own angles
+        np.matmul(e01[:, rest], e[:, rest, 2], out=t[:, 1:k, :3, :3])
+        t[:, 0, :3, 3] = g[:, :3] + self.skeleton.offsets[0]
+        for ptr in self._fk_steps:
+            t = t[:, ptr] @ t
+        n = self.skeleton.n_joints
+        rot = np.zeros((n_poses, n, 3, 3))
+        pos = np.zeros((n_poses, n, 3))
+        rot[:, needed] = t[:, :k, :3, :3]
+        pos[:, needed] = t[:, :k, :3, 3]
+        return rot, pos, (rz, rzy), (e[:, :, 0], e01)
 
     def _dof_twists(self, rot, pos, factors, partial, dofs: np.ndarray) -> np.ndarray:
         """(6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``.
@@ -334,20 +424,22 @@ class BodyModel:
         exp(E')ᵀ @ weights = f^b. (The expansion costs accuracy: E' is exact to about 1e-12, against 1e-14
         for the per-primitive evaluation of :meth:`_fields_and_distances`.)
 
-        Returns coef (P, 10), weights (P, B), the root position p_root (3,) and the centres d (P, 3).
+        Returns coef (P, 10), weights (P, B), the root position p_root (3,) and the centres d (P, 3); for
+        T poses at once (rot (T, J, 3, 3), pos (T, J, 3)), coef (T, P, 10), p_root (T, 3) and d (T, P, 3).
         """
         const, weights = self._attach_constants(max_distance_m)
         pj = self.primitives.joint
-        rj = rot[pj]
-        root = pos[0]
-        d = pos[pj] - root + (rj @ self.primitives.centres[:, :, None])[:, :, 0]
-        m = rj @ self._metric_bone_a @ rj.transpose(0, 2, 1)  # (P, 3, 3): −a_i M_i
-        md = (m @ d[:, :, None])[:, :, 0]
-        coef = np.empty((self._n_prim, 10))
-        np.multiply(np.take(m.reshape(-1, 9), self._upper, axis=1), self._upper_factor, out=coef[:, :6])
-        np.multiply(md, -2.0, out=coef[:, 6:9])
-        coef[:, 9] = (d * md).sum(axis=1)
-        coef[:, 9] += const
+        rj = rot[..., pj, :, :]
+        root = pos[..., 0, :]
+        d = pos[..., pj, :] - root[..., None, :] + (rj @ self.primitives.centres[:, :, None])[..., 0]
+        m = rj @ self._metric_bone_a @ np.swapaxes(rj, -1, -2)  # (…, P, 3, 3): −a_i M_i
+        md = (m @ d[..., None])[..., 0]
+        coef = np.empty(d.shape[:-1] + (10,))
+        np.multiply(np.take(m.reshape(*m.shape[:-2], 9), self._upper, axis=-1), self._upper_factor,
+                    out=coef[..., :6])
+        np.multiply(md, -2.0, out=coef[..., 6:9])
+        coef[..., 9] = (d * md).sum(axis=-1)
+        coef[..., 9] += const
         return coef, weights, root, d
 
     @staticmethod
@@ -360,37 +452,69 @@ class BodyModel:
         return out
 
     def _attach_points(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray, max_distance_m: float,
-                       chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+                       chunk: int = 2048, form: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 3 for points x (N, 3): the part (N,) (−1 for outliers) and f^b (N,) of the part nearest C.
 
         Every primitive's exponent comes from one (P, 10) @ (10, n) product (:meth:`_attach_form`), then
-        one exp and one (n, P) @ (P, B) product give the fields; no per-primitive temporaries. Outliers:
-        a point with E'_i ≥ 0 for some i is within ``max_distance_m`` (:meth:`_attach_form`); for the others
-        (every ρ_i > 1) the radial distances |q_i| (1 − 1/ρ_i) come from the same features, with
-        ρ_i² = (a_i + s_i − E'_i) / a_i and |q_i|² = |Y − d_i|², the squared distance to the centre.
+        one exp and one (B, P) @ (P, n) product give the fields; no per-primitive temporaries. The argmin over
+        parts is one integer min: |f^b − C| ≥ 0, as float32 bits, orders like its value, so with the part
+        index written into its lowest bits the smallest key names the part (near-ties closer than 2⁻¹⁹
+        relative broken by index). Outliers: a point with E'_i ≥ 10⁻³ for some i is within
+        ``max_distance_m`` (:meth:`_attach_form`); for the others (every ρ_i > 1 or nearly) the radial
+        distances |q_i| (1 − 1/ρ_i) come from the same features, with ρ_i² = (a_i + s_i − E'_i) / a_i and
+        |q_i|² = |Y − d_i|², the squared distance to the centre.
+
+        In float32: this decides a discrete attachment and values the line search's merit, where a relative
+        error of ~10⁻⁴ in f^b (from the expansion's cancellation, |E'_i| terms of a few hundred) is harmless
+        (the merit of a frame moves by ~10⁻⁶ relative), and it halves the time of the solver's most frequent
+        kernel. The residuals and Jacobians of the normal equations stay float64 (:meth:`_attached_field`).
+        ``form``: :meth:`_attach_form`'s result for this pose, when already computed (then rot, pos unused).
         """
-        coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
+        coef, weights, root, centres = form if form is not None else self._attach_form(rot, pos, max_distance_m)
         n, n_parts = len(x), weights.shape[1]
+        # float32 pays from a few hundred points; below, the float64 path (no faint points to redo) is faster
+        real, whole = (np.float32, np.int32) if n >= _FLOAT32_POINTS else (np.float64, np.int64)
+        coef_r = coef.astype(real, copy=False)
+        weights_r = np.ascontiguousarray(weights.T, dtype=real) if real is np.float32 else None  # (B, P)
+        low = (1 << max(1, (n_parts - 1).bit_length())) - 1
+        code, faint_key = self._key_constants(real, whole, n_parts, low)
         part = np.empty(n, dtype=np.intp)
-        f_part = np.empty(n)
+        f_part = np.empty(n, dtype=real)
         near = np.empty(n, dtype=bool)
-        yt = (x - root).T
-        phi = np.empty((10, min(chunk, n)))
+        faint = np.zeros(n, dtype=bool) if real is np.float32 else None
+        yt = np.empty((3, n), dtype=real)
+        np.subtract(x.T, root[:, None], out=yt, casting="same_kind")
+        phi = np.empty((10, min(chunk, n)), dtype=real)
         phi[9] = 1.0
-        row = np.arange(min(chunk, n)) * n_parts
+        dev = np.empty((n_parts, min(chunk, n)), dtype=real)
+        column = np.arange(min(chunk, n))
         for i in range(0, n, chunk):
             y = yt[:, i:i + chunk]
             m = y.shape[1]
-            e = coef @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
-            np.greater_equal(e.max(axis=0), 0.0, out=near[i:i + m])
-            np.maximum(e, -600.0, out=e)  # exp is several times slower where it underflows
-            np.exp(e, out=e)
-            f = e.T @ weights  # (m, B): f^b
-            dev = np.subtract(f, self.level)
-            np.abs(dev, out=dev)
-            p = np.argmin(dev, axis=1)
+            e = coef_r @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
+            np.greater_equal(e.max(axis=0), 1e-3, out=near[i:i + m])
+            if real is np.float64:
+                np.maximum(e, -600.0, out=e)  # float64 exp is several times slower where it underflows
+            np.exp(e, out=e)  # float32's underflows to 0 without slowing
+            if real is np.float64:  # few points: argmin over the (m, B) fields, the fewest calls
+                f = e.T @ weights  # (m, B): f^b
+                p = np.argmin(np.abs(f - self.level), axis=1)
+                part[i:i + m] = p
+                f_part[i:i + m] = f[column[:m], p]
+                continue
+            f = weights_r @ e  # (B, m): f^b
+            d = np.subtract(f, self.level, out=dev[:, :m])
+            np.abs(d, out=d)
+            key = d.view(whole)
+            key &= ~low
+            key |= code
+            p = key.min(axis=0)
+            faint[i:i + m] = p >= faint_key
+            p &= low
             part[i:i + m] = p
-            np.take(f, row[:m] + p, out=f_part[i:i + m], mode="clip")  # indices valid; "raise" would buffer out
+            p *= m
+            p += column[:m]
+            np.take(f.reshape(-1), p, out=f_part[i:i + m], mode="clip")  # indices valid; "raise" would buffer
         far = np.flatnonzero(~near)
         n_prim = self._n_prim
         if len(far):
@@ -400,17 +524,41 @@ class BodyModel:
             dist_coef[n_prim:, :3] = 1.0
             dist_coef[n_prim:, 6:9] = -2.0 * centres
             dist_coef[n_prim:, 9] = (centres * centres).sum(axis=1)
+            dist_coef = dist_coef.astype(real)
         for i in range(0, len(far), chunk):
             idx = far[i:i + chunk]
-            ph = np.empty((10, len(idx)))
+            ph = np.empty((10, len(idx)), dtype=real)
             ph[9] = 1.0
             r2 = dist_coef @ self._quadratic_features(yt[:, idx], ph)  # (2P, m)
-            np.sqrt(r2, out=r2)  # outside every ellipsoid: ρ_i > 1 and |q_i| ≥ r_min,i ρ_i > 0
+            np.maximum(r2, 1e-12, out=r2)  # ρ_i ≳ 1 and |q_i| ≥ r_min,i ρ_i > 0 here; guards rounding only
+            np.sqrt(r2, out=r2)
             q, rho = r2[n_prim:], r2[:n_prim]
             np.divide(q, rho, out=rho)
             q -= rho  # |q_i| (1 − 1/ρ_i)
             part[idx[q.min(axis=0) > max_distance_m]] = -1
-        return part, f_part
+        faint_idx = np.flatnonzero(faint & (part >= 0)) if faint is not None else ()  # outliers stay outliers
+        if len(faint_idx):  # every field below 10⁻³: float32's 1 − f^b cannot tell them apart; redo in float64
+            ph = np.empty((10, len(faint_idx)))
+            ph[9] = 1.0
+            e = coef @ self._quadratic_features(yt[:, faint_idx].astype(float), ph)
+            np.maximum(e, -600.0, out=e)
+            f = np.exp(e, out=e).T @ weights  # (k, B)
+            p = np.argmin(np.abs(f - self.level), axis=1)
+            part[faint_idx] = p
+            f_part[faint_idx] = f[np.arange(len(p)), p]
+        return part, f_part.astype(float, copy=False)
+
+    _key_cache: dict = {}
+
+    @staticmethod
+    def _key_constants(real, whole, n_parts: int, low: int) -> tuple[np.ndarray, np.ndarray]:
+        """The part codes (B, 1) and the key of |f − C| = 1 − 10⁻³ for :meth:`_attach_points` keys."""
+        key = (real, n_parts)
+        hit = BodyModel._key_cache.get(key)
+        if hit is None:
+            hit = BodyModel._key_cache[key] = (np.arange(n_parts, dtype=whole)[:, None],
+                                               np.array(1.0 - 1e-3, dtype=real).view(whole) & ~low)
+        return hit
 
     def _fields_and_distances(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray,
                               chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
@@ -469,6 +617,90 @@ class BodyModel:
             return 0.0, np.zeros(0, dtype=int)
         attachment, r = self.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
         return (float(r @ r) + (len(points) - len(r)) * float(self.level) ** 2) / len(points), attachment
+
+    def attached_costs(self, global_poses: np.ndarray, joint_angles: np.ndarray, clouds: list[np.ndarray],
+                       max_distance_m: float) -> tuple[np.ndarray, list[np.ndarray]]:
+        """:meth:`attached_cost` of T poses, G (T, 6) and Θ (T, J, 3), each with its cloud (T × (N_t, 3)):
+        the costs (T,) and attachments (T × (N_t,)), the kinematics and attachment forms of all poses computed
+        in one vectorised pass (a sequence's merit evaluates every frame at once)."""
+        g = np.asarray(global_poses, dtype=float)
+        a = np.asarray(joint_angles, dtype=float)
+        if g.shape != (len(clouds), 6) or a.shape != (len(clouds), self.skeleton.n_joints, 3):
+            raise InputError(f"global_poses, joint_angles: expected ({len(clouds)}, 6) and "
+                             f"({len(clouds)}, {self.skeleton.n_joints}, 3), found {g.shape} and {a.shape}")
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        costs = np.zeros(len(clouds))
+        attachments = [np.zeros(0, dtype=int)] * len(clouds)
+        used = [t for t, c in enumerate(clouds) if len(c)]
+        if not used:
+            return costs, attachments
+        self.prefetch_kinematics(g[used], a[used])
+        kinematics = [self._kinematics(g[t], a[t]) for t in used]
+        coef, weights, root, centres = self._attach_form(np.stack([k[0] for k in kinematics]),
+                                                         np.stack([k[1] for k in kinematics]), max_distance_m)
+        for i, t in enumerate(used):
+            x = np.asarray(clouds[t], dtype=float)
+            part, f_part = self._attach_points(x, None, None, max_distance_m,
+                                               form=(coef[i], weights, root[i], centres[i]))
+            r = f_part[part >= 0] - self.level
+            costs[t] = (float(r @ r) + (len(x) - len(r)) * float(self.level) ** 2) / len(x)
+            attachments[t] = part
+        return costs, attachments
+
+    def rigidly_attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                              max_distance_m: float) -> tuple[float, np.ndarray]:
+        """:meth:`attached_cost` for calls that change only G (the recursive global pose): Eq. 3 does not
+        change when body and points move together, so the body is posed once at G = 0 (its attachment form
+        kept for the last few joint angles) and the points are brought into its frame,
+        X' = R(G)ᵀ (X − p_root(G)) + p_root(0), instead of posing the body at every G."""
+        g, a, x = self._check(global_pose, joint_angles, points)
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        if len(x) == 0:
+            return 0.0, np.zeros(0, dtype=int)
+        key = a.tobytes() + np.float64(max_distance_m).tobytes()
+        form = self._rigid_forms.get(key)
+        if form is None:
+            rot, pos, _, _ = self._kinematics(np.zeros(6), a)
+            form = self._attach_form(rot, pos, max_distance_m)
+            if len(self._rigid_forms) >= 4:
+                self._rigid_forms.pop(next(iter(self._rigid_forms)))
+            self._rigid_forms[key] = form
+        offset = self.skeleton.offsets[0]
+        moved = (x - (g[:3] + offset)) @ _root_rotation(g) + offset
+        part, f_part = self._attach_points(moved, None, None, max_distance_m, form=form)
+        res = f_part[part >= 0] - self.level
+        return (float(res @ res) + (len(x) - len(res)) * float(self.level) ** 2) / len(x), part
+
+    def attached_cost_table(self, global_poses: np.ndarray, joint_angles: np.ndarray, clouds: list[np.ndarray],
+                            max_distance_m: float) -> np.ndarray:
+        """:meth:`attached_cost` of every frame t (G_t (T, 6), cloud T × (N_t, 3)) with every angle set k
+        (Θ_k (K, J, 3)): the table (T, K) of a phase search. As in :meth:`rigidly_attached_cost`, the body is
+        posed at G = 0 once per angle set and each frame's points are moved into its frame once; no forward
+        kinematics per (t, k)."""
+        g = np.asarray(global_poses, dtype=float).reshape(-1, 6)
+        a = np.asarray(joint_angles, dtype=float)
+        if len(g) != len(clouds) or a.ndim != 3 or a.shape[1:] != (self.skeleton.n_joints, 3):
+            raise InputError(f"global_poses, joint_angles: expected ({len(clouds)}, 6) and "
+                             f"(K, {self.skeleton.n_joints}, 3), found {g.shape} and {a.shape}")
+        if not max_distance_m > 0:
+            raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
+        rot, pos, _, _ = self._kinematics_many(np.zeros((len(a), 6)), a)
+        coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
+        offset = self.skeleton.offsets[0]
+        table = np.zeros((len(g), len(a)))
+        for t, cloud in enumerate(clouds):
+            x = np.asarray(cloud, dtype=float)
+            if len(x) == 0:
+                continue
+            moved = (x - (g[t, :3] + offset)) @ _root_rotation(g[t]) + offset
+            for k in range(len(a)):
+                part, f_part = self._attach_points(moved, None, None, max_distance_m,
+                                                   form=(coef[k], weights, root[k], centres[k]))
+                r = f_part[part >= 0] - self.level
+                table[t, k] = (float(r @ r) + (len(x) - len(r)) * float(self.level) ** 2) / len(x)
+        return table
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
@@ -578,12 +810,30 @@ class BodyModel:
         and J_dofs (n, K) with respect to ``joint_angles[j, slot]`` for each (j, slot) in ``dofs``
         (analytic, through forward kinematics; the root's own angles get zero columns)."""
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
+        d = self._check_dofs(dofs)
+        x, att, mask = self._select_attached(x, att)
+        r, screw, twists = self._screws(g, a, x, att, d)
+        j_global = np.empty((len(x), 6))
+        j_global[:, :3] = -screw[:3].T
+        j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
+        j_dofs = self._masked_dof_jacobian(screw.T, twists[:, 3:], att, self._dof_part_mask(d))
+        w = self._weights(weights, mask, len(x))
+        if w is not None:
+            r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
+        return r, j_global, j_dofs
+
+    def _check_dofs(self, dofs: list[tuple[int, int]]) -> np.ndarray:
         d = np.asarray(dofs, dtype=int).reshape(-1, 2)
         if len(d) and (d[:, 0].min() < 0 or d[:, 0].max() >= self.skeleton.n_joints
                        or d[:, 1].min() < 0 or d[:, 1].max() > 2):
             raise InputError(f"dofs: expected (joint in [0, {self.skeleton.n_joints}), slot in 0..2) pairs, "
                              f"found {dofs!r}")
-        x, att, mask = self._select_attached(x, att)
+        return d
+
+    def _screws(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, att: np.ndarray,
+                d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Residuals f^b − C (n,) of the attached points x (n, 3), their screws [g; X × g] (6, n) (g = ∇_X f^b)
+        and the DOF twists (6, 3 + K) of :meth:`_dof_twists` (module docstring, "Jacobian")."""
         rot, pos, factors, partial = self._kinematics(g, a)
         f, grad = self._attached_field(x, att, self._field_table(rot, pos), gradient=True)
         r = f - self.level
@@ -594,14 +844,47 @@ class BodyModel:
         screw[3] = xt[1] * grad[2] - xt[2] * grad[1]
         screw[4] = xt[2] * grad[0] - xt[0] * grad[2]
         screw[5] = xt[0] * grad[1] - xt[1] * grad[0]
-        j_global = np.empty((len(x), 6))
-        j_global[:, :3] = -grad.T
-        j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
-        j_dofs = self._masked_dof_jacobian(screw.T, twists[:, 3:], att, self._dof_part_mask(d))
-        w = self._weights(weights, mask, len(x))
-        if w is not None:
-            r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
-        return r, j_global, j_dofs
+        return r, screw, twists
+
+    def normal_statistics(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
+                          attachment: np.ndarray, dofs: list[tuple[int, int]]
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Eq. 4's residuals and its Gauss–Newton normal equations without the Jacobian (§4.4).
+
+        Row i of J = [J_global, J_dofs] (:meth:`residuals_and_jacobian`) is s_iᵀ E_b, s_i = [g; X × g] the
+        point's screw and E_b (6, 6 + K) the twists of (tx, ty, tz, θx, θy, θz, dofs…) with the DOFs that do
+        not move the point's part b zeroed. So JᵀJ = Σ_b E_bᵀ H_b E_b and Jᵀr = Σ_b E_bᵀ S_b with the part
+        moments H_b = Σ_{i∈b} s_i s_iᵀ and S_b = Σ_{i∈b} r_i s_i: O(36 n) work a frame instead of O(n K²).
+
+        Returns r (n,) as :meth:`residuals` (attached points, their order), E (B, 6, 6 + K), H (B, 6, 6),
+        S (B, 6).
+        """
+        g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
+        d = self._check_dofs(dofs)
+        x, att, _ = self._select_attached(x, att)
+        n_parts = len(self.part_names)
+        k = len(d)
+        moments = np.zeros((n_parts, 6, 6))
+        weighted = np.zeros((n_parts, 6))
+        twists_b = np.empty((n_parts, 6, 6 + k))
+        order = np.argsort(att.astype(np.int8 if n_parts < 128 else np.int32), kind="stable")  # int8: radix sort
+        x, att = np.take(x, order, axis=0), att[order]
+        r_sorted, screw, twists = self._screws(g, a, x, att, d)
+        ends = np.cumsum(np.bincount(att, minlength=n_parts))
+        start = 0
+        for b in range(n_parts):
+            if ends[b] > start:
+                block = screw[:, start:ends[b]]
+                np.matmul(block, block.T, out=moments[b])
+                np.matmul(block, r_sorted[start:ends[b]], out=weighted[b])
+            start = ends[b]
+        twists_b[:, :3, :3] = -np.eye(3)
+        twists_b[:, 3:, :3] = 0.0
+        twists_b[:, :, 3:6] = twists[:, :3]
+        np.multiply(twists[None, :, 3:], self._dof_part_mask(d)[:, None, :], out=twists_b[:, :, 6:])
+        r = np.empty(len(r_sorted))
+        r[order] = r_sorted
+        return r, twists_b, moments, weighted
 
     def objective(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                   attachment: np.ndarray) -> float:

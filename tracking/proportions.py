@@ -4,8 +4,9 @@ Beyond the paper (which used a body model fitted beforehand): the generic skelet
 gets every bone length wrong by a few per cent, which costs centimetres of joint error. With the poses of
 a first batch fit held, we fit s = (log-scales of segment groups, a common vertical offset of the root)
 to Eq. 7 by Levenberg–Marquardt. The few (≤ 7) shape parameters each change the whole skeleton, so their
-Jacobian columns are taken by central differences of the exact residuals (7 × 2 evaluations of Eq. 7
-per iteration, cheap next to the pose fit; the pose Jacobians stay analytic). A Gaussian prior on the
+Jacobian columns are taken by forward differences of the exact residuals (one evaluation of Eq. 7 per
+parameter and iteration, on :meth:`BodyModel.resized` bodies, cheap next to the pose fit; the pose
+Jacobians stay analytic). A Gaussian prior on the
 log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions.
 
 Groups (left and right alike): pelvis width (hip joints), thigh (hip → knee), shank (knee → ankle),
@@ -56,10 +57,15 @@ def sole_heights(body: BodyModel, global_poses: np.ndarray, joint_angles: np.nda
 
     The lowest point of an ellipsoid with centre c and semi-axes M = R·A·diag(r) is c_z − ‖Mᵀ e_z‖.
     """
+    rotations, positions = forward_kinematics(body.skeleton, global_poses, joint_angles)
+    return _soles(body, rotations, positions)
+
+
+def _soles(body: BodyModel, rotations: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """:func:`sole_heights` from the joints' world rotations (T, J, 3, 3) and positions (T, J, 3)."""
     prims = body.primitives
     feet = [body.part_names.index(n) for n in FOOT_PARTS if n in body.part_names]
     sel = np.flatnonzero(np.isin(prims.part, feet))
-    rotations, positions = forward_kinematics(body.skeleton, global_poses, joint_angles)
     r = rotations[:, prims.joint[sel]]                                   # (T, P, 3, 3)
     centre_z = positions[:, prims.joint[sel], 2] + np.einsum("tpk,pk->tp", r[:, :, 2, :], prims.centres[sel])
     axes_z = np.einsum("tpk,pkl->tpl", r[:, :, 2, :], prims.axes[sel]) * prims.radii[sel][None]   # (T, P, 3)
@@ -96,36 +102,53 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     pick = np.array(usable)[np.unique(np.linspace(0, len(usable) - 1, min(frames, len(usable))).astype(int))]
     n_groups = len(SEGMENT_GROUPS) + 2   # segment groups, then trunk and limb girth
     attachments: list[np.ndarray] = []
+    base = BodyModel(skeleton, shape)
+    built: dict[bytes, BodyModel] = {}  # the last body built (the root offset x[-1] changes no body)
+    last: dict[bytes, np.ndarray] = {}  # the last residuals (the solver asks for them twice at each x)
+    angles = joint_angles[pick]
 
     def unpack(x):
         g = global_poses[pick].copy()
         g[:, 2] += x[n_groups]
-        return BodyModel(rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1])), g
+        key = x[:n_groups].tobytes()
+        if key not in built:
+            built.clear()
+            built[key] = base.resized(rescale(skeleton, x[:n_groups - 2]),
+                                      regirth(shape, x[n_groups - 2], x[n_groups - 1]))
+        body = built[key]
+        body.prefetch_kinematics(g, angles)
+        return body, g
 
     def reattach(x):
         body, g = unpack(x)
         attachments[:] = [body.attach(g[k], joint_angles[t], clouds[t], max_distance_m=max_distance_m)
                           for k, t in enumerate(pick)]
+        last.clear()  # the residuals depend on the attachment
 
     def residuals(x):
+        key = x.tobytes()
+        if key in last:
+            return last[key]
         body, g = unpack(x)
         parts = [body.residuals(g[k], joint_angles[t], clouds[t], attachments[k]) / np.sqrt(
             max(len(attachments[k][attachments[k] >= 0]), 1)) for k, t in enumerate(pick)]
         parts.append(x[:n_groups] / prior_sigma * 0.1)
         # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
-        soles = np.sort(sole_heights(body, g, joint_angles[pick]))[: max(1, len(pick) // 3)]
-        parts.append(floor_weight * soles)
-        return np.concatenate(parts)
+        kinematics = [body._kinematics(g[k], angles[k]) for k in range(len(pick))]  # prefetched by unpack
+        heights = _soles(body, np.stack([kin[0] for kin in kinematics]), np.stack([kin[1] for kin in kinematics]))
+        parts.append(floor_weight * np.sort(heights)[: max(1, len(pick) // 3)])
+        last.clear()
+        last[key] = np.concatenate(parts)
+        return last[key]
 
     def residuals_and_jacobian(x):
         r = residuals(x)
         jac = np.empty((len(r), len(x)))
+        h = 1e-5
         for i in range(len(x)):
-            h = 1e-4
-            xp, xm = x.copy(), x.copy()
+            xp = x.copy()
             xp[i] += h
-            xm[i] -= h
-            jac[:, i] = (residuals(xp) - residuals(xm)) / (2 * h)
+            jac[:, i] = (residuals(xp) - r) / h
         return r, jac
 
     x0 = np.zeros(n_groups + 1)

@@ -12,7 +12,8 @@ hook re-attaches after every accepted step; the next cost is then measured with 
 Converged when the relative decrease of the cost or the relative step is below tolerance.
 
 With a ``merit(x)`` (the problem's true objective, its points re-attached at ``x``), an accepted step is
-then lengthened (2δ, 4δ, … up to ``max_extrapolation``·δ) while the merit keeps decreasing: the
+then lengthened (2δ, 4δ, … up to ``max_extrapolation``·δ, starting from the previous step's lengthening,
+see ``_lengthen``) while the merit keeps decreasing: the
 attachment moves with the pose, and the Gauss–Newton step of the fixed-attachment residuals undershoots —
 points far outside the skin sit where the field has flattened (f ≈ 0), barely pull, and without it the
 pose creeps towards them by one or two per cent of the cost per iteration.
@@ -24,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -46,12 +48,37 @@ class Result:
         return self.status > 0
 
 
-def _solve(jtj, g: np.ndarray, damping: float) -> np.ndarray:
+def _banded_solve(a: sp.spmatrix, rhs: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """a x = rhs for a symmetric positive definite sparse ``a`` that is banded once its unknowns are put in
+    ``order`` (a permutation): a banded Cholesky (LAPACK pbsv) of the (bandwidth + 1, n) upper band.
+    LinAlgError when ``a`` is not positive definite."""
+    n = len(rhs)
+    inverse = np.empty(n, dtype=np.intp)
+    inverse[order] = np.arange(n)
+    coo = a.tocoo()
+    row, col = inverse[coo.row], inverse[coo.col]
+    upper = row <= col
+    row, col = row[upper], col[upper]
+    width = int((col - row).max(initial=0))
+    band = np.zeros((width + 1, n))
+    band[width + row - col, col] = coo.data[upper]
+    y = sla.solveh_banded(band, rhs[order], check_finite=False)
+    out = np.empty(n)
+    out[order] = y
+    return out
+
+
+def _solve(jtj, g: np.ndarray, damping: float, band_order: np.ndarray | None = None) -> np.ndarray:
     if sp.issparse(jtj):
         d = jtj.diagonal()
         scale = np.maximum(d, 1e-9 * max(float(d.max(initial=0.0)), 1e-12))
-        a = (jtj + sp.diags(damping * scale)).tocsc()
-        return spla.spsolve(a, -g)
+        a = jtj + sp.diags(damping * scale)
+        if band_order is not None:
+            try:
+                return _banded_solve(a, -g, band_order)
+            except np.linalg.LinAlgError:
+                pass
+        return spla.spsolve(a.tocsc(), -g)
     d = np.diag(jtj)
     scale = np.maximum(d, 1e-9 * max(float(d.max(initial=0.0)), 1e-12))
     a = jtj + np.diag(damping * scale)
@@ -62,18 +89,32 @@ def _solve(jtj, g: np.ndarray, damping: float) -> np.ndarray:
 
 
 def _lengthen(merit: Callable[[np.ndarray], float], x: np.ndarray, step: np.ndarray, longest: float,
-              nfev: int) -> tuple[np.ndarray, int]:
-    """x + s·δ for the s in 1, 2, 4, … ≤ ``longest`` after which ``merit`` stops decreasing."""
-    best, best_scale, scale = merit(x + step), 1.0, 2.0
+              first: float, reference: float | None, nfev: int, grow: bool = True
+              ) -> tuple[np.ndarray, float, float, int]:
+    """x + s·δ for s among 1, 2, 4, … ≤ ``longest``: from ``first`` (the scale the previous step chose),
+    doubled while ``merit`` keeps decreasing; halved instead (down to 1) while the merit at ``first`` is not
+    below ``reference`` (the merit at x, when known) and keeps decreasing. Returns the point, its scale, its
+    merit and the evaluation count. Late steps of one problem tend to want the same lengthening (about 2×
+    in the batch fits), so starting there saves one merit evaluation (a re-attachment of every frame) a
+    step. ``grow=False``: no doubling tried."""
+    scale = min(max(first, 1.0), longest)
+    best = merit(x + scale * step)
     nfev += 1
-    while scale <= longest:
-        value = merit(x + scale * step)
+    grown = False
+    while grow and 2.0 * scale <= longest:
+        value = merit(x + 2.0 * scale * step)
         nfev += 1
         if not value < best:
             break
-        best, best_scale = value, scale
-        scale *= 2.0
-    return x + best_scale * step, nfev
+        best, scale, grown = value, 2.0 * scale, True
+    if not grown and reference is not None and not best < reference:
+        while scale > 1.0:
+            value = merit(x + 0.5 * scale * step)
+            nfev += 1
+            if not value < best:
+                break
+            best, scale = value, 0.5 * scale
+    return x + scale * step, scale, best, nfev
 
 
 def levenberg_marquardt(
@@ -90,12 +131,17 @@ def levenberg_marquardt(
     max_retries: int = 8,
     merit: Callable[[np.ndarray], float] | None = None,
     max_extrapolation: float = 8.0,
+    extrapolate_from_last: bool = False,
+    band_order: np.ndarray | None = None,
 ) -> Result:
     """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method.
 
     ``normal_equations(x) -> (r, JᵀJ, Jᵀr)`` may replace ``residuals_and_jacobian`` for problems that
     assemble the normal equations block by block without forming J. ``merit(x)``: see the module
-    docstring.
+    docstring; ``extrapolate_from_last``: start each lengthening from the previous step's (else from 1),
+    and try doubling it only every other step or after a step whose lengthening grew.
+    ``band_order``: a permutation of the unknowns that makes a sparse JᵀJ banded (e.g. frame by frame):
+    the steps are then solved by a banded Cholesky instead of a general sparse LU.
     """
     if (residuals_and_jacobian is None) == (normal_equations is None):
         raise ValueError("give exactly one of residuals_and_jacobian and normal_equations")
@@ -115,6 +161,7 @@ def levenberg_marquardt(
     cost = 0.5 * float(r @ r)
     history = [cost]
     damping = initial_damping
+    scale, merit_x, grew = 1.0, None, False  # the last lengthening, the merit at x (see _lengthen)
     status, message = 0, "maximum number of iterations reached"
     iteration = 0
     while iteration < max_iterations:
@@ -124,7 +171,7 @@ def levenberg_marquardt(
             break
         accepted = False
         for _ in range(max_retries):
-            step = _solve(jtj, g, damping)
+            step = _solve(jtj, g, damping, band_order)
             x_new = x + step
             r_new = residuals(x_new)
             nfev += 1
@@ -137,7 +184,11 @@ def levenberg_marquardt(
             status, message = 2, "no decrease along the damped step (at a minimum)"
             break
         if merit is not None:
-            x_new, nfev = _lengthen(merit, x, step, max_extrapolation, nfev)
+            previous = scale
+            grow = not extrapolate_from_last or iteration % 2 == 1 or grew
+            x_new, scale, merit_x, nfev = _lengthen(merit, x, step, max_extrapolation,
+                                                    scale if extrapolate_from_last else 1.0, merit_x, nfev, grow)
+            grew = scale > previous
         decrease = (cost - cost_new) / max(cost, 1e-300)
         small_step = np.linalg.norm(x_new - x) <= xtol * (np.linalg.norm(x) + xtol)
         x = x_new

@@ -67,6 +67,7 @@ def _no_progress(stage: str, done: int, total: int) -> None:
 
 PROPORTION_POINTS = 1000  # points a frame for the segment-length fit (12 frames, a few shape parameters)
 RECURSIVE_POINTS = 800    # points a frame for the recursive global pose (it only starts the batch fit)
+REFINE_FTOL = 5e-4        # the refinement stops below this relative decrease a step (its last steps gain ~0.03 %)
 PHASE_POINTS = 200     # points a frame for the phase search
 PHASE_SAMPLES = 24     # phases per cycle in the phase search's cost table
 SPEED_SCALE = 0.5      # leg-normalised speed (1/s) outside an activity's range that costs one table spread
@@ -454,7 +455,7 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
             start[2:] = previous[2:]
         problem = GlobalPoseProblem(body, clouds[t], angles[t], max_distance_m=options.max_distance_m)
         problem.reattach(start)
-        result = levenberg_marquardt(problem.residuals, problem.residuals_and_jacobian, start,
+        result = levenberg_marquardt(problem.residuals, None, start, normal_equations=problem.normal_equations,
                                      max_iterations=options.max_iterations, on_accept=problem.reattach,
                                      merit=problem.merit)
         g[t] = result.x
@@ -495,7 +496,7 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
     problem.reattach(x0)
     result = levenberg_marquardt(problem.residuals, None, x0, normal_equations=problem.normal_equations,
                                  max_iterations=options.max_iterations, on_accept=problem.reattach,
-                                 merit=problem.merit)
+                                 merit=problem.merit, extrapolate_from_last=True)
     g, mu, alpha_w = problem.unpack(result.x)
     return g.copy(), mu.copy(), alpha_w[window].copy(), result.iterations
 
@@ -662,8 +663,9 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         x = problem.pack(g[sl], theta[sl])
         problem.reattach(x)
         result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,
-                                     max_iterations=options.max_iterations, on_accept=problem.reattach,
-                                     merit=problem.merit)
+                                     max_iterations=options.max_iterations, ftol=REFINE_FTOL,
+                                     on_accept=problem.reattach, merit=problem.merit, extrapolate_from_last=True,
+                                     band_order=problem.band_order)
         g_c, theta_c = problem.unpack(result.x)
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], theta[keep_from:keep_to] = g_c[keep], theta_c[keep]

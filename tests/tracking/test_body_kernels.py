@@ -72,7 +72,8 @@ def test_attach_and_residuals_equals_the_two_calls(walk, seed):
     att, r = body.attach_and_residuals(g, a, x, max_distance_m=max_distance_m)
     np.testing.assert_array_equal(att, body.attach(g, a, x, max_distance_m=max_distance_m))
     assert r.shape == (np.count_nonzero(att >= 0),)
-    np.testing.assert_allclose(r, body.residuals(g, a, x, att), rtol=0, atol=1e-12)
+    # the attachment's fields are float32 (BodyModel._attach_points): ~1e-4 of C, a few micrometres
+    np.testing.assert_allclose(r, body.residuals(g, a, x, att), rtol=0, atol=5e-4)
 
 
 def test_attach_chunks_and_edge_cases():
@@ -86,7 +87,7 @@ def test_attach_chunks_and_edge_cases():
     for chunk in (1, 64, 699):
         part, f = body._attach_points(x, rot, pos, 0.1, chunk=chunk)
         np.testing.assert_array_equal(part, whole[0])
-        np.testing.assert_allclose(f, whole[1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f, whole[1], rtol=0, atol=5e-4)  # float32 products blocked differently
     att, r = body.attach_and_residuals(g, a, np.zeros((0, 3)))
     assert att.shape == (0,) and r.shape == (0,)
     far = np.full((3, 3), 50.0, dtype=np.float32)  # every exponent underflows
@@ -129,6 +130,21 @@ def test_kinematics_match_direct_products(walk, which):
             np.testing.assert_allclose(e01[j], ref0 @ _axis_rotation(axes[1], a[j, 1]), rtol=0, atol=1e-15)
 
 
+
+def test_prefetched_kinematics_equal_one_pose_at_a_time(walk):
+    motion, body = walk
+    rng = np.random.default_rng(12)
+    g = np.concatenate([rng.normal(scale=2.0, size=(5, 3)), rng.uniform(-np.pi, np.pi, size=(5, 3))], axis=1)
+    a = rng.uniform(-np.pi, np.pi, size=(5, body.skeleton.n_joints, 3))
+    fresh = BodyModel(motion.skeleton)
+    fresh.prefetch_kinematics(g, a)
+    assert len(fresh._fk_cache) == 5
+    for t in range(5):
+        one = body._kinematics_uncached(g[t], a[t])
+        many = fresh._kinematics(g[t], a[t])
+        for x, y in zip((one[0], one[1], *one[2], *one[3]), (many[0], many[1], *many[2], *many[3]), strict=True):
+            np.testing.assert_allclose(y, x, rtol=0, atol=1e-12)
+
 def test_jacobian_blocks_agree_with_small_calls(walk):
     """J_dofs is masked in row blocks (BodyModel._masked_dof_jacobian): a call on ~2600 points (several blocks)
     equals the stacked results of 100-point calls (one block each), rows being independent."""
@@ -144,3 +160,46 @@ def test_jacobian_blocks_agree_with_small_calls(walk):
     np.testing.assert_allclose(jg, np.vstack([p[1] for p in parts]), rtol=0, atol=1e-12)
     np.testing.assert_allclose(jd, np.vstack([p[2] for p in parts]), rtol=0, atol=1e-12)
     assert np.count_nonzero(jd) < 0.6 * jd.size  # the mask zeroes the DOFs that do not move a part
+
+
+def test_attached_costs_equal_one_frame_at_a_time(walk):
+    motion, body = walk
+    rng = np.random.default_rng(13)
+    scenes = [_scene(motion, body, rng, n=300) for _ in range(4)]
+    g = np.array([s[0] for s in scenes])
+    a = np.array([s[1] for s in scenes])
+    clouds = [s[2] for s in scenes]
+    clouds[2] = clouds[2][:0]
+    costs, attachments = body.attached_costs(g, a, clouds, 0.1)
+    for t in range(4):
+        cost, att = body.attached_cost(g[t], a[t], clouds[t], 0.1)
+        np.testing.assert_array_equal(attachments[t], att)
+        assert costs[t] == pytest.approx(cost, rel=1e-12, abs=1e-15)
+
+
+def test_rigidly_attached_cost_equals_attached_cost(walk):
+    motion, body = walk
+    rng = np.random.default_rng(14)
+    g, a, x = _scene(motion, body, rng, n=400)
+    for _ in range(3):
+        g_t = g + np.concatenate([rng.normal(scale=0.05, size=3), rng.normal(scale=0.2, size=3)])
+        cost, att = body.attached_cost(g_t, a, x, 0.1)
+        cost_r, att_r = body.rigidly_attached_cost(g_t, a, x, 0.1)
+        assert np.mean(att_r == att) > 0.998  # float32 fields: near-ties may go either way
+        assert cost_r == pytest.approx(cost, rel=1e-5)
+
+
+def test_attached_cost_table_equals_one_call_each(walk):
+    motion, body = walk
+    rng = np.random.default_rng(15)
+    scenes = [_scene(motion, body, rng, n=200) for _ in range(3)]
+    g = np.array([s[0] for s in scenes])
+    clouds = [s[2] for s in scenes]
+    clouds[1] = clouds[1][:0]
+    angles = np.array([s[1] for s in scenes] + [motion.rotations[5]])
+    table = body.attached_cost_table(g, angles, clouds, 0.2)
+    assert table.shape == (3, 4)
+    for t in range(3):
+        for k in range(4):
+            assert table[t, k] == pytest.approx(body.attached_cost(g[t], angles[k], clouds[t], 0.2)[0],
+                                                rel=1e-5, abs=1e-12)
