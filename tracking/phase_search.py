@@ -48,10 +48,10 @@ def phase_cost_table(body: BodyModel, model: MotionModel, clouds: list[np.ndarra
     phases = np.arange(n_phases) / n_phases
     angles = [model.joint_angles(model.theta(phases, alpha), body.skeleton) for alpha in coefficients]  # (K, J, 3)
     table = np.full((n_act, t_count, n_phases), np.nan)
-    for t in np.flatnonzero(~lost):
-        for a in range(n_act):
-            table[a, t] = [body.attached_cost(global_poses[t], angles[a][k], clouds[t], max_distance_m)[0]
-                           for k in range(n_phases)]
+    seen = np.flatnonzero(~lost)
+    for a in range(n_act):   # the body posed once per phase, each cloud moved into the root's frame once
+        table[a, seen] = body.attached_cost_table(global_poses[seen], angles[a], [clouds[t] for t in seen],
+                                                  max_distance_m)
     return table
 
 
