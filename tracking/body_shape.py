@@ -48,9 +48,6 @@ PART_JOINT_NAMES: dict[str, str] = {
 }
 
 
-SIGNED_PARAMETERS = frozenset({"trunk_forward"})
-
-
 @dataclass(frozen=True)
 class BodyShape:
     """Girth parameters of the soft-object body (dimensionless ratios unless the name ends in ``_per_m``).
@@ -63,9 +60,6 @@ class BodyShape:
     ``hand_width``, ``hand_thickness`` are full sizes as fractions of the forearm length; ``foot_width``,
     ``foot_height`` (ankle to sole) and ``heel_length`` (behind the ankle) are fractions of the foot
     length (ankle → toe tip).
-    ``trunk_forward``·S: how far the trunk's primitives (pelvis, abdomen, chest) sit in front of (> 0) or
-    behind (< 0) their default place about the spine — where a person's trunk lies about their skeleton
-    differs from body to body (the only signed parameter, |value| ≤ 0.3).
     ``field_sharpness_per_m`` (1/m): the field's gradient at the skin, |∇f| ≈ C·sharpness, which sets
     a_i (see :mod:`tracking.body`).
     """
@@ -96,7 +90,6 @@ class BodyShape:
     foot_width: float = 0.42
     foot_height: float = 0.32
     heel_length: float = 0.28
-    trunk_forward: float = 0.0
     field_sharpness_per_m: float = 60.0
 
     @classmethod
@@ -111,7 +104,7 @@ class BodyShape:
     @classmethod
     def from_dict(cls, data: dict) -> BodyShape:
         """Inverse of :meth:`to_dict`; missing keys take their defaults. InputError on unknown keys or
-        values that are not positive finite numbers (``trunk_forward``: finite, within ±0.3)."""
+        values that are not positive finite numbers."""
         if not isinstance(data, dict):
             raise InputError(f"body shape: expected a mapping of parameters, found {type(data).__name__}")
         known = {f.name for f in fields(cls)}
@@ -125,10 +118,7 @@ class BodyShape:
                 v = float(value)
             except (TypeError, ValueError) as e:
                 raise InputError(f"body shape: {key} must be a number, found {value!r}") from e
-            if key in SIGNED_PARAMETERS:
-                if not (np.isfinite(v) and abs(v) <= 0.3):
-                    raise InputError(f"body shape: {key} must lie within ±0.3, found {value!r}")
-            elif not (np.isfinite(v) and v > 0):
+            if not (np.isfinite(v) and v > 0):
                 raise InputError(f"body shape: {key} must be positive and finite, found {value!r}")
             values[key] = v
         return cls(**values)
@@ -196,16 +186,15 @@ def build_primitives(skeleton: Skeleton, shape: BodyShape) -> Primitives:
 
     # Trunk: long axis up the spine, second axis lateral (x).
     trunk = _frame(up, x)
-    ahead = -s.trunk_forward * spine * y   # the subject faces −Y at rest
-    pelvis_c = hips + 0.6 * np.dot(hip_mid - hips, up) * up + 0.03 * spine * y + ahead
+    pelvis_c = hips + 0.6 * np.dot(hip_mid - hips, up) * up + 0.03 * spine * y
     add("pelvis", pelvis_c, trunk, [0.5 * s.pelvis_height * spine, 0.5 * s.pelvis_width * hip_sep,
                                     0.5 * s.pelvis_depth * spine])
     spine1_p = pos["Spine1"]
-    add("abdomen", hips + 0.3 * spine * up + 0.02 * spine * y + ahead, trunk,
+    add("abdomen", hips + 0.3 * spine * up + 0.02 * spine * y, trunk,
         [0.46 * spine, 0.5 * s.waist_width * sh_sep, 0.5 * s.waist_depth * spine])
-    chest_c = spine1_p + 0.05 * spine * up + 0.02 * spine * y + ahead
+    chest_c = spine1_p + 0.05 * spine * up + 0.02 * spine * y
     add("chest", chest_c, trunk, [0.34 * spine, 0.5 * s.chest_width * sh_sep, 0.5 * s.chest_depth * spine])
-    add("chest", sh_mid + 0.02 * spine * up + 0.04 * spine * y + ahead, _frame(x, up),
+    add("chest", sh_mid + 0.02 * spine * up + 0.04 * spine * y, _frame(x, up),
         [0.5 * s.shoulder_width * sh_sep, 0.2 * spine, 0.3 * spine])
     # Head: skull above the Head joint, neck along Neck1 → Head.
     head_p = pos["Head"]

@@ -233,21 +233,3 @@ def test_blocked_products_and_empty_inputs():
     far = np.full((4, 3), 10.0, dtype=np.float32)
     att = body.attach(g, angles, far)
     assert np.all(att == -1) and body.objective(g, angles, far, att) == 0.0
-
-
-def test_trunk_forward_moves_only_the_trunk_and_is_validated():
-    from tracking.body_shape import build_primitives
-
-    skeleton = generic_skeleton(1.7)
-    base = build_primitives(skeleton, BodyShape())
-    moved = build_primitives(skeleton, BodyShape(trunk_forward=0.1))
-    trunk = np.isin(base.part, [PART_NAMES.index(p) for p in ("pelvis", "abdomen", "chest")])
-    shift = moved.centres - base.centres
-    assert np.allclose(shift[~trunk], 0.0)
-    # forward is −Y at rest, by 0.1 of the spine length (Hips → Neck1)
-    _, rest = forward_kinematics(skeleton, np.zeros(6), np.zeros((skeleton.n_joints, 3)))
-    spine = np.linalg.norm(rest[skeleton.index("Neck1")] - rest[skeleton.index("Hips")])
-    np.testing.assert_allclose(shift[trunk], np.tile([0.0, -0.1 * spine, 0.0], (trunk.sum(), 1)), atol=1e-12)
-    assert BodyShape.from_dict({"trunk_forward": -0.05}).trunk_forward == -0.05
-    with pytest.raises(InputError, match="trunk_forward"):
-        BodyShape.from_dict({"trunk_forward": 0.5})
