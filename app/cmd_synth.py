@@ -58,8 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="body height in metres (rest pose, soles to crown); the skeleton and its track are "
                    "scaled (default: the clip subject's own size)")
     g.add_argument("--body-shape", type=Path, default=None, metavar="JSON",
-                   help="girths of the body: a JSON object of BodyShape parameters (or another sequence's "
-                   "truth/body.json); missing parameters take the defaults")
+                   help="girths of the body: a JSON file holding an object of BodyShape parameters (or another "
+                   "sequence's truth/body.json); missing parameters take the defaults")
     g.add_argument("--body-model", choices=("soft", "capsules"), default=D.body_model,
                    help="the person rendered: soft = the tracker's own soft-object body (in-model); capsules = "
                    "a differently built surface on the same skeleton (tapered capsule limbs, rounded-box trunk "
