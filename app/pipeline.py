@@ -140,6 +140,17 @@ def track_clouds(clouds: list[np.ndarray], fps: float, model: MotionModel, job: 
     raise InputError(f"--method: unknown tracking method {job.method!r} (deterministic, particle, annealed)")
 
 
+def flag_partial_views(track: Track, frames_at_border) -> Track:
+    """The track with the flag "partly_out_of_view" on the frames where stereo found the person at the edge
+    of camera 0's image (their clouds miss part of the body, so their poses are less certain: 61–67 mm
+    against 17–22 mm in view in ``benchmarks/robustness.py``)."""
+    border = set(int(t) for t in frames_at_border)
+    if not border:
+        return track
+    flags = tuple(f + ("partly_out_of_view",) if t in border else f for t, f in enumerate(track.flags))
+    return replace(track, flags=flags)
+
+
 def write_outputs(folder: Path, track: Track, model: MotionModel, extra: dict) -> None:
     """joints.csv, angles.csv, track.json and poses.bvh into ``folder``."""
     from app.export import write_angles_csv, write_joints_csv, write_poses_bvh, write_track_json
@@ -169,7 +180,8 @@ def run_track(job: TrackJob) -> Track:
         clock = time.perf_counter()
         if job.options.viewpoint is None:
             job = replace(job, options=replace(job.options, viewpoint=tuple(rig.cameras[0].center_world)))
-        track = track_clouds(tracker_input(clouds), fps, model, job)
+        track = flag_partial_views(track_clouds(tracker_input(clouds), fps, model, job),
+                                   stereo_summary.get("frames_at_image_border", []))
         tracking_s = time.perf_counter() - clock
         extra = {"input": str(job.input_dir), "model": job.model, "fps": fps,
                  "timings_stage_s": {"stereo": stereo_s, "tracking": tracking_s},

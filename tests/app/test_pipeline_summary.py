@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 from sample_input import cut_sample
 
-from app.pipeline import compute_clouds, run_summary
+from app.pipeline import compute_clouds, flag_partial_views, run_summary
 
 
 def test_summary_names_frames_partly_out_of_view() -> None:
@@ -19,6 +19,19 @@ def test_summary_names_frames_partly_out_of_view() -> None:
     assert "1 frames lost (person not found): 4" in text
     assert "4 frames with the person partly out of view" in text and "0–2, 9" in text
     assert "out of view" not in run_summary(track, 2.0, Path("out"))
+
+
+def test_frames_partly_out_of_view_are_flagged_in_the_track() -> None:
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class FakeTrack:
+        flags: tuple
+
+    track = FakeTrack(flags=((),) * 3 + (("lost",),) + ((),) * 2)
+    flagged = flag_partial_views(track, [0, 3])
+    assert flagged.flags == (("partly_out_of_view",), (), (), ("lost", "partly_out_of_view"), (), ())
+    assert flag_partial_views(track, []) is track
 
 
 def test_compute_clouds_lists_border_frames_and_the_background(tmp_path: Path) -> None:
