@@ -14,7 +14,9 @@ Errors are against truth/joints.csv: lower-body MPJPE (hips, knees, ankles) and 
 ``refine_stiffness=0``): the state CONDENSATION searches, (G_t, μ_t, α), on the generic skeleton.
 
 Counting evaluations. ``BodyModel.attach`` (Eq. 3), ``residuals`` (Eq. 4 with the attachment held) and
-``residuals_and_jacobian`` are wrapped at class level, so every call of every method is recorded with
+``residuals_and_jacobian`` are wrapped at class level — and the tracker's batched entry points
+(``attach_and_residuals``, ``attached_costs``, ``rigidly_attached_cost``, ``attached_cost_table`` as one
+attach per frame and pose, ``normal_statistics`` as one F+J) — so every call of every method is recorded with
 its point count — initialisation (shared by all methods), the Levenberg–Marquardt steps, the
 particles and the final residuals of ``assemble_track`` alike. One **evaluation** is what a particle
 costs: Eq. 4 over one frame's ``UNIT_POINTS`` points with its attachment (attach + residuals). Other calls count
@@ -75,7 +77,8 @@ KINDS = ("attach", "F", "F+J(G)", "F+J(θ)")
 
 # ------------------------------------------------------------------ counting
 class CallLog:
-    """While active, records (kind, points) of every BodyModel.attach / residuals / residuals_and_jacobian."""
+    """While active, records (kind, points) of every call of BodyModel's Eq. 3/Eq. 4 entry points (kinds:
+    attach, residuals, F+J over G, F+J over the DOFs; the batched entry points as the calls they replace)."""
 
     def __init__(self) -> None:
         self.calls: list[tuple[int, int]] = []
@@ -83,22 +86,51 @@ class CallLog:
 
     def __enter__(self) -> CallLog:
         log = self.calls
-        attach, residuals, jac = BodyModel.attach, BodyModel.residuals, BodyModel.residuals_and_jacobian
+        saved = {name: getattr(BodyModel, name) for name in (
+            "attach", "residuals", "residuals_and_jacobian", "attach_and_residuals", "attached_costs",
+            "rigidly_attached_cost", "attached_cost_table", "normal_statistics")}
 
         def attach_w(body, g, a, points, **kw):
             log.append((0, len(points)))
-            return attach(body, g, a, points, **kw)
+            return saved["attach"](body, g, a, points, **kw)
 
         def residuals_w(body, g, a, points, attachment, weights=None):
             log.append((1, int(np.count_nonzero(np.asarray(attachment) >= 0))))
-            return residuals(body, g, a, points, attachment, weights)
+            return saved["residuals"](body, g, a, points, attachment, weights)
 
         def jac_w(body, g, a, points, attachment, dofs, weights=None):
             log.append((3 if len(dofs) else 2, int(np.count_nonzero(np.asarray(attachment) >= 0))))
-            return jac(body, g, a, points, attachment, dofs, weights)
+            return saved["residuals_and_jacobian"](body, g, a, points, attachment, dofs, weights)
 
-        self._saved = {"attach": attach, "residuals": residuals, "residuals_and_jacobian": jac}
-        BodyModel.attach, BodyModel.residuals, BodyModel.residuals_and_jacobian = attach_w, residuals_w, jac_w
+        # the tracker's other entry points, each counted as the calls it stands for: an attachment with its
+        # residuals costs one attach (the residuals come from the same field), the normal equations from
+        # part moments one F+J of the same DOFs (they cost less: the count is on the tracker's side)
+        def attach_and_residuals_w(body, g, a, points, **kw):
+            log.append((0, len(points)))
+            return saved["attach_and_residuals"](body, g, a, points, **kw)
+
+        def attached_costs_w(body, g, a, clouds, max_distance_m):
+            log.extend((0, len(c)) for c in clouds)
+            return saved["attached_costs"](body, g, a, clouds, max_distance_m)
+
+        def rigidly_w(body, g, a, points, max_distance_m):
+            log.append((0, len(points)))
+            return saved["rigidly_attached_cost"](body, g, a, points, max_distance_m)
+
+        def table_w(body, g, a, clouds, max_distance_m):
+            log.extend((0, len(c)) for c in clouds for _ in range(len(a)))
+            return saved["attached_cost_table"](body, g, a, clouds, max_distance_m)
+
+        def normal_w(body, g, a, points, attachment, dofs, *args, **kw):
+            log.append((3 if len(dofs) else 2, int(np.count_nonzero(np.asarray(attachment) >= 0))))
+            return saved["normal_statistics"](body, g, a, points, attachment, dofs, *args, **kw)
+
+        self._saved = saved
+        for name, fn in (("attach", attach_w), ("residuals", residuals_w), ("residuals_and_jacobian", jac_w),
+                         ("attach_and_residuals", attach_and_residuals_w), ("attached_costs", attached_costs_w),
+                         ("rigidly_attached_cost", rigidly_w), ("attached_cost_table", table_w),
+                         ("normal_statistics", normal_w)):
+            setattr(BodyModel, name, fn)
         return self
 
     def __exit__(self, *exc) -> None:
