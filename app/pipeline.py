@@ -140,6 +140,22 @@ def track_clouds(clouds: list[np.ndarray], fps: float, model: MotionModel, job: 
     raise InputError(f"--method: unknown tracking method {job.method!r} (deterministic, particle, annealed)")
 
 
+PARTIAL_VIEW_WEIGHT = 0.1   # the weight of a frame's points when the person is partly out of camera 0's view
+
+
+def weigh_partial_views(options: TrackerOptions, t_count: int, frames_at_border) -> TrackerOptions:
+    """``options`` with ``frame_weights`` ``PARTIAL_VIEW_WEIGHT`` on the frames where the person reaches the
+    edge of camera 0's image (unless weights are already set): their clouds miss part of the body, which
+    pulls the fit towards the part that is seen, so the batch fit and the refinement lean on the motion
+    model and the neighbouring frames there. ``benchmarks/robustness.py``'s walk into view: those frames
+    61.1 → 29.4 mm (in view 18.0 → 18.6), the 09_07 run's 59.2 → 24.2 mm."""
+    border = {int(t) for t in frames_at_border}
+    if not border or options.frame_weights is not None:
+        return options
+    return replace(options, frame_weights=tuple(PARTIAL_VIEW_WEIGHT if t in border else 1.0
+                                                for t in range(t_count)))
+
+
 def flag_partial_views(track: Track, frames_at_border) -> Track:
     """The track with the flag "partly_out_of_view" on the frames where stereo found the person at the edge
     of camera 0's image (their clouds miss part of the body, so their poses are less certain: 61–67 mm
@@ -180,6 +196,8 @@ def run_track(job: TrackJob) -> Track:
         clock = time.perf_counter()
         if job.options.viewpoint is None:
             job = replace(job, options=replace(job.options, viewpoint=tuple(rig.cameras[0].center_world)))
+        job = replace(job, options=weigh_partial_views(job.options, len(clouds),
+                                                       stereo_summary.get("frames_at_image_border", [])))
         track = flag_partial_views(track_clouds(tracker_input(clouds), fps, model, job),
                                    stereo_summary.get("frames_at_image_border", []))
         tracking_s = time.perf_counter() - clock
@@ -223,7 +241,7 @@ def run_summary(track: Track, seconds: float, output_dir: Path, *, stereo: dict 
                      f"{_ranges(diverged)}")
     if at_border:
         lines.append(f"  {len(at_border)} frames with the person partly out of view (at the edge of the image; "
-                     f"their poses are less certain): {_ranges(at_border)}")
+                     f"their points weigh a tenth in the fit, their poses are less certain): {_ranges(at_border)}")
     disparity = stereo.get("person_disparity_px")
     if disparity is not None and disparity < LOW_DISPARITY_PX:
         lines.append(f"  the person's stereo disparity is only {disparity:.1f} px (under {LOW_DISPARITY_PX:.0f}): "

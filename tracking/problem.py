@@ -161,8 +161,9 @@ class SequenceProblem:
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
                  *, priors: PriorWeights | None = None, max_distance_m: float = 0.1,
                  reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None,
-                 style_breaks: np.ndarray | None = None) -> None:
+                 style_breaks: np.ndarray | None = None, frame_weights: np.ndarray | None = None) -> None:
         self.body = body
+        self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
         self.clouds = [np.asarray(c, dtype=float) for c in clouds]
         self.window = np.asarray(window, dtype=int)
@@ -226,10 +227,10 @@ class SequenceProblem:
         + the priors)."""
         g, _, _, angles = self.frame_angles(x)
         return self._merits.sequence_merit(x, self.body, g, angles, self.clouds, self.max_distance_m,
-                                           self._prior_matrix @ x - self._prior_offset)
+                                           self._prior_matrix @ x - self._prior_offset, self.frame_weights)
 
     def _scales(self) -> np.ndarray:
-        return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])
+        return _frame_scales(self.attachments, self.frame_weights)
 
     # -- priors ----------------------------------------------------------------------------------------
     def _build_prior_matrix(self) -> sp.csr_matrix:
@@ -352,8 +353,10 @@ class SequenceRefineProblem:
 
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], theta_model: np.ndarray,
                  *, stiffness: float, smoothness: float, priors: PriorWeights | None = None,
-                 max_distance_m: float = 0.1, reattach_tolerance_m: float = 0.003) -> None:
+                 max_distance_m: float = 0.1, reattach_tolerance_m: float = 0.003,
+                 frame_weights: np.ndarray | None = None) -> None:
         self.body = body
+        self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
         self.clouds = [np.asarray(c, dtype=float) for c in clouds]
         self.n_frames = len(clouds)
@@ -421,10 +424,10 @@ class SequenceRefineProblem:
         """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² + the prior rows' squares)."""
         g, _, angles = self.frame_angles(x)
         return self._merits.sequence_merit(x, self.body, g, angles, self.clouds, self.max_distance_m,
-                                           self._prior_matrix @ x - self._prior_offset)
+                                           self._prior_matrix @ x - self._prior_offset, self.frame_weights)
 
     def _scales(self) -> np.ndarray:
-        return np.array([1.0 / np.sqrt(max(int(np.count_nonzero(a >= 0)), 1)) for a in self.attachments])
+        return _frame_scales(self.attachments, self.frame_weights)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         g, _, angles = self.frame_angles(x)
@@ -482,10 +485,19 @@ class _MeritCache:
         return None if found is None else [a.astype(np.intp) for a in found]
 
     def sequence_merit(self, x: np.ndarray, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray,
-                       clouds: list[np.ndarray], max_distance_m: float, prior_residuals: np.ndarray) -> float:
+                       clouds: list[np.ndarray], max_distance_m: float, prior_residuals: np.ndarray,
+                       frame_weights: np.ndarray | None = None) -> float:
         costs, attachments = body.attached_costs(global_poses, angles, clouds, max_distance_m)
         self.store(x, attachments)
-        return 0.5 * (float(costs.sum()) + float(prior_residuals @ prior_residuals))
+        data = float(costs.sum() if frame_weights is None else costs @ frame_weights)
+        return 0.5 * (data + float(prior_residuals @ prior_residuals))
+
+
+def _frame_scales(attachments: list[np.ndarray], frame_weights: np.ndarray | None) -> np.ndarray:
+    """Per frame √(w_t / n_t): residuals scaled so that frame t's F_t is a mean over its n_t attached points,
+    weighted by w_t (1 unless given)."""
+    n = np.array([max(int(np.count_nonzero(a >= 0)), 1) for a in attachments])
+    return np.sqrt((1.0 if frame_weights is None else frame_weights) / n)
 
 
 def _reattach_moved(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],

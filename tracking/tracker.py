@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from stereo.errors import InputError
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
 from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
@@ -98,6 +99,9 @@ class TrackerOptions:
     min_inlier_ratio: float = 0.5          # attached/used below which a frame is flagged
     seed: int = 0
     priors: PriorWeights = field(default_factory=PriorWeights)
+    # per frame, the weight of its points in the batch fit and the refinement (e.g. < 1 where the person is
+    # partly out of view, so the priors carry the frame); None: all 1
+    frame_weights: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -474,7 +478,8 @@ def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
 
 def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
               phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions,
-              prior_coefficients: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+              prior_coefficients: np.ndarray | None = None, frame_weights: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start; prior_coefficients (T, m):
     the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters."""
     t_count = len(clouds)
@@ -486,7 +491,7 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
         breaks = np.any(np.abs(np.diff(means, axis=0)) > 1e-9, axis=1)
     problem = SequenceProblem(body, model, clouds, window, priors=options.priors,
                               max_distance_m=options.max_distance_m, coefficient_means=means,
-                              style_breaks=breaks)
+                              style_breaks=breaks, frame_weights=frame_weights)
     coefficients = np.asarray(coefficients, dtype=float)
     if coefficients.ndim == 1:
         alpha_w = np.tile(coefficients, (problem.n_windows, 1))
@@ -617,6 +622,16 @@ def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.nda
     return np.stack([np.interp(frames, centres, alpha[starts, k]) for k in range(alpha.shape[1])], axis=1)
 
 
+def _frame_weights(options: TrackerOptions, t_count: int, frames: slice) -> np.ndarray | None:
+    """``options.frame_weights`` of ``frames`` (None when not given); InputError unless one per frame."""
+    if options.frame_weights is None:
+        return None
+    w = np.asarray(options.frame_weights, dtype=float)
+    if w.shape != (t_count,) or not np.all(np.isfinite(w) & (w > 0)):
+        raise InputError(f"frame_weights: expected {t_count} positive weights, found shape {w.shape}")
+    return w[frames]
+
+
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
                 alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
                 prior_coefficients: np.ndarray | None = None, progress: ProgressCallback = _no_progress
@@ -628,7 +643,8 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
         sl = slice(start, stop)
         g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], alpha[sl], style, options,
-                                        None if prior_coefficients is None else prior_coefficients[sl])
+                                        None if prior_coefficients is None else prior_coefficients[sl],
+                                        _frame_weights(options, len(clouds), sl))
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
         # keep phases continuous across chunks: shift the chunk by whole cycles to match
@@ -659,7 +675,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         sl = slice(start, stop)
         problem = SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
                                         smoothness=options.refine_smoothness, priors=options.priors,
-                                        max_distance_m=options.max_distance_m)
+                                        max_distance_m=options.max_distance_m,
+                                        frame_weights=_frame_weights(options, len(clouds), sl))
         x = problem.pack(g[sl], theta[sl])
         problem.reattach(x)
         result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,

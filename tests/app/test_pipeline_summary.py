@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 from sample_input import cut_sample
 
-from app.pipeline import compute_clouds, flag_partial_views, run_summary
+from app.pipeline import PARTIAL_VIEW_WEIGHT, compute_clouds, flag_partial_views, run_summary, weigh_partial_views
 
 
 def test_summary_names_frames_partly_out_of_view() -> None:
@@ -32,6 +32,16 @@ def test_frames_partly_out_of_view_are_flagged_in_the_track() -> None:
     flagged = flag_partial_views(track, [0, 3])
     assert flagged.flags == (("partly_out_of_view",), (), (), ("lost", "partly_out_of_view"), (), ())
     assert flag_partial_views(track, []) is track
+
+
+def test_frames_partly_out_of_view_weigh_less_in_the_fit() -> None:
+    from tracking.tracker import TrackerOptions
+
+    options = weigh_partial_views(TrackerOptions(), 5, [0, 4])
+    assert options.frame_weights == (PARTIAL_VIEW_WEIGHT, 1.0, 1.0, 1.0, PARTIAL_VIEW_WEIGHT)
+    assert weigh_partial_views(TrackerOptions(), 5, []).frame_weights is None
+    given = TrackerOptions(frame_weights=(1.0,) * 5)
+    assert weigh_partial_views(given, 5, [0]) is given
 
 
 def test_compute_clouds_lists_border_frames_and_the_background(tmp_path: Path) -> None:

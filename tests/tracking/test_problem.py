@@ -202,3 +202,35 @@ def test_style_breaks_free_the_style_between_two_windows(setup):
         costs.append(float(prior @ prior))
     # style_smoothness · m components · (half a standard deviation)², charged only without the break
     assert costs[0] - costs[1] == pytest.approx(PriorWeights().style_smoothness * m * 0.25, rel=1e-9)
+
+
+def test_frame_weights_scale_a_frames_rows_and_its_merit(setup):
+    model, body, clouds, g, mu, alpha = setup
+    window = np.zeros(len(clouds), dtype=int)
+    plain = SequenceProblem(body, model, clouds, window)
+    weights = np.array([1.0, 0.1, 1.0, 1.0])
+    weighted = SequenceProblem(body, model, clouds, window, frame_weights=weights)
+    x = plain.pack(g, mu, alpha[None])
+    for p in (plain, weighted):
+        p.reattach(x)
+    n = [int(np.count_nonzero(a >= 0)) for a in plain.attachments]
+    r0, r1 = plain.residuals(x), weighted.residuals(x)
+    frame1 = slice(n[0], n[0] + n[1])
+    np.testing.assert_allclose(r1[frame1], np.sqrt(0.1) * r0[frame1])
+    np.testing.assert_allclose(np.delete(r1, np.arange(n[0], n[0] + n[1])), np.delete(r0, np.arange(n[0], n[0] + n[1])))
+    frames = [GlobalPoseProblem(body, clouds[t], model.joint_angles(model.theta(mu, alpha), body.skeleton)[t])
+              for t in range(len(clouds))]
+    costs = np.array([2 * f.merit(g[t]) for t, f in enumerate(frames)])
+    prior = plain._prior_matrix @ x - plain._prior_offset
+    assert weighted.merit(x) == pytest.approx(0.5 * (costs @ weights + prior @ prior), rel=1e-5)
+    refine = SequenceRefineProblem(body, model, clouds, model.theta(mu, alpha), stiffness=0.1, smoothness=0.5,
+                                   frame_weights=weights)
+    xr = refine.pack(g, model.theta(mu, alpha))
+    refine.reattach(xr)
+    _, jtj, _ = refine.normal_equations(xr)
+    unweighted = SequenceRefineProblem(body, model, clouds, model.theta(mu, alpha), stiffness=0.1, smoothness=0.5)
+    unweighted.reattach(xr)
+    _, jtj0, _ = unweighted.normal_equations(xr)
+    d, d0 = jtj.diagonal(), jtj0.diagonal()
+    assert np.all(d[6:12] < d0[6:12])     # frame 1's G block carries a tenth of its data
+    np.testing.assert_allclose(d[:6], d0[:6])

@@ -85,3 +85,15 @@ def test_lost_frames_are_flagged_and_bridged(walk):
     assert [t for t, f in enumerate(track.flags) if "lost" in f] == [6, 7, 8]
     ev_after = evaluate(track.joint_positions, track.skeleton.names, truth, names, frames=np.arange(10, 16))
     assert ev_after.mpjpe_lower < 0.05, ev_after.summary_line()
+
+
+def test_frame_weights_must_be_one_positive_weight_per_frame():
+    from stereo.errors import InputError
+    from tracking.tracker import _frame_weights
+
+    options = TrackerOptions(frame_weights=(1.0, 0.1, 1.0))
+    np.testing.assert_allclose(_frame_weights(options, 3, slice(1, 3)), [0.1, 1.0])
+    assert _frame_weights(TrackerOptions(), 3, slice(0, 3)) is None
+    for bad in ((1.0, 1.0), (1.0, 0.0, 1.0)):
+        with pytest.raises(InputError, match="frame_weights"):
+            _frame_weights(TrackerOptions(frame_weights=bad), 3, slice(0, 3))
