@@ -172,13 +172,19 @@ def estimate_stature(clouds: list[np.ndarray], lost: np.ndarray) -> float:
     return float(np.median(tops))
 
 
-def heading_from_track(centres: np.ndarray, valid: np.ndarray, fps: float) -> tuple[float, float]:
-    """Heading (rad, 0 = facing −Y) and speed (m/s) from a straight-line fit of the root track (T, 2)."""
+def _track_velocity(centres: np.ndarray, valid: np.ndarray, fps: float) -> np.ndarray:
+    """(2,) velocity (m/s) of a straight-line fit of the root track (T, 2) over its valid frames (0 if
+    fewer than two)."""
     t = np.flatnonzero(valid)
     if len(t) < 2:
-        return 0.0, 0.0
+        return np.zeros(2)
     a = np.vstack([t / fps, np.ones(len(t))]).T
-    velocity = np.linalg.lstsq(a, centres[t], rcond=None)[0][0]
+    return np.linalg.lstsq(a, centres[t], rcond=None)[0][0]
+
+
+def heading_from_track(centres: np.ndarray, valid: np.ndarray, fps: float) -> tuple[float, float]:
+    """Heading (rad, 0 = facing −Y) and speed (m/s) from a straight-line fit of the root track (T, 2)."""
+    velocity = _track_velocity(centres, valid, fps)
     speed = float(np.linalg.norm(velocity))
     if speed < 1e-6:
         return 0.0, 0.0
@@ -327,18 +333,12 @@ def _cadence_range(model: MotionModel, activity: str) -> tuple[float, float]:
 
 
 def _local_velocity(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
-    """(T, 2) horizontal velocity (m/s) of the root track (T, 2): a straight-line fit over ±``half_window_s``
-    (at least ±2 frames) about each frame, its valid frames only."""
+    """(T, 2) horizontal velocity (m/s) of the root track (T, 2): :func:`_track_velocity` over
+    ±``half_window_s`` (at least ±2 frames) about each frame."""
     t_count = len(centres)
     half = max(2, int(round(half_window_s * fps)))
-    out = np.zeros((t_count, 2))
-    for t in range(t_count):
-        lo, hi = max(0, t - half), min(t_count, t + half + 1)
-        frames = np.flatnonzero(valid[lo:hi])
-        if len(frames) >= 2:
-            a = np.vstack([(lo + frames) / fps, np.ones(len(frames))]).T
-            out[t] = np.linalg.lstsq(a, centres[lo:hi][frames], rcond=None)[0][0]
-    return out
+    windows = [slice(max(0, t - half), min(t_count, t + half + 1)) for t in range(t_count)]
+    return np.array([_track_velocity(centres[w], valid[w], fps) for w in windows]).reshape(t_count, 2)
 
 
 def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
