@@ -40,20 +40,25 @@ def turned(motion, yaw):
     return replace(motion, root_positions=motion.root_positions @ axis_rotation(2, yaw).T, rotations=rotations)
 
 
+def _dressed_and_seen(motion, viewpoint, n, seed):
+    """``motion`` moved 1.5 m along +Y, dressed in the soft-object body on its own skeleton and seen from
+    ``viewpoint`` (:func:`visible_cloud`, ≤ n points a frame): clouds, true joints (T, J, 3), joint names."""
+    g, angles = motion.global_poses(), motion.rotations
+    g[:, :2] += [0.0, 1.5]
+    body = BodyModel(motion.skeleton)
+    rng = np.random.default_rng(seed)
+    clouds = [visible_cloud(body, g[t], angles[t], rng, viewpoint, n=n) for t in range(motion.n_frames)]
+    _, truth = forward_kinematics(motion.skeleton, g, angles)
+    return clouds, truth, motion.skeleton.names
+
+
 def sampled_transition(first, second, frames, blend_at, viewpoint, n, fps=14.0, blend_frames=5):
     """Clip ``first`` blending into ``second`` (paths under the shipped mocap folder, e.g. "09/09_02.bvh")
     at ``blend_at``, dressed and seen as in :func:`sampled_walk`. Returns clouds, true joints, joint names,
     true activity per frame."""
     seq = synth_motion(load_clip(MOCAP_DIR / first), fps=fps, frames=frames, other=load_clip(MOCAP_DIR / second),
                        blend_at=blend_at, blend_frames=blend_frames)
-    m = seq.motion
-    g, angles = m.global_poses(), m.rotations
-    g[:, :2] += [0.0, 1.5]
-    body = BodyModel(m.skeleton)
-    rng = np.random.default_rng(12)
-    clouds = [visible_cloud(body, g[t], angles[t], rng, viewpoint, n=n) for t in range(m.n_frames)]
-    _, truth = forward_kinematics(m.skeleton, g, angles)
-    return clouds, truth, m.skeleton.names, seq.activity
+    return (*_dressed_and_seen(seq.motion, viewpoint, n, seed=12), seq.activity)
 
 
 def sampled_walk(frames, viewpoint, n, fps=14.0, treadmill=False, yaw=0.0, turn_deg=0.0):
@@ -64,10 +69,4 @@ def sampled_walk(frames, viewpoint, n, fps=14.0, treadmill=False, yaw=0.0, turn_
     joints (T, J, 3), joint names, true phases (T,)."""
     seq = synth_motion(load_clip(MOCAP_DIR / "07" / "07_03.bvh"), fps=fps, frames=frames, start_s=0.4)
     m = turned(shape_path(seq.motion, treadmill=treadmill, turn_deg=turn_deg), yaw)
-    g, angles = m.global_poses(), m.rotations
-    g[:, :2] += [0.0, 1.5]
-    body = BodyModel(m.skeleton)
-    rng = np.random.default_rng(11)
-    clouds = [visible_cloud(body, g[t], angles[t], rng, viewpoint, n=n) for t in range(m.n_frames)]
-    _, truth = forward_kinematics(m.skeleton, g, angles)
-    return clouds, truth, m.skeleton.names, seq.phase
+    return (*_dressed_and_seen(m, viewpoint, n, seed=11), seq.phase)
