@@ -98,9 +98,13 @@ def input_fingerprint(folder: Path) -> str:
 
 
 def settings_record(job: TrackJob) -> dict:
-    """Every setting of ``job`` that changes the results (not its folders, overwrite or quiet), as JSON."""
+    """Every setting of ``job`` that changes the results (not its folders, overwrite or quiet, nor the tracker's
+    worker processes), as JSON."""
     skip = {"input_dir", "output_dir", "overwrite", "quiet"}
-    return {f.name: _canonical(getattr(job, f.name)) for f in dataclasses.fields(job) if f.name not in skip}
+    record = {f.name: _canonical(getattr(job, f.name)) for f in dataclasses.fields(job) if f.name not in skip}
+    if isinstance(record.get("options"), dict):
+        record["options"].pop("workers", None)
+    return record
 
 
 def settings_digest(job: TrackJob) -> str:

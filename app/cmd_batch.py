@@ -72,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     load_motion_model(args.model)  # a bad --model is one error here, not one failed task per capture
     options = TrackerOptions(style=args.style, use_motion_model=not args.no_motion_model, window_frames=args.window,
                              max_iterations=args.iterations,
-                             max_points=args.max_points or TrackerOptions.max_points, seed=args.seed)
+                             max_points=args.max_points or TrackerOptions.max_points, seed=args.seed,
+                             workers=args.threads - 1)  # each capture on its worker's --threads cores
     track = TrackJob(input_dir=Path(), output_dir=Path(), model=args.model, options=options, method=args.method,
                      particles=args.particles, layers=args.layers, video=args.video, video_view=args.view,
                      save_clouds=args.save_clouds, quiet=True)

@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-points", type=int, default=None,
                    help="points per frame used for fitting (default: the tracker's, 3000)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="tracking worker processes besides the main one (default: the cores less one; 0: none); "
+                        "the results do not depend on it")
     p.add_argument("--no-video", action="store_true", help="do not render OUT/video.mp4")
     p.add_argument("--view", choices=("cam0", "side", "top", "grid"), default="grid", help="video view (default grid)")
     p.add_argument("--save-clouds", action="store_true", help="also write OUT/clouds/NNNNNN.ply")
@@ -59,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     for name in ("iterations", "max_points", "particles", "layers", "window"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')}: must be at least 1, found {getattr(args, name)}")
+    if args.workers is not None and args.workers < 0:
+        raise InputError(f"--workers: must be at least 0, found {args.workers}")
     skeleton = None
     if args.skeleton is not None:
         from tracking.bvh import read_bvh
@@ -70,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         max_iterations=args.iterations, max_points=args.max_points or TrackerOptions.max_points,
         init_phase=args.init_phase,
         heading=None if args.heading is None else math.radians(args.heading), height_m=args.height,
-        skeleton=skeleton, seed=args.seed,
+        skeleton=skeleton, seed=args.seed, workers=args.workers,
     )
     job = TrackJob(input_dir=args.input_dir, output_dir=args.output, model=args.model, options=options,
                    method=args.method, particles=args.particles, layers=args.layers, video=not args.no_video,

@@ -149,6 +149,14 @@ class BodyModel:
         self._parent0 = np.maximum(skeleton.parents, 0)
         self._set_geometry(skeleton, shape if shape is not None else BodyShape.default())
 
+    def __getstate__(self) -> dict:
+        """Pickled without its caches (a body sent to a worker process, :mod:`tracking.parallel`, would carry
+        up to 256 poses' kinematics); they refill on use."""
+        state = self.__dict__.copy()
+        for name in ("_fk_cache", "_attach_cache", "_rigid_forms", "_dof_cache"):
+            state[name] = {}
+        return state
+
     def _set_geometry(self, skeleton: Skeleton, shape: BodyShape) -> None:
         """Everything that depends on the bone lengths and the girths (not on the tree): the primitives and
         their constants, the forward-kinematics template; the caches emptied."""

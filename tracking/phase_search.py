@@ -24,6 +24,8 @@ import numpy as np
 
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
+from tracking.parallel import FramePool, join_blocks, split_frames
+from tracking.subsets import subsample
 
 
 @dataclass(frozen=True)
@@ -38,21 +40,41 @@ class PhasePath:
 
 
 def phase_cost_table(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
-                     lost: np.ndarray, coefficients: list[np.ndarray], n_phases: int, max_distance_m: float
-                     ) -> np.ndarray:
+                     lost: np.ndarray, coefficients: list[np.ndarray], n_phases: int, max_distance_m: float,
+                     pool: FramePool | None = None, max_points: int | None = None, seed: int = 0) -> np.ndarray:
     """c[a, t, k] (A, T, K): frame t's cost with the pose Θ(k/K, α_a) at G_t; NaN for lost frames.
 
-    clouds: T × (N_t, 3) (a small subset is enough); coefficients: one α (m,) per activity.
+    clouds: T × (N_t, 3) (a small subset is enough: ``max_points`` per frame, seeded by ``seed`` and the
+    frame, when given); coefficients: one α (m,) per activity; ``pool``: the frames shared out between
+    processes (:mod:`tracking.parallel`; the same table without; clouds shared there are not copied).
     """
     t_count, n_act = len(clouds), len(coefficients)
     phases = np.arange(n_phases) / n_phases
-    angles = [model.joint_angles(model.theta(phases, alpha), body.skeleton) for alpha in coefficients]  # (K, J, 3)
+    angles = np.stack([model.joint_angles(model.theta(phases, alpha), body.skeleton)
+                       for alpha in coefficients])  # (A, K, J, 3)
     table = np.full((n_act, t_count, n_phases), np.nan)
     seen = np.flatnonzero(~lost)
-    for a in range(n_act):   # the body posed once per phase, each cloud moved into the root's frame once
-        table[a, seen] = body.attached_cost_table(global_poses[seen], angles[a], [clouds[t] for t in seen],
-                                                  max_distance_m)
+    pool = pool or FramePool(workers=0)
+    weights = [min(len(clouds[t]), max_points or len(clouds[t])) for t in seen]
+    blocks = pool.run_blocks(_cost_table_block, [slice(seen[b][0], seen[b][-1] + 1)
+                                                 for b in split_frames(weights, pool.parts)],
+                             body, angles, np.asarray(global_poses), lost, clouds, max_distance_m, max_points, seed)
+    if blocks:
+        table[:, seen] = join_blocks(blocks).transpose(1, 0, 2)
     return table
+
+
+def _cost_table_block(frames: slice, body: BodyModel, angles: np.ndarray, global_poses: np.ndarray,
+                      lost: np.ndarray, clouds: list[np.ndarray], max_distance_m: float, max_points: int | None,
+                      seed: int) -> np.ndarray:
+    """:func:`phase_cost_table` of the frames seen in a block, (seen frames, A, K): the body posed once per
+    phase, each cloud moved into the root's frame once (:meth:`BodyModel.attached_cost_table`)."""
+    seen = np.arange(frames.start, frames.stop)[~lost[frames]]
+    small = [clouds[t] for t in seen]
+    if max_points is not None:
+        small = subsample(small, max_points, seed, seen)
+    return np.stack([body.attached_cost_table(global_poses[seen], angles_a, small, max_distance_m)
+                     for angles_a in angles], axis=1)
 
 
 def _interpolate_periodic(table: np.ndarray, resolution: int) -> np.ndarray:

@@ -12,7 +12,9 @@ Steps (:func:`track_sequence`):
    activities' mean styles (:mod:`tracking.phase_search`; the paper placed frame 1 by hand and
    interpolated μ linearly between hand-set ends); the root's depth behind the visible surface.
 2. **Recursive global pose** (§4): G_t fitted by Levenberg–Marquardt with Θ(μ_t) held, started from
-   G_{t−1}; then the phase search again with the fitted G_t, and G_t again.
+   the neighbouring frame's fit: forward from the first frame over the first half of the sequence and
+   backward from the last over the second half (the two halves run side by side,
+   :mod:`tracking.parallel`); then the phase search again with the fitted G_t.
 3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8; skipped when the activity
    changes); then the person's segment lengths are fitted with the poses held
    (:mod:`tracking.proportions`); then the steady fit repeated (``style="steady"``) or one α per window
@@ -44,6 +46,7 @@ from threadpoolctl import threadpool_limits
 from stereo.errors import InputError
 from tracking.body import BodyModel
 from tracking.motion_model import MotionModel
+from tracking.parallel import FramePool, LocalOnly
 from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
 from tracking.problem import (
     FramePoseProblem,
@@ -55,6 +58,7 @@ from tracking.problem import (
 from tracking.proportions import fit_proportions
 from tracking.skeleton import Skeleton, forward_kinematics, generic_skeleton
 from tracking.solver import levenberg_marquardt
+from tracking.subsets import subsample
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +106,9 @@ class TrackerOptions:
     # per frame, the weight of its points in the batch fit and the refinement (e.g. < 1 where the person is
     # partly out of view, so the priors carry the frame); None: all 1
     frame_weights: tuple[float, ...] | None = None
+    # worker processes besides this one for the per-frame work (tracking.parallel); None: the cores less one,
+    # 0: all in this process. The results do not depend on it.
+    workers: int | None = None
 
 
 @dataclass(frozen=True)
@@ -154,18 +161,6 @@ class Initialisation:
     in_place: bool = False    # the root barely moves (a treadmill): heading searched, speed says nothing
 
 
-def subsample(clouds: list[np.ndarray], max_points: int, seed: int) -> list[np.ndarray]:
-    """A seeded random subset of at most ``max_points`` points per frame."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for c in clouds:
-        c = np.asarray(c, dtype=float).reshape(-1, 3)
-        if len(c) > max_points:
-            c = c[np.sort(rng.choice(len(c), max_points, replace=False))]
-        out.append(c)
-    return out
-
-
 def estimate_stature(clouds: list[np.ndarray], lost: np.ndarray) -> float:
     """Stature (m) from the clouds: median over frames of the 99th percentile of z (ground at z = 0)."""
     tops = [np.percentile(c[:, 2], 99.0) for c, bad in zip(clouds, lost, strict=True) if not bad]
@@ -210,8 +205,9 @@ def _frequency_prior(model: MotionModel, activity: str, speed: float, leg_length
 
 
 def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions,
-               body_factory=BodyModel) -> Initialisation:
-    """Initial skeleton, global poses, phases and style from the clouds alone (step 1 of the module doc)."""
+               body_factory=BodyModel, pool: FramePool | None = None) -> Initialisation:
+    """Initial skeleton, global poses, phases and style from the clouds alone (step 1 of the module doc);
+    the phase searches' frames shared out in ``pool``."""
     t_count = len(clouds)
     lost = np.array([len(c) < options.min_points for c in clouds])
     if np.all(lost):
@@ -237,18 +233,18 @@ def initialise(clouds: list[np.ndarray], fps: float, model: MotionModel, options
     if options.heading is not None:
         g[:, 5] = heading = options.heading
     elif in_place:
-        g[:, 5] = heading = _search_heading(body, model, clouds, g, lost, options)
+        g[:, 5] = heading = _search_heading(body, model, clouds, g, lost, options, pool=pool)
     else:
         g[:, 5] = local_headings(centres, ~lost, fps, heading)
     if in_place:
         speed = None
-    path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options)
+    path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options, pool)
     activities = model.activities or ("walk",)
     alpha = np.array([_activity_mean(model, activities[a]) for a in path.activity])
     if options.viewpoint is not None:
         g = _search_depth(body, model, clouds, g, lost, path.phases, alpha, np.asarray(options.viewpoint, dtype=float),
                           height, options)
-        path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options)  # at the new depth
+        path = _search_phases(body, model, clouds, g, centres, lost, fps, speed, options, pool)  # at the new depth
         alpha = np.array([_activity_mean(model, activities[a]) for a in path.activity])
     counts = np.bincount(path.activity, minlength=len(activities))
     activity = activities[int(np.argmax(counts))]
@@ -273,42 +269,43 @@ def _in_place(model: MotionModel, speed: float, leg_length_m: float) -> bool:
 
 
 def _search_heading(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, lost: np.ndarray,
-                    options: TrackerOptions, frames: int = 12, n_phases: int = 16) -> float:
+                    options: TrackerOptions, frames: int = 12, n_phases: int = 16, pool: FramePool | None = None
+                    ) -> float:
     """The heading (rad) whose best phase and activity fit up to ``frames`` evenly spread frames best:
     Σ_t min_(a, μ) F_t at ``HEADINGS`` headings, then ±10° and ±20° about the best (the recursive global
-    pose refines it further)."""
+    pose refines it further). All headings of a round are scored in one cost table (``pool``: its rows
+    shared out between processes)."""
     seen = np.flatnonzero(~lost)
     pick = seen[np.unique(np.linspace(0, len(seen) - 1, min(frames, len(seen))).astype(int))]
     small = subsample([clouds[t] for t in pick], PHASE_POINTS, options.seed + 3)
     means = [_activity_mean(model, a) for a in model.activities or ("walk",)]
-    none_lost = np.zeros(len(pick), dtype=bool)
 
-    def score(heading: float) -> float:
-        gh = g[pick].copy()
-        gh[:, 5] = heading
-        table = phase_cost_table(body, model, small, gh, none_lost, means, n_phases, 2 * options.max_distance_m)
-        return float(table.min(axis=(0, 2)).sum())
+    def scores(headings: np.ndarray) -> np.ndarray:
+        gh = np.tile(g[pick], (len(headings), 1))
+        gh[:, 5] = np.repeat(headings, len(pick))
+        table = phase_cost_table(body, model, small * len(headings), gh, np.zeros(len(gh), dtype=bool), means,
+                                 n_phases, 2 * options.max_distance_m, pool)
+        return table.min(axis=(0, 2)).reshape(len(headings), len(pick)).sum(axis=1)
 
     coarse = np.arange(HEADINGS) * 2 * np.pi / HEADINGS
-    best = float(coarse[int(np.argmin([score(h) for h in coarse]))])
-    fine = best + np.radians([-20.0, -10.0, 10.0, 20.0])
-    candidates = np.concatenate([[best], fine])
-    return float(np.angle(np.exp(1j * candidates[int(np.argmin([score(h) for h in candidates]))])))
+    best = float(coarse[int(np.argmin(scores(coarse)))])
+    candidates = best + np.radians([0.0, -20.0, -10.0, 10.0, 20.0])
+    return float(np.angle(np.exp(1j * candidates[int(np.argmin(scores(candidates)))])))
 
 
 def _search_phases(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray,
-                   centres: np.ndarray, lost: np.ndarray, fps: float, speed: float | None, options: TrackerOptions
-                   ) -> PhasePath:
+                   centres: np.ndarray, lost: np.ndarray, fps: float, speed: float | None, options: TrackerOptions,
+                   pool: FramePool | None = None) -> PhasePath:
     """Phases μ_t and activity per frame (:mod:`tracking.phase_search`) from every frame's cost against
     each activity's mean style at ``PHASE_SAMPLES`` phases (200 points a frame, G_t from the cloud), the
     cadence range of training cycles of similar leg-normalised speed (−25 % … +35 %), and the local
     walking speed as a cue to the activity (its leg-normalised value against the activity's training
     cycles). ``speed`` None (in place): no speed cue, and each activity's whole training cadence range."""
     activities = model.activities or ("walk",)
-    small = subsample(clouds, PHASE_POINTS, options.seed + 1)
     leg = _leg_length(body.skeleton)
-    table = phase_cost_table(body, model, small, g, lost, [_activity_mean(model, a) for a in activities],
-                             PHASE_SAMPLES, 2 * options.max_distance_m)
+    table = phase_cost_table(body, model, clouds, g, lost, [_activity_mean(model, a) for a in activities],
+                             PHASE_SAMPLES, 2 * options.max_distance_m, pool,
+                             max_points=PHASE_POINTS, seed=options.seed + 1)
     seen = table[:, ~lost]
     spread = float(np.median(seen.max(axis=2) - seen.min(axis=2))) if seen.size else 1.0
     if speed is None:
@@ -400,17 +397,14 @@ def _search_depth(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     alpha = np.asarray(alpha, dtype=float)
     angles = model.joint_angles(model.theta(phases[frames], alpha[frames] if alpha.ndim == 2 else alpha),
                                 body.skeleton)
-    best = (np.inf, 0.0)
-    for offset in np.linspace(0.0, 0.2, 9) * height:
-        cost = 0.0
-        for k, t in enumerate(frames):
-            gt = g[t].copy()
-            gt[:2] += offset * sight[t]
-            cost += body.attached_cost(gt, angles[k], small[k], 2 * options.max_distance_m)[0]
-        if cost < best[0]:
-            best = (cost, float(offset))
+    offsets = np.linspace(0.0, 0.2, 9) * height
+    trial = np.tile(g[frames], (len(offsets), 1))  # every offset × frame in one evaluation
+    trial[:, :2] += np.repeat(offsets, len(frames))[:, None] * np.tile(sight[frames], (len(offsets), 1))
+    costs, _ = body.attached_costs(trial, np.tile(angles, (len(offsets), 1, 1)), small * len(offsets),
+                                   2 * options.max_distance_m)
+    best = float(offsets[int(np.argmin(costs.reshape(len(offsets), len(frames)).sum(axis=1)))])
     out = g.copy()
-    out[:, :2] += best[1] * sight
+    out[:, :2] += best * sight
     return out
 
 
@@ -438,19 +432,47 @@ def _fill_missing(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], init: Initialisation,
                           options: TrackerOptions, progress: ProgressCallback = _no_progress,
-                          stage: str = "global pose") -> tuple[np.ndarray, int]:
-    """Step 2: G_t frame by frame with Θ(μ_t, α) held, started from G_{t−1} (§4).
+                          stage: str = "global pose", pool: FramePool | None = None) -> tuple[np.ndarray, int]:
+    """Step 2: G_t frame by frame with Θ(μ_t, α) held (§4), each frame started from its neighbour's fit:
+    forward from the first frame over the first half, backward from the last frame over the second half
+    (the halves run side by side in ``pool``, the result the same without it).
 
     Returns G (T, 6) and the most iterations any frame took."""
     theta = model.theta(init.phases, init.coefficients)
     angles = model.joint_angles(theta, body.skeleton)
-    clouds = subsample(clouds, RECURSIVE_POINTS, options.seed + 4)
-    progress(stage, 0, len(clouds))
+    t_count = len(clouds)
+    half = (t_count + 1) // 2
+    halves = [slice(0, half), slice(half, t_count)] if t_count > 1 else [slice(0, t_count)]
+    progress(stage, 0, t_count)
+
+    def report(done: int, total: int) -> None:  # this process runs the first half; the other keeps pace
+        progress(stage, min(round(done * t_count / max(total, 1)), t_count - 1), t_count)
+
+    pool = pool or FramePool(workers=0)
+    results = pool.run_blocks(_recursive_block, halves, body, clouds, angles, init.global_poses, init.lost,
+                              options, LocalOnly(report))
     g = init.global_poses.copy()
+    for block, (g_block, _) in zip(halves, results, strict=True):
+        g[block] = g_block
+    progress(stage, t_count, t_count)
+    return g, max(its for _, its in results)
+
+
+def _recursive_block(block: slice, body: BodyModel, clouds: list[np.ndarray], angles: np.ndarray,
+                     global_poses: np.ndarray, lost: np.ndarray, options: TrackerOptions,
+                     progress: Callable[[int, int], None] | None) -> tuple[np.ndarray, int]:
+    """:func:`recursive_global_pose` over one block of frames (``RECURSIVE_POINTS`` of each cloud): forward
+    from its first frame when the block starts the sequence, else backward from its last; G (len, 6) of the
+    block and the most iterations. ``progress(done, total)`` after each frame (the workers get none: it
+    would not reach the caller)."""
+    frames = np.arange(block.start, block.stop)
+    clouds = dict(zip(frames, subsample(clouds[block], RECURSIVE_POINTS, options.seed + 4, frames), strict=True))
+    order = frames if block.start == 0 else frames[::-1]
+    g = global_poses.copy()
     iterations = 0
     previous = None
-    for t in range(len(clouds)):
-        if init.lost[t]:
+    for done, t in enumerate(order, start=1):
+        if lost[t]:
             if previous is not None:
                 g[t, 2:] = previous[2:]
             continue
@@ -465,8 +487,9 @@ def recursive_global_pose(body: BodyModel, model: MotionModel, clouds: list[np.n
         g[t] = result.x
         previous = result.x
         iterations = max(iterations, result.iterations)
-        progress(stage, t + 1, len(clouds))
-    return g, iterations
+        if progress is not None:
+            progress(done, len(order))
+    return g[block], iterations
 
 
 def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
@@ -521,13 +544,15 @@ def _chunks(t_count: int, size: int, overlap: int) -> list[tuple[int, int, int, 
         start += step
 
 
-def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions
-            ) -> tuple[list[np.ndarray], Initialisation, BodyModel, dict[str, float]]:
+def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions,
+            pool: FramePool | None = None) -> tuple[list[np.ndarray], Initialisation, BodyModel, dict[str, float]]:
     """What every tracking method starts from: the seeded point subsets, the initialisation (step 1), the
     body dressed on its skeleton, and the timings dict with the initialisation's seconds."""
     clock = time.perf_counter()
     clouds = subsample(clouds, options.max_points, options.seed)
-    init = initialise(clouds, fps, model, options)
+    if pool is not None:
+        pool.share(clouds)  # before the workers are forked: they inherit the clouds, nothing is copied
+    init = initialise(clouds, fps, model, options, pool=pool)
     return clouds, init, BodyModel(init.skeleton), {"initialise": time.perf_counter() - clock}
 
 
@@ -544,28 +569,28 @@ def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
     with threadpool_limits(limits=1, user_api="blas"):
         if not options.use_motion_model:
             return track_without_model(clouds, fps, model, options, progress)
-        return _track_with_model(clouds, fps, model, options, progress)
+        with FramePool(options.workers) as pool:
+            return _track_with_model(clouds, fps, model, options, progress, pool)
 
 
 def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions,
-                      progress: ProgressCallback) -> Track:
-    """Steps 1–4 of the module docstring."""
+                      progress: ProgressCallback, pool: FramePool) -> Track:
+    """Steps 1–4 of the module docstring, the per-frame work shared out in ``pool``."""
     progress("initialisation", 0, 1)
-    clouds, init, body, timings = prepare(clouds, fps, model, options)
+    clouds, init, body, timings = prepare(clouds, fps, model, options, pool)
     progress("initialisation", 1, 1)
     clock = time.perf_counter()
-    g, it_recursive = recursive_global_pose(body, model, clouds, init, options, progress, "global pose")
-    # the phases again, now scored with the fitted G_t (root height, lean, heading of each frame), then G_t
-    # again from there: the cost table is sharper with the body where it is
+    g, it_recursive = recursive_global_pose(body, model, clouds, init, options, progress, "global pose", pool)
+    # the phases again, now scored with the fitted G_t (root height, lean, heading of each frame): the cost
+    # table is sharper with the body where it is. (Fitting G_t again from there changed nothing the batch
+    # fit does not: mean lower-body MPJPE over seven sequences × three seeds 36.7 mm with it, 35.7 without.)
     progress("phase search again", 0, 1)
     speed = None if init.in_place else heading_from_track(g[:, :2], ~init.lost, fps)[1]
-    path = _search_phases(body, model, clouds, g, g[:, :2], init.lost, fps, speed, options)
+    path = _search_phases(body, model, clouds, g, g[:, :2], init.lost, fps, speed, options, pool)
     progress("phase search again", 1, 1)
     activities = model.activities or ("walk",)
     init = replace(init, phases=path.phases, global_poses=g,
                    coefficients=np.array([_activity_mean(model, activities[a]) for a in path.activity]))
-    g, it_recursive_2 = recursive_global_pose(body, model, clouds, init, options, progress, "global pose again")
-    it_recursive = max(it_recursive, it_recursive_2)
     timings["recursive_global_pose"] = time.perf_counter() - clock
     clock = time.perf_counter()
     t_count = len(clouds)

@@ -122,6 +122,7 @@ def test_find_captures_rejects_a_single_capture(captures):
 def test_settings_digest_follows_the_results_not_the_folders():
     base = settings_digest(TRACK)
     assert settings_digest(replace(TRACK, input_dir=Path("x"), output_dir=Path("y"), quiet=False)) == base
+    assert settings_digest(replace(TRACK, options=replace(TRACK.options, workers=3))) == base  # same results
     assert settings_digest(replace(TRACK, options=replace(TRACK.options, max_iterations=9))) != base
     assert settings_digest(replace(TRACK, video=True)) != base
 

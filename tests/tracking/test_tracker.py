@@ -97,3 +97,15 @@ def test_frame_weights_must_be_one_positive_weight_per_frame():
     for bad in ((1.0, 1.0), (1.0, 0.0, 1.0)):
         with pytest.raises(InputError, match="frame_weights"):
             _frame_weights(TrackerOptions(frame_weights=bad), 3, slice(0, 3))
+
+
+def test_workers_change_nothing(walk):
+    # the per-frame work shared out between processes (tracking.parallel) gives the one-process result
+    clouds, _, _, _ = walk
+    clouds = [c[:600] for c in clouds[:8]]
+    tracks = [track_sequence(clouds, 14.0, load_motion_model("multi"),
+                             TrackerOptions(viewpoint=tuple(VIEWPOINT), max_iterations=4, workers=w))
+              for w in (0, 1)]
+    np.testing.assert_array_equal(tracks[0].global_poses, tracks[1].global_poses)
+    np.testing.assert_array_equal(tracks[0].joint_angles, tracks[1].joint_angles)
+    assert tracks[0].activity == tracks[1].activity

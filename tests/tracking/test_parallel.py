@@ -1,0 +1,83 @@
+"""tracking.parallel: blocks of frames in worker processes give the results of one process."""
+
+import os
+
+import numpy as np
+import pytest
+
+from tracking.errors import InputError
+from tracking.parallel import FramePool, LocalOnly, join_blocks, split_frames
+
+
+def _block_sums(frames: slice, data: list[np.ndarray], scale: float) -> tuple[np.ndarray, list[int]]:
+    return np.array([scale * float(d.sum()) for d in data[frames]]), [os.getpid()] * (frames.stop - frames.start)
+
+
+def _fail_on(frames: slice, bad: int) -> list[int]:
+    if frames.start <= bad < frames.stop:
+        raise InputError(f"frame {bad}: bad")
+    return list(range(frames.start, frames.stop))
+
+
+def test_split_frames_contiguous_and_balanced():
+    weights = [3000, 3000, 100, 100, 3000, 3000, 3000, 0]
+    for parts in (1, 2, 3, 8, 20):
+        blocks = split_frames(weights, parts)
+        assert blocks[0].start == 0 and blocks[-1].stop == len(weights)
+        assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:], strict=False))
+        assert all(b.stop > b.start for b in blocks) and len(blocks) <= parts
+    halves = split_frames(weights, 2)
+    totals = [sum(weights[b]) for b in halves]
+    assert len(halves) == 2 and max(totals) <= 0.6 * sum(weights)
+    assert split_frames([], 2) == []
+
+
+def test_workers_give_the_same_results_in_frame_order():
+    rng = np.random.default_rng(0)
+    data = [rng.normal(size=(int(n), 3)) for n in rng.integers(0, 50, size=13)]
+    with FramePool(workers=0) as serial, FramePool(workers=1) as pool:
+        if pool.workers == 0:
+            pytest.skip("no fork on this platform")
+        expected = join_blocks(serial.map_frames(_block_sums, [len(d) for d in data], data, 2.0))
+        handle = pool.share(data)
+        got = join_blocks(pool.map_frames(_block_sums, [len(d) for d in data], handle, 2.0))
+        np.testing.assert_array_equal(got[0], expected[0])
+        assert len(set(got[1])) == 2 and os.getpid() in got[1]  # one block ran in a worker
+        # more blocks than processes: run in turns, still in order
+        blocks = [slice(i, i + 1) for i in range(len(data))]
+        got = join_blocks(pool.run_blocks(_block_sums, blocks, handle, 2.0))
+        np.testing.assert_array_equal(got[0], expected[0])
+
+
+def test_worker_errors_come_back_and_leave_the_pool_usable():
+    with FramePool(workers=1) as pool:
+        if pool.workers == 0:
+            pytest.skip("no fork on this platform")
+        with pytest.raises(InputError, match="frame 9: bad"):  # raised in the worker's block
+            pool.map_frames(_fail_on, [1] * 10, 9)
+        with pytest.raises(InputError, match="frame 0: bad"):  # raised here while the worker answered
+            pool.map_frames(_fail_on, [1] * 10, 0)
+        assert join_blocks(pool.map_frames(_fail_on, [1] * 10, -1)) == list(range(10))
+
+
+def test_released_objects_are_gone_from_the_workers():
+    with FramePool(workers=1) as pool:
+        if pool.workers == 0:
+            pytest.skip("no fork on this platform")
+        handle = pool.share([np.ones((2, 3))] * 4)
+        assert join_blocks(pool.map_frames(_block_sums, [1] * 4, handle, 1.0))[0].tolist() == [6.0] * 4
+        pool.release(handle)
+        with pytest.raises(KeyError):
+            pool.map_frames(_block_sums, [1] * 4, handle, 1.0)
+
+
+def _where(frames: slice, local) -> list[bool]:
+    return [local is not None] * (frames.stop - frames.start)
+
+
+def test_local_only_arguments_stay_here():
+    with FramePool(workers=1) as pool:
+        if pool.workers == 0:
+            pytest.skip("no fork on this platform")
+        got = join_blocks(pool.run_blocks(_where, [slice(0, 2), slice(2, 3)], LocalOnly(print)))
+        assert got == [True, True, False]
