@@ -21,7 +21,8 @@ import itertools
 import multiprocessing as mp
 import os
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -174,6 +175,16 @@ class FramePool:
         self._by_id.pop(id(handle.value), None)
         for connection in self._connections:
             connection.send(("drop", handle.key))
+
+    @contextmanager
+    def scope(self) -> Iterator[None]:
+        """Objects shared inside the block are released at its end (e.g. one problem's body and data)."""
+        before = set(self._shared)
+        try:
+            yield
+        finally:
+            for key in [k for k in self._shared if k not in before]:
+                self.release(Shared(key, self._shared[key]))
 
     def map_frames(self, function: Callable[..., Any], weights: Sequence[float], *args: Any) -> list[Any]:
         """``function(frames, *args)`` over contiguous blocks of the frames (one weight per frame, e.g. its
