@@ -140,14 +140,20 @@ class Primitives:
     radii: np.ndarray
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b of two 3-vectors (np.cross costs ten times more on single vectors; the proportions fit builds
+    a body per finite difference)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _frame(long_axis: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Orthonormal columns (long, second, third): second = reference made orthogonal to long."""
     u = long_axis / np.linalg.norm(long_axis)
     v = reference - np.dot(reference, u) * u
     if np.linalg.norm(v) < 1e-6:  # reference parallel to the bone: any perpendicular will do
-        v = np.cross(u, [1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.cross(u, [0.0, 1.0, 0.0])
+        v = _cross(u, np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
     v = v / np.linalg.norm(v)
-    return np.stack([u, v, np.cross(u, v)], axis=1)
+    return np.stack([u, v, _cross(u, v)], axis=1)
 
 
 def build_primitives(skeleton: Skeleton, shape: BodyShape) -> Primitives:
