@@ -71,10 +71,18 @@ def _resolve(value: Any, store: dict[int, Any]) -> Any:
     return value.value if isinstance(value, LocalOnly) else value
 
 
-def _worker_loop(connection, store: dict[int, Any]) -> None:
+def _worker_loop(connection, store: dict[int, Any], inherited: list) -> None:
     """A worker: holds the shared objects (``store``: those inherited at the fork), runs calls on frame
-    blocks until told to stop."""
+    blocks until told to stop, or until the caller is gone (its end of the pipe closes: ``inherited``, the
+    caller's ends copied by the fork, are closed here first, else the pipe would never close). Ctrl-C is
+    the caller's to handle: a worker ignores it."""
+    import signal
+
     from threadpoolctl import threadpool_limits
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for end in inherited:
+        end.close()
 
     with threadpool_limits(limits=1, user_api="blas"):
         while True:
@@ -151,7 +159,8 @@ class FramePool:
         for _ in range(self.workers):
             mine, theirs = context.Pipe()
             # the objects shared so far are in the forked child's memory already: none is copied or pickled
-            process = context.Process(target=_worker_loop, args=(theirs, dict(self._shared)), daemon=True)
+            inherited = [mine, *self._connections]
+            process = context.Process(target=_worker_loop, args=(theirs, dict(self._shared), inherited), daemon=True)
             process.start()
             theirs.close()
             self._connections.append(mine)

@@ -92,3 +92,37 @@ def test_scope_releases_what_was_shared_inside():
         assert join_blocks(pool.map_frames(_block_sums, [1, 1], outer, 1.0))[0].tolist() == [3.0, 3.0]
         with pytest.raises(KeyError):
             pool.map_frames(_block_sums, [1, 1], inner, 1.0)
+
+
+def _exited(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_workers_exit_when_their_caller_is_killed():
+    # a caller killed outright (SIGKILL: no clean-up runs) must not leave its workers waiting for ever
+    import subprocess
+    import sys
+    import time
+
+    script = ("import sys, time\n"
+              "from tracking.parallel import FramePool, join_blocks\n"
+              "from tests.tracking.test_parallel import _fail_on\n"
+              "pool = FramePool(workers=1)\n"
+              "join_blocks(pool.map_frames(_fail_on, [1, 1], -1))\n"
+              "print(' '.join(str(p.pid) for p in pool._processes), flush=True)\n"
+              "time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    pids = [int(p) for p in proc.stdout.readline().split()]
+    assert pids
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not all(_exited(p) for p in pids):
+        time.sleep(0.1)
+    assert all(_exited(p) for p in pids), pids
