@@ -5,12 +5,14 @@
 Sequences: sample_data/walk, run, walk_to_run, and six more rendered here with `strider synth` from other
 shipped clips, another texture seed, heading and distance: two of them with the capsule body, a walk in
 place (treadmill) and a run → walk transition (cached under benchmarks/.cache/). Methods: steady,
-variable, no motion model, and "unseen-subject": variable style with a multi model learnt from the
-shipped clips of every other CMU subject (cached there too). Stereo runs once per sequence; each
+variable, variable in one process (``workers=0``: no worker processes; the same poses), no motion
+model, and "unseen-subject": variable style with a multi model learnt from the shipped clips of every
+other CMU subject (cached there too). Stereo runs once per sequence; each
 method then tracks the same clouds. Prints one line per (sequence, method):
 lower-body MPJPE (mm), knee-flexion RMSE (deg), leg swaps, the largest LM iteration count of any stage,
-tracking ms per frame, wall and CPU (amortised over the sequence, stereo excluded; CPU time is less
-sensitive to other work on a shared machine), and for transitions the frame
+tracking ms per frame, wall and CPU (amortised over the sequence, stereo excluded; CPU time, of this
+process and of the tracker's worker processes, is less sensitive to other work on a shared machine), and
+for transitions the frame
 where the activity switches against the truth's. Writes the table into benchmarks/README.md between the
 markers ``<!-- tracking-table -->``.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -60,6 +63,8 @@ EXTRA = {
 METHODS = {
     "steady": TrackerOptions(style="steady"),
     "variable": TrackerOptions(style="variable"),
+    # the same in this process alone (no worker processes, tracking.parallel): the same poses, the time of one core
+    "variable-1proc": TrackerOptions(style="variable", workers=0),
     "no-model": TrackerOptions(use_motion_model=False),
     # variable style with a multi model learnt without the clip's subject: the person's motion is unseen
     "unseen-subject": TrackerOptions(style="variable"),
@@ -97,6 +102,13 @@ def sequences(quick: bool) -> dict[str, Path]:
     return out
 
 
+def cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished children (the tracker's worker processes, joined when
+    ``track_sequence`` returns)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def switch_frame(labels) -> int | None:
     """First frame whose activity differs from the frame before (None if the labels never change)."""
     for t in range(1, len(labels)):
@@ -120,10 +132,10 @@ def main() -> int:
         viewpoint = tuple(rig.cameras[0].center_world)
         for method, options in METHODS.items():
             used = model_without(subject_of(meta)) if method == "unseen-subject" else model
-            clock, cpu = time.perf_counter(), time.process_time()
+            clock, cpu = time.perf_counter(), cpu_seconds()
             track = track_sequence(clouds, rig.fps, used, replace(options, viewpoint=viewpoint))
             ms = (time.perf_counter() - clock) * 1000 / len(clouds)
-            cpu_ms = (time.process_time() - cpu) * 1000 / len(clouds)
+            cpu_ms = (cpu_seconds() - cpu) * 1000 / len(clouds)
             ev = evaluate(track.joint_positions, track.skeleton.names, truth, truth_names)
             found = switch_frame(track.activity)
             switch = "" if true_switch is None else f"{found} (truth {true_switch})"
