@@ -15,16 +15,17 @@ Errors are against truth/joints.csv: lower-body MPJPE (hips, knees, ankles) and 
 
 Counting evaluations. ``BodyModel.attach`` (Eq. 3), ``residuals`` (Eq. 4 with the attachment held) and
 ``residuals_and_jacobian`` are wrapped at class level — and the tracker's batched entry points
-(``attach_and_residuals``, ``attached_costs``, ``rigidly_attached_cost``, ``attached_cost_table`` as one
-attach per frame and pose, ``normal_statistics`` as one F+J) — so every call of every method is recorded with
-its point count — initialisation (shared by all methods), the Levenberg–Marquardt steps, the
-particles and the final residuals of ``assemble_track`` alike. One **evaluation** is what a particle
-costs: Eq. 4 over one frame's ``UNIT_POINTS`` points with its attachment (attach + residuals). Other calls count
-by their measured cost relative to that, from a linear model a + b·n per kind fitted to timings at
-n = 300 and ``UNIT_POINTS`` points on a real frame of the walk (so the LM's residuals-only trial step counts about
-0.15, a Jacobian over G or over the 48 model DOFs its own ratio, the initialisation's 300-point searches
-their share). The ratios are printed with the results. Wall time is per tracking run (stereo excluded),
-on the shared 2-core machine; the load average is printed too.
+(``attach_and_residuals``, ``attached_costs``, ``attach_frames``, ``rigidly_attached_cost``,
+``attached_cost_table`` as one attach per frame and pose, ``normal_statistics`` and
+``normal_statistics_frames`` as one F+J per frame, ``residuals_frames`` as one residuals per frame) — so every
+call of every method is recorded with its point count — initialisation (shared by all methods), the
+Levenberg–Marquardt steps, the particles and the final residuals of ``assemble_track`` alike. One
+**evaluation** is what a particle costs: Eq. 4 over one frame's ``UNIT_POINTS`` points with its attachment
+(attach + residuals). Other calls count by their measured cost relative to that, from a linear model a + b·n
+per kind fitted to timings at n = 300 and ``UNIT_POINTS`` points on a real frame of the walk (so the LM's
+residuals-only trial step counts about 0.15, a Jacobian over G or over the 48 model DOFs its own ratio, the
+initialisation's 300-point searches their share). The ratios are printed with the results. Wall time is per
+tracking run (stereo excluded), on the shared 2-core machine; the load average is printed too.
 
 Output: a table per sequence and a summary on stdout; with the full run (not ``--quick``, not
 ``--no-write``) the summary replaces the block between ``<!-- compare:begin -->`` and
@@ -55,7 +56,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
-from tracking.body import BodyModel  # noqa: E402
+from tracking.body import BodyModel, FramePoints  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.motion_model import MotionModel, load_motion_model  # noqa: E402
 from tracking.particle import track_annealed, track_condensation  # noqa: E402
@@ -88,7 +89,8 @@ class CallLog:
         log = self.calls
         saved = {name: getattr(BodyModel, name) for name in (
             "attach", "residuals", "residuals_and_jacobian", "attach_and_residuals", "attached_costs",
-            "rigidly_attached_cost", "attached_cost_table", "normal_statistics")}
+            "rigidly_attached_cost", "attached_cost_table", "normal_statistics", "attach_frames", "residuals_frames",
+            "normal_statistics_frames")}
 
         def attach_w(body, g, a, points, **kw):
             log.append((0, len(points)))
@@ -110,7 +112,7 @@ class CallLog:
             return saved["attach_and_residuals"](body, g, a, points, **kw)
 
         def attached_costs_w(body, g, a, clouds, max_distance_m):
-            log.extend((0, len(c)) for c in clouds)
+            log.extend((0, int(n)) for n in (clouds.counts if isinstance(clouds, FramePoints) else map(len, clouds)))
             return saved["attached_costs"](body, g, a, clouds, max_distance_m)
 
         def rigidly_w(body, g, a, points, max_distance_m):
@@ -125,11 +127,28 @@ class CallLog:
             log.append((3 if len(dofs) else 2, int(np.count_nonzero(np.asarray(attachment) >= 0))))
             return saved["normal_statistics"](body, g, a, points, attachment, dofs, *args, **kw)
 
+        # the frame-batched entry points, each counted as the one-frame calls it stands for
+        def attach_frames_w(body, g, a, frames, **kw):
+            log.extend((0, int(n)) for n in frames.counts)
+            return saved["attach_frames"](body, g, a, frames, **kw)
+
+        def attached_per_frame(frames, attachment):
+            return np.bincount(frames.frame[np.asarray(attachment) >= 0], minlength=len(frames.counts))
+
+        def residuals_frames_w(body, g, a, frames, attachment):
+            log.extend((1, int(n)) for n in attached_per_frame(frames, attachment))
+            return saved["residuals_frames"](body, g, a, frames, attachment)
+
+        def normal_frames_w(body, g, a, frames, attachment, dofs):
+            log.extend((3 if len(dofs) else 2, int(n)) for n in attached_per_frame(frames, attachment))
+            return saved["normal_statistics_frames"](body, g, a, frames, attachment, dofs)
+
         self._saved = saved
         for name, fn in (("attach", attach_w), ("residuals", residuals_w), ("residuals_and_jacobian", jac_w),
                          ("attach_and_residuals", attach_and_residuals_w), ("attached_costs", attached_costs_w),
                          ("rigidly_attached_cost", rigidly_w), ("attached_cost_table", table_w),
-                         ("normal_statistics", normal_w)):
+                         ("normal_statistics", normal_w), ("attach_frames", attach_frames_w),
+                         ("residuals_frames", residuals_frames_w), ("normal_statistics_frames", normal_frames_w)):
             setattr(BodyModel, name, fn)
         return self
 

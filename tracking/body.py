@@ -42,6 +42,8 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -50,7 +52,7 @@ from tracking.body_mesh import SkinMesh, marching_cubes_skin, sample_mesh
 from tracking.body_shape import PART_JOINT_NAMES, PART_NAMES, BodyShape, build_primitives
 from tracking.skeleton import Skeleton
 
-__all__ = ["PART_NAMES", "BodyModel", "BodyShape", "SkinMesh", "robust_weights"]
+__all__ = ["PART_NAMES", "BodyModel", "BodyShape", "FramePoints", "SkinMesh", "robust_weights"]
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -72,6 +74,7 @@ def _root_rotation(g: np.ndarray) -> np.ndarray:
 
 _SINGLE_THREAD_MNK = 2**18
 _FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
+_FIELD_CHUNK = 4096  # BodyModel._attached_field: points per pass
 
 
 def _thin_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -103,6 +106,41 @@ def robust_weights(residuals: np.ndarray, scale: float, kind: str = "geman_mcclu
         a = np.abs(r)
         return np.where(a <= scale, 1.0, np.sqrt(scale / np.maximum(a, scale)))
     raise InputError(f"robust_weights: kind must be 'geman_mcclure' or 'huber', found {kind!r}")
+
+
+@dataclass(frozen=True)
+class FramePoints:
+    """The clouds of T frames as one array, for the frame-batched methods of :class:`BodyModel`: ``points``
+    (N, 3) metres, world frame, float64, frame t's N_t = counts[t] points after those of the frames before.
+    Build with :meth:`of`."""
+
+    points: np.ndarray
+    counts: np.ndarray
+
+    @staticmethod
+    def of(clouds: list[np.ndarray]) -> FramePoints:
+        """T clouds (N_t, 3) → one FramePoints (a frame may have no points)."""
+        counts = np.array([len(c) for c in clouds], dtype=np.intp)
+        points = (np.concatenate([np.asarray(c, dtype=float).reshape(-1, 3) for c in clouds]) if len(clouds)
+                  else np.zeros((0, 3)))
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise InputError(f"clouds: expected (N_t, 3) arrays, found {points.shape}")
+        return FramePoints(points, counts)
+
+    @cached_property
+    def starts(self) -> np.ndarray:
+        """(T,) the first row of each frame."""
+        return np.cumsum(self.counts) - self.counts
+
+    @cached_property
+    def frame(self) -> np.ndarray:
+        """(N,) the frame of each point."""
+        return np.repeat(np.arange(len(self.counts)), self.counts)
+
+    def split(self, values: np.ndarray) -> list[np.ndarray]:
+        """values (N, …) → T views (N_t, …), one per frame."""
+        return np.split(values, self.starts[1:])
+
 
 
 class BodyModel:
@@ -279,6 +317,19 @@ class BodyModel:
                 self._fk_cache.pop(next(iter(self._fk_cache)))
             self._fk_cache[keys[t]] = (rot[i], pos[i], (rz[i], rzy[i]), (e0[i], e01[i]))
 
+    def _kinematics_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray):
+        """:meth:`_kinematics` of T poses (T, 6), (T, J, 3), stacked: rotations (T, J, 3, 3), positions
+        (T, J, 3), the root's factors ((T, 3, 3), (T, 3, 3)) and the partial products ((T, J, 3, 3) ×2), the same
+        values as one call per pose (computed by :meth:`prefetch_kinematics`, kept in the cache)."""
+        if len(global_poses) == 1:
+            rot, pos, (rz, rzy), (e0, e01) = self._kinematics(global_poses[0], joint_angles[0])
+            return rot[None], pos[None], (rz[None], rzy[None]), (e0[None], e01[None])
+        self.prefetch_kinematics(global_poses, joint_angles)
+        kin = [self._kinematics(g, a) for g, a in zip(global_poses, joint_angles, strict=True)]
+        return (np.stack([k[0] for k in kin]), np.stack([k[1] for k in kin]),
+                (np.stack([k[2][0] for k in kin]), np.stack([k[2][1] for k in kin])),
+                (np.stack([k[3][0] for k in kin]), np.stack([k[3][1] for k in kin])))
+
     def _kinematics_many(self, global_poses: np.ndarray, joint_angles: np.ndarray):
         """Forward kinematics of T poses (T, 6), (T, J, 3): rotations (T, J, 3, 3), positions (T, J, 3) of
         the needed joints (zeros elsewhere), the root's factors R_z, R_z R_y (T, 3, 3) each, and each joint's
@@ -324,7 +375,8 @@ class BodyModel:
         return rot, pos, (rz, rzy), (e[:, :, 0], e01)
 
     def _dof_twists(self, rot, pos, factors, partial, dofs: np.ndarray) -> np.ndarray:
-        """(6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``.
+        """(T, 6, 3 + K) twists [ω × c; −ω] of θx, θy, θz of G then of each (joint, slot) in ``dofs``, for T
+        poses (the stacked kinematics of :meth:`_kinematics_frames`).
 
         Slot s of joint j turns about the world axis ω = R_parent · (E_0 ⋯ E_{s−1}) e_axis through the
         joint's position c (:func:`tracking.skeleton.dof_axes`)."""
@@ -332,26 +384,27 @@ class BodyModel:
         e0, e01 = partial
         j, slot = dofs[:, 0], dofs[:, 1]
         ax = self._order_axes[j, slot]
-        before = np.empty((len(e0), 3, 3, 3))  # (J, slot, 3, 3): the product of the slots before
-        before[:, 0] = np.eye(3)
-        before[:, 1] = e0
-        before[:, 2] = e01
-        k = len(dofs)
-        omega = np.empty((3 + k, 3))
-        omega[0], omega[1], omega[2] = rzy[:, 0], rz[:, 1], (0.0, 0.0, 1.0)
-        np.matmul(rot[self._parent0[j]], before[j, slot, :, ax][:, :, None], out=omega[3:, :, None])
-        centre = np.empty((3 + k, 3))
-        centre[:3] = pos[0]
-        centre[3:] = pos[j]
-        o, c = omega.T, centre.T
-        out = np.empty((6, 3 + k))
-        np.multiply(o[1], c[2], out=out[0])
-        out[0] -= o[2] * c[1]
-        np.multiply(o[2], c[0], out=out[1])
-        out[1] -= o[0] * c[2]
-        np.multiply(o[0], c[1], out=out[2])
-        out[2] -= o[1] * c[0]
-        np.negative(o, out=out[3:])
+        n_poses, k = len(rot), len(dofs)
+        before = np.empty((n_poses, e0.shape[1], 3, 3, 3))  # (T, J, slot, 3, 3): the product of the slots before
+        before[:, :, 0] = np.eye(3)
+        before[:, :, 1] = e0
+        before[:, :, 2] = e01
+        omega = np.empty((n_poses, 3 + k, 3))
+        omega[:, 0], omega[:, 1], omega[:, 2] = rzy[:, :, 0], rz[:, :, 1], (0.0, 0.0, 1.0)
+        column = np.swapaxes(before, -1, -2)[:, j, slot, ax]  # (T, K, 3): column ax of the product
+        np.matmul(rot[:, self._parent0[j]], column[..., None], out=omega[:, 3:, :, None])
+        centre = np.empty((n_poses, 3 + k, 3))
+        centre[:, :3] = pos[:, :1]
+        centre[:, 3:] = pos[:, j]
+        o, c = np.moveaxis(omega, -1, 0), np.moveaxis(centre, -1, 0)  # (3, T, 3 + K)
+        out = np.empty((n_poses, 6, 3 + k))
+        np.multiply(o[1], c[2], out=out[:, 0])
+        out[:, 0] -= o[2] * c[1]
+        np.multiply(o[2], c[0], out=out[:, 1])
+        out[:, 1] -= o[0] * c[2]
+        np.multiply(o[0], c[1], out=out[:, 2])
+        out[:, 2] -= o[1] * c[0]
+        np.negative(np.swapaxes(omega, -1, -2), out=out[:, 3:])
         return out
 
     def _prim_transforms(self, rot: np.ndarray, pos: np.ndarray):
@@ -378,15 +431,7 @@ class BodyModel:
             raise InputError(f"points: expected shape (N, 3), found {x.shape}")
         if attachment is None:
             return g, a, x
-        att = np.asarray(attachment)
-        if att.dtype.kind not in "iu":
-            raise InputError(f"attachment: expected integer part indices, found dtype {att.dtype}")
-        if att.shape != (len(x),):
-            raise InputError(f"attachment: expected shape ({len(x)},), found {att.shape}")
-        if len(att) and (att.min() < -1 or att.max() >= len(PART_NAMES)):
-            raise InputError(f"attachment: expected part indices in [-1, {len(PART_NAMES)}), "
-                             f"found [{att.min()}, {att.max()}]")
-        return g, a, x, att
+        return g, a, x, self._check_attachment(attachment, len(x))
 
     # ---------------------------------------------------------------- Eq. 2 and 3
     def part_fields(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -453,45 +498,78 @@ class BodyModel:
 
     def _attach_points(self, x: np.ndarray, rot: np.ndarray, pos: np.ndarray, max_distance_m: float,
                        chunk: int = 2048, form: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. 3 for points x (N, 3): the part (N,) (−1 for outliers) and f^b (N,) of the part nearest C.
-
-        Every primitive's exponent comes from one (P, 10) @ (10, n) product (:meth:`_attach_form`), then
-        one exp and one (B, P) @ (P, n) product give the fields; no per-primitive temporaries. The argmin over
-        parts is one integer min: |f^b − C| ≥ 0, as float32 bits, orders like its value, so with the part
-        index written into its lowest bits the smallest key names the part (near-ties closer than 2⁻¹⁹
-        relative broken by index). Outliers: a point with E'_i ≥ 10⁻³ for some i is within
-        ``max_distance_m`` (:meth:`_attach_form`); for the others (every ρ_i > 1 or nearly) the radial
-        distances |q_i| (1 − 1/ρ_i) come from the same features, with ρ_i² = (a_i + s_i − E'_i) / a_i and
-        |q_i|² = |Y − d_i|², the squared distance to the centre.
-
-        In float32: this decides a discrete attachment and values the line search's merit, where a relative
-        error of ~10⁻⁴ in f^b (from the expansion's cancellation, |E'_i| terms of a few hundred) is harmless
-        (the merit of a frame moves by ~10⁻⁶ relative), and it halves the time of the solver's most frequent
-        kernel. The residuals and Jacobians of the normal equations stay float64 (:meth:`_attached_field`).
-        ``form``: :meth:`_attach_form`'s result for this pose, when already computed (then rot, pos unused).
-        """
+        """Eq. 3 for points x (N, 3) of one pose: the part (N,) (−1 for outliers) and f^b (N,) of the part
+        nearest C; :meth:`_attach_segments` with one segment. ``form``: :meth:`_attach_form`'s result for this
+        pose, when already computed (then rot, pos unused)."""
         coef, weights, root, centres = form if form is not None else self._attach_form(rot, pos, max_distance_m)
-        n, n_parts = len(x), weights.shape[1]
-        # float32 pays from a few hundred points; below, the float64 path (no faint points to redo) is faster
-        real, whole = (np.float32, np.int32) if n >= _FLOAT32_POINTS else (np.float64, np.int64)
+        return self._attach_segments(x, np.array([len(x)]), (coef[None], weights, root[None], centres[None]),
+                                     max_distance_m, chunk)
+
+    def _attach_segments(self, x: np.ndarray, counts: np.ndarray, form: tuple, max_distance_m: float,
+                         chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 3 for S segments of points at once: x (N, 3) holds segment s's counts[s] points after those of
+        the segments before, each attached with its own pose's form (:meth:`_attach_form` for S poses: coef
+        (S, P, 10), weights (P, B), p_root (S, 3), d (S, P, 3)). Returns the part (N,) (−1 for outliers) and
+        f^b (N,) of the part nearest C.
+
+        Every primitive's exponent comes from one (P, 10) @ (10, n) product per block of a segment's points,
+        the blocks of many segments stacked in one matmul; then one exp and one (B, P) @ (P, n) product give
+        the fields; no per-primitive temporaries. The argmin over parts is one integer min: |f^b − C| ≥ 0, as
+        float32 bits, orders like its value, so with the part index written into its lowest bits the smallest
+        key names the part (near-ties closer than 2⁻¹⁹ relative broken by index). Outliers: a point with
+        E'_i ≥ 10⁻³ for some i is within ``max_distance_m`` (:meth:`_attach_form`); for the others (every
+        ρ_i > 1 or nearly) the radial distances |q_i| (1 − 1/ρ_i) come from the same features, with
+        ρ_i² = (a_i + s_i − E'_i) / a_i and |q_i|² = |Y − d_i|², the squared distance to the centre.
+
+        In float32 for segments of ``_FLOAT32_POINTS`` points or more: this decides a discrete attachment and
+        values the line search's merit, where a relative error of ~10⁻⁴ in f^b (from the expansion's
+        cancellation, |E'_i| terms of a few hundred) is harmless (the merit of a frame moves by ~10⁻⁶
+        relative), and it halves the time of the solver's most frequent kernel; the points whose every field
+        is below 10⁻³ are decided again in float64. Smaller segments stay float64 (no faint points to redo).
+        The residuals and Jacobians of the normal equations stay float64 (:meth:`_attached_field`).
+
+        Each point's arithmetic is the same whatever the other segments and ``chunk`` (the point blocks are
+        whole within a segment and every BLAS call spans at least four points, where OpenBLAS's results do
+        not depend on the matrix width), so the attachment of a frame equals the one-frame call exactly.
+        """
+        coef, weights, root, centres = form
+        counts = np.asarray(counts, dtype=np.intp)
+        if len(x) == 0:
+            return np.zeros(0, dtype=np.intp), np.zeros(0)
+        small = (counts > 0) & (counts < _FLOAT32_POINTS)
+        large = counts >= _FLOAT32_POINTS
+        if not small.any() or not large.any():
+            return self._attach_group(x, counts, form, max_distance_m, np.float32 if large.any() else np.float64,
+                                      chunk)
+        part, f_part = np.empty(len(x), dtype=np.intp), np.empty(len(x))
+        for real, sel in ((np.float64, small), (np.float32, large)):
+            segs = np.flatnonzero(sel)
+            rows = _segment_rows(counts, segs)
+            part[rows], f_part[rows] = self._attach_group(
+                x[rows], counts[segs], (coef[segs], weights, root[segs], centres[segs]), max_distance_m, real, chunk)
+        return part, f_part
+
+    def _attach_group(self, x: np.ndarray, counts: np.ndarray, form: tuple, max_distance_m: float, real,
+                      chunk: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_attach_segments` for segments that all use the precision ``real``."""
+        coef, weights, root, centres = form
+        n_seg, n_parts, n_prim = len(counts), weights.shape[1], self._n_prim
+        whole = np.int32 if real is np.float32 else np.int64
+        blocks = _Blocks(counts, 4 if n_seg == 1 else (256 if real is np.float32 else 32))
+        width = blocks.size
         coef_r = coef.astype(real, copy=False)
         weights_r = np.ascontiguousarray(weights.T, dtype=real) if real is np.float32 else None  # (B, P)
         low = (1 << max(1, (n_parts - 1).bit_length())) - 1
         code, faint_key = self._key_constants(real, whole, n_parts, low)
-        part = np.empty(n, dtype=np.intp)
-        f_part = np.empty(n, dtype=real)
-        near = np.empty(n, dtype=bool)
-        faint = np.zeros(n, dtype=bool) if real is np.float32 else None
-        yt = np.empty((3, n), dtype=real)
-        np.subtract(x.T, root[:, None], out=yt, casting="same_kind")
-        phi = np.empty((10, min(chunk, n)), dtype=real)
-        phi[9] = 1.0
-        dev = np.empty((n_parts, min(chunk, n)), dtype=real)
-        column = np.arange(min(chunk, n))
-        for i in range(0, n, chunk):
-            y = yt[:, i:i + chunk]
-            m = y.shape[1]
-            e = coef_r @ self._quadratic_features(y, phi[:, :m])  # (P, m): E'_i
+        part = np.empty(width, dtype=np.intp)
+        f_part = np.empty(width, dtype=real)
+        near = np.empty(width, dtype=bool)
+        faint = np.zeros(width, dtype=bool) if real is np.float32 else None
+        yt = blocks.relative_points(x, root, real)  # (3, size): Y = X − p_root of each point's pose
+        per = max(1, chunk // blocks.block)
+        column = np.arange(min(per * blocks.block, width))
+        dev = np.empty((n_parts, len(column)), dtype=real)
+        for i, m, e in blocks.products(coef_r, yt, per):  # (P, m): E'_i
             np.greater_equal(e.max(axis=0), 1e-3, out=near[i:i + m])
             if real is np.float64:
                 np.maximum(e, -600.0, out=e)  # float64 exp is several times slower where it underflows
@@ -515,37 +593,39 @@ class BodyModel:
             p *= m
             p += column[:m]
             np.take(f.reshape(-1), p, out=f_part[i:i + m], mode="clip")  # indices valid; "raise" would buffer
+        part, f_part, near = blocks.gather(part), blocks.gather(f_part), blocks.gather(near)
         far = np.flatnonzero(~near)
-        n_prim = self._n_prim
         if len(far):
-            dist_coef = np.zeros((2 * n_prim, 10))  # rows: ρ_i² = (a_i + s_i − E'_i) / a_i, then |Y − d_i|²
-            np.multiply(coef, -self._inv_a[:, None], out=dist_coef[:n_prim])
-            dist_coef[:n_prim, 9] += self._attach_constants(max_distance_m)[0] * self._inv_a
-            dist_coef[n_prim:, :3] = 1.0
-            dist_coef[n_prim:, 6:9] = -2.0 * centres
-            dist_coef[n_prim:, 9] = (centres * centres).sum(axis=1)
-            dist_coef = dist_coef.astype(real)
-        for i in range(0, len(far), chunk):
-            idx = far[i:i + chunk]
-            ph = np.empty((10, len(idx)), dtype=real)
-            ph[9] = 1.0
-            r2 = dist_coef @ self._quadratic_features(yt[:, idx], ph)  # (2P, m)
-            np.maximum(r2, 1e-12, out=r2)  # ρ_i ≳ 1 and |q_i| ≥ r_min,i ρ_i > 0 here; guards rounding only
-            np.sqrt(r2, out=r2)
-            q, rho = r2[n_prim:], r2[:n_prim]
-            np.divide(q, rho, out=rho)
-            q -= rho  # |q_i| (1 − 1/ρ_i)
-            part[idx[q.min(axis=0) > max_distance_m]] = -1
-        faint_idx = np.flatnonzero(faint & (part >= 0)) if faint is not None else ()  # outliers stay outliers
+            dist_coef = np.zeros((n_seg, 2 * n_prim, 10))  # rows: ρ_i² = (a_i + s_i − E'_i) / a_i, |Y − d_i|²
+            np.multiply(coef, -self._inv_a[:, None], out=dist_coef[:, :n_prim])
+            dist_coef[:, :n_prim, 9] += self._attach_constants(max_distance_m)[0] * self._inv_a
+            dist_coef[:, n_prim:, :3] = 1.0
+            dist_coef[:, n_prim:, 6:9] = -2.0 * centres
+            dist_coef[:, n_prim:, 9] = (centres * centres).sum(axis=-1)
+            sub = blocks.subset(far, 4 if n_seg == 1 else 16)
+            outlier = np.empty(sub.size, dtype=bool)
+            for i, m, r2 in sub.products(dist_coef.astype(real), sub.columns_of(yt, blocks, far),
+                                         max(1, chunk // sub.block)):  # (2P, m)
+                np.maximum(r2, 1e-12, out=r2)  # ρ_i ≳ 1 and |q_i| ≥ r_min,i ρ_i > 0 here; guards rounding only
+                np.sqrt(r2, out=r2)
+                q, rho = r2[n_prim:], r2[:n_prim]
+                np.divide(q, rho, out=rho)
+                q -= rho  # |q_i| (1 − 1/ρ_i)
+                np.greater(q.min(axis=0), max_distance_m, out=outlier[i:i + m])
+            part[far[sub.gather(outlier)]] = -1
+        faint_idx = np.flatnonzero(blocks.gather(faint) & (part >= 0)) if faint is not None else ()  # outliers stay
         if len(faint_idx):  # every field below 10⁻³: float32's 1 − f^b cannot tell them apart; redo in float64
-            ph = np.empty((10, len(faint_idx)))
-            ph[9] = 1.0
-            e = coef @ self._quadratic_features(yt[:, faint_idx].astype(float), ph)
-            np.maximum(e, -600.0, out=e)
-            f = np.exp(e, out=e).T @ weights  # (k, B)
-            p = np.argmin(np.abs(f - self.level), axis=1)
-            part[faint_idx] = p
-            f_part[faint_idx] = f[np.arange(len(p)), p]
+            sub = blocks.subset(faint_idx, 4 if n_seg == 1 else 16)
+            fp = np.empty(sub.size, dtype=np.intp)
+            ff = np.empty(sub.size)
+            for i, m, e in sub.products(coef, sub.columns_of(yt, blocks, faint_idx).astype(float),
+                                        max(1, chunk // sub.block)):
+                np.maximum(e, -600.0, out=e)
+                f = np.exp(e, out=e).T @ weights  # (m, B)
+                fp[i:i + m] = p = np.argmin(np.abs(f - self.level), axis=1)
+                ff[i:i + m] = f[np.arange(m), p]
+            part[faint_idx] = sub.gather(fp)
+            f_part[faint_idx] = sub.gather(ff)
         return part, f_part.astype(float, copy=False)
 
     _key_cache: dict = {}
@@ -618,35 +698,50 @@ class BodyModel:
         attachment, r = self.attach_and_residuals(global_pose, joint_angles, points, max_distance_m=max_distance_m)
         return (float(r @ r) + (len(points) - len(r)) * float(self.level) ** 2) / len(points), attachment
 
-    def attached_costs(self, global_poses: np.ndarray, joint_angles: np.ndarray, clouds: list[np.ndarray],
-                       max_distance_m: float) -> tuple[np.ndarray, list[np.ndarray]]:
-        """:meth:`attached_cost` of T poses, G (T, 6) and Θ (T, J, 3), each with its cloud (T × (N_t, 3)):
-        the costs (T,) and attachments (T × (N_t,)), the kinematics and attachment forms of all poses computed
-        in one vectorised pass (a sequence's merit evaluates every frame at once)."""
+    def attach_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints, *,
+                      max_distance_m: float = 0.1) -> np.ndarray:
+        """:meth:`attach` (Eq. 3) of T frames at once, G (T, 6), Θ (T, J, 3), frame t's points those of
+        ``frames``: the parts (N,) (−1 for outliers) in the order of ``frames.points``, each frame's equal to
+        its own :meth:`attach`."""
+        g, a = self._check_frames(global_poses, joint_angles, frames, max_distance_m)
+        return self._attach_frames(g, a, frames, max_distance_m)[0]
+
+    def _attach_frames(self, g: np.ndarray, a: np.ndarray, frames: FramePoints,
+                       max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Parts (N,) and f^b (N,) of :meth:`_attach_segments`, each frame with its own pose's form (the
+        kinematics and forms of all poses in one vectorised pass)."""
+        rot, pos, _, _ = self._kinematics_frames(g, a)
+        return self._attach_segments(frames.points, frames.counts, self._attach_form(rot, pos, max_distance_m),
+                                     max_distance_m)
+
+    def _check_frames(self, global_poses, joint_angles, frames: FramePoints, max_distance_m: float | None = None):
         g = np.asarray(global_poses, dtype=float)
         a = np.asarray(joint_angles, dtype=float)
-        if g.shape != (len(clouds), 6) or a.shape != (len(clouds), self.skeleton.n_joints, 3):
-            raise InputError(f"global_poses, joint_angles: expected ({len(clouds)}, 6) and "
-                             f"({len(clouds)}, {self.skeleton.n_joints}, 3), found {g.shape} and {a.shape}")
-        if not max_distance_m > 0:
+        t = len(frames.counts)
+        if g.shape != (t, 6) or a.shape != (t, self.skeleton.n_joints, 3):
+            raise InputError(f"global_poses, joint_angles: expected ({t}, 6) and ({t}, {self.skeleton.n_joints}, 3), "
+                             f"found {g.shape} and {a.shape}")
+        if max_distance_m is not None and not max_distance_m > 0:
             raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
-        costs = np.zeros(len(clouds))
-        attachments = [np.zeros(0, dtype=int)] * len(clouds)
-        used = [t for t, c in enumerate(clouds) if len(c)]
-        if not used:
-            return costs, attachments
-        self.prefetch_kinematics(g[used], a[used])
-        kinematics = [self._kinematics(g[t], a[t]) for t in used]
-        coef, weights, root, centres = self._attach_form(np.stack([k[0] for k in kinematics]),
-                                                         np.stack([k[1] for k in kinematics]), max_distance_m)
-        for i, t in enumerate(used):
-            x = np.asarray(clouds[t], dtype=float)
-            part, f_part = self._attach_points(x, None, None, max_distance_m,
-                                               form=(coef[i], weights, root[i], centres[i]))
-            r = f_part[part >= 0] - self.level
-            costs[t] = (float(r @ r) + (len(x) - len(r)) * float(self.level) ** 2) / len(x)
-            attachments[t] = part
-        return costs, attachments
+        return g, a
+
+    def _segment_costs(self, part: np.ndarray, f_part: np.ndarray, segment: np.ndarray, counts: np.ndarray
+                       ) -> np.ndarray:
+        """Per segment (S,) F/N of :meth:`attached_cost` from the attachment (N,) and fields (N,) of points whose
+        segment is ``segment`` (N,): Σ (f^b − C)² over the attached points plus C² per outlier, over N_s."""
+        r = np.where(part >= 0, f_part - self.level, self.level)
+        return np.bincount(segment, weights=r * r, minlength=len(counts)) / np.maximum(counts, 1)
+
+    def attached_costs(self, global_poses: np.ndarray, joint_angles: np.ndarray,
+                       clouds: list[np.ndarray] | FramePoints, max_distance_m: float
+                       ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """:meth:`attached_cost` of T poses, G (T, 6) and Θ (T, J, 3), each with its cloud (T × (N_t, 3), or
+        the T frames' points as :class:`FramePoints`): the costs (T,) and attachments (T × (N_t,)), all frames
+        attached at once (:meth:`_attach_segments`: a sequence's merit evaluates every frame)."""
+        frames = clouds if isinstance(clouds, FramePoints) else FramePoints.of(clouds)
+        g, a = self._check_frames(global_poses, joint_angles, frames, max_distance_m)
+        part, f_part = self._attach_frames(g, a, frames, max_distance_m)
+        return self._segment_costs(part, f_part, frames.frame, frames.counts), frames.split(part)
 
     def rigidly_attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                               max_distance_m: float) -> tuple[float, np.ndarray]:
@@ -678,7 +773,7 @@ class BodyModel:
         """:meth:`attached_cost` of every frame t (G_t (T, 6), cloud T × (N_t, 3)) with every angle set k
         (Θ_k (K, J, 3)): the table (T, K) of a phase search. As in :meth:`rigidly_attached_cost`, the body is
         posed at G = 0 once per angle set and each frame's points are moved into its frame once; no forward
-        kinematics per (t, k)."""
+        kinematics per (t, k), and all T·K (frame, angle set) pairs attached in one :meth:`_attach_segments`."""
         g = np.asarray(global_poses, dtype=float).reshape(-1, 6)
         a = np.asarray(joint_angles, dtype=float)
         if len(g) != len(clouds) or a.ndim != 3 or a.shape[1:] != (self.skeleton.n_joints, 3):
@@ -686,47 +781,66 @@ class BodyModel:
                              f"(K, {self.skeleton.n_joints}, 3), found {g.shape} and {a.shape}")
         if not max_distance_m > 0:
             raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
-        rot, pos, _, _ = self._kinematics_many(np.zeros((len(a), 6)), a)
+        frames = FramePoints.of(clouds)
+        n_sets = len(a)
+        if frames.counts.sum() == 0 or n_sets == 0:
+            return np.zeros((len(g), n_sets))
+        rot, pos, _, _ = self._kinematics_many(np.zeros((n_sets, 6)), a)
         coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
         offset = self.skeleton.offsets[0]
-        table = np.zeros((len(g), len(a)))
-        for t, cloud in enumerate(clouds):
-            x = np.asarray(cloud, dtype=float)
-            if len(x) == 0:
-                continue
-            moved = (x - (g[t, :3] + offset)) @ _root_rotation(g[t]) + offset
-            for k in range(len(a)):
-                part, f_part = self._attach_points(moved, None, None, max_distance_m,
-                                                   form=(coef[k], weights, root[k], centres[k]))
-                r = f_part[part >= 0] - self.level
-                table[t, k] = (float(r @ r) + (len(x) - len(r)) * float(self.level) ** 2) / len(x)
-        return table
+        # X' = R(G_t)ᵀ (X − p_root(G_t)) + p_root(0) for every frame's points (rows of R(G_t)ᵀ as columns)
+        rotations = np.stack([_root_rotation(pose) for pose in g])[frames.frame]  # (N, 3, 3)
+        moved = np.matmul((frames.points - (g[:, :3] + offset)[frames.frame])[:, None, :], rotations)[:, 0] + offset
+        # segments (t, k): frame t's moved points with angle set k
+        counts = np.repeat(frames.counts, n_sets)
+        rows = _segment_rows(frames.counts, np.repeat(np.arange(len(g)), n_sets))
+        which = np.tile(np.arange(n_sets), len(g))
+        part, f_part = self._attach_segments(moved[rows], counts, (coef[which], weights, root[which], centres[which]),
+                                             max_distance_m)
+        segment = np.repeat(np.arange(len(counts)), counts)
+        return self._segment_costs(part, f_part, segment, counts).reshape(len(g), n_sets)
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Per primitive (with the dummy last) the constants of Eq. 2 for :meth:`_attached_field`, (13, P+1):
         rows 3m + k hold √a_i S_i[k, m], rows 9 + k √a_i (S_i o_i)_k and row 12 a_i + ln b_i, so that
-        f_i(X) = exp(row 12 − |√a_i (S_i X − S_i o_i)|²) (S_i, o_i as in :meth:`_prim_transforms`)."""
+        f_i(X) = exp(row 12 − |√a_i (S_i X − S_i o_i)|²) (S_i, o_i as in :meth:`_prim_transforms`). For T poses
+        (rot (T, J, 3, 3), pos (T, J, 3)) the T tables side by side, (13, T·(P+1)): pose t's primitive i is
+        column t·(P+1) + i (:meth:`_prim_columns`)."""
         pj = self.primitives.joint
-        rj = rot[pj]
-        sa = self._sqrt_a_scaled_axes @ rj.transpose(0, 2, 1)  # √a_i S_i, (P, 3, 3)
-        origin = pos[pj] + (rj @ self.primitives.centres[:, :, None])[:, :, 0]
-        table = np.zeros((13, self._n_prim + 1))
-        table[:9, :-1] = sa.transpose(2, 1, 0).reshape(9, -1)
-        table[9:12, :-1] = (sa @ origin[:, :, None])[:, :, 0].T
+        rj = rot[..., pj, :, :]
+        sa = self._sqrt_a_scaled_axes @ np.swapaxes(rj, -1, -2)  # √a_i S_i, (…, P, 3, 3)
+        origin = pos[..., pj, :] + (rj @ self.primitives.centres[:, :, None])[..., 0]
+        lead = rot.shape[:-3]
+        table = np.zeros((13, *lead, self._n_prim + 1))
+        table[:9, ..., :-1] = np.moveaxis(np.swapaxes(sa, -1, -2).reshape(*sa.shape[:-2], 9), -1, 0)
+        table[9:12, ..., :-1] = np.moveaxis((sa @ origin[..., None])[..., 0], -1, 0)
         table[12] = self._log_b_plus_a
-        return table
+        return table.reshape(13, -1)
 
-    def _attached_field(self, x: np.ndarray, att: np.ndarray, table: np.ndarray,
+    def _prim_columns(self, att: np.ndarray, frame: np.ndarray | None = None) -> np.ndarray:
+        """(Pmax, n) the columns of :meth:`_field_table` of the primitives of each point's part att (n,) (the
+        dummy where a part has fewer), in the table of its pose frame (n,) when there are several."""
+        idx = np.take(self._slots, att, axis=0).T
+        if frame is not None:
+            idx += frame * (self._n_prim + 1)
+        return idx
+
+    def _attached_field(self, x: np.ndarray, idx: np.ndarray, table: np.ndarray,
                         gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        """f^b (n,) of each point x (n, 3) in its own part att (n,) (Eq. 2), and ∇_X f^b as (3, n) if
-        ``gradient``: with v_i = √a_i u_i, ∇f_i = −2 f_i (√a_i S_i)ᵀ v_i.
+        """f^b (n,) of each point x (n, 3) in its own part (Eq. 2), and ∇_X f^b as (3, n) if ``gradient``:
+        with v_i = √a_i u_i, ∇f_i = −2 f_i (√a_i S_i)ᵀ v_i.
 
-        Only the primitives of the point's part are evaluated (``_slots``, padded with the dummy), from one
-        gather of ``table`` (:meth:`_field_table`). Arrays are component-major, (3, Pmax, n), so every step
-        is an elementwise pass over contiguous rows.
+        Only the primitives of the point's part are evaluated: idx (Pmax, n) their columns of ``table``
+        (:meth:`_prim_columns`, :meth:`_field_table`, padded with the dummy), gathered at once. Arrays are
+        component-major, (3, Pmax, n), so every step is an elementwise pass over contiguous rows; in chunks of
+        ``_FIELD_CHUNK`` points, so that they stay in cache.
         """
-        idx = np.take(self._slots, att, axis=0).T  # (Pmax, n)
+        if len(x) > _FIELD_CHUNK:
+            parts = [self._attached_field(x[i:i + _FIELD_CHUNK], idx[:, i:i + _FIELD_CHUNK], table, gradient)
+                     for i in range(0, len(x), _FIELD_CHUNK)]
+            return (np.concatenate([p[0] for p in parts]),
+                    np.concatenate([p[1] for p in parts], axis=1) if gradient else None)
         xt = np.ascontiguousarray(x.T)
         tg = np.take(table, idx, axis=1)  # (13, Pmax, n)
         v = tg[0:3] * xt[0]
@@ -796,12 +910,39 @@ class BodyModel:
         weights: optional multipliers, (N,) aligned with ``points`` or (n,) aligned with the residuals.
         """
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
-        x, att, mask = self._select_attached(x, att)
-        rot, pos, _, _ = self._kinematics(g, a)
-        f, _ = self._attached_field(x, att, self._field_table(rot, pos), gradient=False)
-        r = f - self.level
-        w = self._weights(weights, mask, len(x))
+        r, mask = self._residuals_frames(g[None], a[None], x, None, att)
+        w = self._weights(weights, mask, len(r))
         return r if w is None else r * w
+
+    def residuals_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
+                         attachment: np.ndarray) -> np.ndarray:
+        """:meth:`residuals` of T frames at once (G (T, 6), Θ (T, J, 3), the points of ``frames`` with their
+        attachment (N,)): f^b(X) − C over the attached points, frame after frame, in their order (Eq. 4)."""
+        g, a = self._check_frames(global_poses, joint_angles, frames)
+        att = self._check_attachment(attachment, len(frames.points))
+        return self._residuals_frames(g, a, frames.points, frames.frame if len(g) > 1 else None, att)[0]
+
+    def _residuals_frames(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, frame: np.ndarray | None,
+                          att: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f^b − C (n,) of the attached points (att ≥ 0) of points x (N, 3), point i posed by G, Θ of
+        frame[i] (g (T, 6), a (T, J, 3); frame None: T = 1), and the mask att ≥ 0 (N,)."""
+        x, att, mask = self._select_attached(x, att)
+        if frame is not None and not mask.all():
+            frame = frame[mask]
+        rot, pos, _, _ = self._kinematics_frames(g, a)
+        f, _ = self._attached_field(x, self._prim_columns(att, frame), self._field_table(rot, pos), gradient=False)
+        return f - self.level, mask
+
+    def _check_attachment(self, attachment: np.ndarray, n: int) -> np.ndarray:
+        att = np.asarray(attachment)
+        if att.dtype.kind not in "iu":
+            raise InputError(f"attachment: expected integer part indices, found dtype {att.dtype}")
+        if att.shape != (n,):
+            raise InputError(f"attachment: expected shape ({n},), found {att.shape}")
+        if len(att) and (att.min() < -1 or att.max() >= len(PART_NAMES)):
+            raise InputError(f"attachment: expected part indices in [-1, {len(PART_NAMES)}), "
+                             f"found [{att.min()}, {att.max()}]")
+        return att
 
     def residuals_and_jacobian(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                                attachment: np.ndarray, dofs: list[tuple[int, int]],
@@ -812,11 +953,12 @@ class BodyModel:
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
         d = self._check_dofs(dofs)
         x, att, mask = self._select_attached(x, att)
-        r, screw, twists = self._screws(g, a, x, att, d)
+        screw, twists = self._screws(self._kinematics_frames(g[None], a[None]), x, self._prim_columns(att), d)
+        r, twists = screw[6].copy(), twists[0]
         j_global = np.empty((len(x), 6))
         j_global[:, :3] = -screw[:3].T
-        j_global[:, 3:] = _thin_matmul(screw.T, twists[:, :3])
-        j_dofs = self._masked_dof_jacobian(screw.T, twists[:, 3:], att, self._dof_part_mask(d))
+        j_global[:, 3:] = _thin_matmul(screw[:6].T, twists[:, :3])
+        j_dofs = self._masked_dof_jacobian(screw[:6].T, twists[:, 3:], att, self._dof_part_mask(d))
         w = self._weights(weights, mask, len(x))
         if w is not None:
             r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
@@ -830,21 +972,23 @@ class BodyModel:
                              f"found {dofs!r}")
         return d
 
-    def _screws(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, att: np.ndarray,
-                d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Residuals f^b − C (n,) of the attached points x (n, 3), their screws [g; X × g] (6, n) (g = ∇_X f^b)
-        and the DOF twists (6, 3 + K) of :meth:`_dof_twists` (module docstring, "Jacobian")."""
-        rot, pos, factors, partial = self._kinematics(g, a)
-        f, grad = self._attached_field(x, att, self._field_table(rot, pos), gradient=True)
-        r = f - self.level
+    def _screws(self, kinematics: tuple, x: np.ndarray, idx: np.ndarray, d: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """For the attached points x (n, 3) (primitive columns idx of :meth:`_prim_columns`) of T poses
+        (kinematics of :meth:`_kinematics_frames`): their screws and residuals [g; X × g; f^b − C] (7, n)
+        (g = ∇_X f^b), and each pose's DOF twists (T, 6, 3 + K) of :meth:`_dof_twists` (module docstring,
+        "Jacobian")."""
+        rot, pos, factors, partial = kinematics
+        f, grad = self._attached_field(x, idx, self._field_table(rot, pos), gradient=True)
         twists = self._dof_twists(rot, pos, factors, partial, d)
         xt = np.ascontiguousarray(x.T)
-        screw = np.empty((6, len(x)))  # [g; X × g], component-major
+        screw = np.empty((7, len(x)))  # [g; X × g; r], component-major
         screw[:3] = grad
         screw[3] = xt[1] * grad[2] - xt[2] * grad[1]
         screw[4] = xt[2] * grad[0] - xt[0] * grad[2]
         screw[5] = xt[0] * grad[1] - xt[1] * grad[0]
-        return r, screw, twists
+        np.subtract(f, self.level, out=screw[6])
+        return screw, twists
 
     def normal_statistics(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                           attachment: np.ndarray, dofs: list[tuple[int, int]]
@@ -857,32 +1001,63 @@ class BodyModel:
         moments H_b = Σ_{i∈b} s_i s_iᵀ and S_b = Σ_{i∈b} r_i s_i: O(36 n) work a frame instead of O(n K²).
 
         Returns r (n,) as :meth:`residuals` (attached points, their order), E (B, 6, 6 + K), H (B, 6, 6),
-        S (B, 6).
+        S (B, 6). (:meth:`normal_statistics_frames` with one frame.)
         """
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
-        d = self._check_dofs(dofs)
-        x, att, _ = self._select_attached(x, att)
-        n_parts = len(self.part_names)
-        k = len(d)
-        moments = np.zeros((n_parts, 6, 6))
-        weighted = np.zeros((n_parts, 6))
-        twists_b = np.empty((n_parts, 6, 6 + k))
-        order = np.argsort(att.astype(np.int8 if n_parts < 128 else np.int32), kind="stable")  # int8: radix sort
-        x, att = np.take(x, order, axis=0), att[order]
-        r_sorted, screw, twists = self._screws(g, a, x, att, d)
-        ends = np.cumsum(np.bincount(att, minlength=n_parts))
-        start = 0
-        for b in range(n_parts):
-            if ends[b] > start:
-                block = screw[:, start:ends[b]]
-                np.matmul(block, block.T, out=moments[b])
-                np.matmul(block, r_sorted[start:ends[b]], out=weighted[b])
-            start = ends[b]
-        twists_b[:, :3, :3] = -np.eye(3)
-        twists_b[:, 3:, :3] = 0.0
-        twists_b[:, :, 3:6] = twists[:, :3]
-        np.multiply(twists[None, :, 3:], self._dof_part_mask(d)[:, None, :], out=twists_b[:, :, 6:])
-        r = np.empty(len(r_sorted))
+        r, twists, moments, weighted = self._normal_statistics_frames(g[None], a[None], x, None, att,
+                                                                      self._check_dofs(dofs))
+        return r, twists[0], moments[0], weighted[0]
+
+    def normal_statistics_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
+                                 attachment: np.ndarray, dofs: list[tuple[int, int]]
+                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`normal_statistics` of T frames at once (G (T, 6), Θ (T, J, 3), the points of ``frames``
+        with their attachment (N,), the same DOFs): the residuals (n,) of the attached points frame after
+        frame, in their order, and per frame E (T, B, 6, 6 + K), H (T, B, 6, 6), S (T, B, 6) (zero moments for
+        a frame without attached points)."""
+        g, a = self._check_frames(global_poses, joint_angles, frames)
+        att = self._check_attachment(attachment, len(frames.points))
+        return self._normal_statistics_frames(g, a, frames.points, frames.frame if len(g) > 1 else None, att,
+                                              self._check_dofs(dofs))
+
+    def _normal_statistics_frames(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, frame: np.ndarray | None,
+                                  att: np.ndarray, d: np.ndarray
+                                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`normal_statistics_frames` on checked arrays (frame (N,) each point's pose; None: one pose).
+
+        The attached points are sorted by (frame, part) (a radix sort), their fields, gradients and screws
+        evaluated at once, so that each of the T·B moments H_b, S_b of Eq. 4's normal equations is one product
+        over a run of consecutive points (one BLAS call per run: the same sums, in the same order, as a call
+        for one frame, and no cheaper when blocked: the products are a pass over the screws either way)."""
+        n_frames, n_parts, k = len(g), len(self.part_names), len(d)
+        x, att, mask = self._select_attached(x, att)
+        if frame is not None and not mask.all():
+            frame = frame[mask]
+        key = att if frame is None else frame * n_parts + att
+        n_runs = n_frames * n_parts
+        order = np.argsort(key.astype(np.int8 if n_runs < 128 else np.int16 if n_runs < 32768 else np.int32),
+                           kind="stable")  # radix sort
+        x, att, key = np.take(x, order, axis=0), att[order], key[order]
+        screw, twists = self._screws(self._kinematics_frames(g, a), x,
+                                     self._prim_columns(att, None if frame is None else key // n_parts), d)
+        runs = np.bincount(key, minlength=n_runs)
+        ends = np.cumsum(runs)
+        moments = np.zeros((n_runs, 6, 6))
+        weighted = np.zeros((n_runs, 6))
+        s, r_sorted = screw[:6], screw[6]
+        used = np.flatnonzero(runs)
+        for run, start, end in zip(used.tolist(), (ends - runs)[used].tolist(), ends[used].tolist(), strict=True):
+            block = s[:, start:end]  # one (6, n_b) @ (n_b, 6) product per run, as one frame's call makes
+            np.matmul(block, block.T, out=moments[run])
+            np.matmul(block, r_sorted[start:end], out=weighted[run])
+        moments = moments.reshape(n_frames, n_parts, 6, 6)
+        weighted = weighted.reshape(n_frames, n_parts, 6)
+        twists_b = np.empty((n_frames, n_parts, 6, 6 + k))
+        twists_b[:, :, :3, :3] = -np.eye(3)
+        twists_b[:, :, 3:, :3] = 0.0
+        twists_b[:, :, :, 3:6] = twists[:, None, :, :3]
+        np.multiply(twists[:, None, :, 3:], self._dof_part_mask(d)[None, :, None, :], out=twists_b[:, :, :, 6:])
+        r = np.empty(len(x))
         r[order] = r_sorted
         return r, twists_b, moments, weighted
 
@@ -901,7 +1076,7 @@ class BodyModel:
         if len(att) and att.min() < 0:
             raise InputError("part: expected part indices ≥ 0, found −1")
         rot, pos, _, _ = self._kinematics(g, a)
-        f, grad = self._attached_field(x, att, self._field_table(rot, pos), gradient=True)
+        f, grad = self._attached_field(x, self._prim_columns(att), self._field_table(rot, pos), gradient=True)
         return f, grad.T
 
     def bone_frames(self, global_pose: np.ndarray, joint_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -909,6 +1084,15 @@ class BodyModel:
         g, a, _ = self._check(global_pose, joint_angles, np.zeros((0, 3)))
         rot, pos, _, _ = self._kinematics(g, a)
         return rot[self.part_joint], pos[self.part_joint]
+
+    def bone_frames_many(self, global_poses: np.ndarray, joint_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`bone_frames` of T poses (T, 6), (T, J, 3): rotations (T, B, 3, 3), positions (T, B, 3)."""
+        g = np.asarray(global_poses, dtype=float).reshape(-1, 6)
+        a = np.asarray(joint_angles, dtype=float).reshape(len(g), self.skeleton.n_joints, 3)
+        if not len(g):
+            return np.zeros((0, len(self.part_joint), 3, 3)), np.zeros((0, len(self.part_joint), 3))
+        rot, pos, _, _ = self._kinematics_frames(g, a)
+        return rot[:, self.part_joint], pos[:, self.part_joint]
 
     def skin_mesh(self, global_pose: np.ndarray, joint_angles: np.ndarray, *, voxel_m: float = 0.01) -> SkinMesh:
         """The skin ∪_b {f^b = C} as a triangle mesh (marching cubes, voxel ``voxel_m`` metres)."""
@@ -927,3 +1111,95 @@ class BodyModel:
             raise InputError(f"n: expected a non-negative count, found {n!r}")
         mesh = self.skin_mesh(global_pose, joint_angles, voxel_m=0.01)
         return sample_mesh(self, global_pose, joint_angles, mesh, n, rng)
+
+
+def _segment_rows(counts: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """The rows (n,) of the given segments (ascending) of an array holding consecutive segments of sizes
+    ``counts`` (S,)."""
+    starts = np.cumsum(counts) - counts
+    c = counts[segments]
+    return np.arange(int(c.sum())) + np.repeat(starts[segments] - (np.cumsum(c) - c), c)
+
+
+class _Blocks:
+    """A layout of S consecutive segments of points (sizes ``counts`` (S,)) in whole blocks of ``block``
+    points (each segment padded to a multiple of ``block``), so that one stacked matmul applies each
+    segment's own matrix to its blocks: ``segment`` (n_blocks,) the segment of each block, ``pos`` (N,) each
+    point's column in the padded layout (``size`` columns; for one segment pos = arange(N), not stored)."""
+
+    def __init__(self, counts: np.ndarray, block: int) -> None:
+        self.block = block
+        self.single = len(counts) == 1
+        if self.single:
+            self.n_points = int(counts[0])
+            self.n_blocks = -(-self.n_points // block)
+            self.size = self.n_blocks * block
+            return
+        counts = np.asarray(counts, dtype=np.intp)
+        n_blocks = -(-counts // block)
+        self.counts = counts
+        self.n_points = int(counts.sum())
+        self.n_blocks = int(n_blocks.sum())
+        self.size = self.n_blocks * block
+        self.segment = np.repeat(np.arange(len(counts)), n_blocks)
+        first = (np.cumsum(n_blocks) - n_blocks) * block
+        self.pos = np.arange(self.n_points) + np.repeat(first - (np.cumsum(counts) - counts), counts)
+
+    def gather(self, values: np.ndarray) -> np.ndarray:
+        """values (…, size) → (…, N), the points in their segments' order."""
+        return values[..., :self.n_points] if self.single else values[..., self.pos]
+
+    def relative_points(self, x: np.ndarray, root: np.ndarray, real) -> np.ndarray:
+        """(3, size) of dtype ``real``: X − p_root,s (float64, then rounded) of each point x (N, 3) of segment s
+        (root (S, 3)), zeros... in the padding (the padding's values are never read)."""
+        yt = np.empty((3, self.size), dtype=real)
+        if self.single:
+            np.subtract(x.T, root[0][:, None], out=yt[:, :self.n_points], casting="same_kind")
+            yt[:, self.n_points:] = 0.0
+            return yt
+        padded = np.zeros((self.size, 3))
+        padded[self.pos] = x
+        np.subtract(padded.reshape(self.n_blocks, self.block, 3).transpose(2, 0, 1), root[self.segment].T[:, :, None],
+                    out=yt.reshape(3, self.n_blocks, self.block), casting="same_kind")
+        return yt
+
+    def subset(self, points: np.ndarray, block: int) -> _Blocks:
+        """The layout of the points of ascending indices ``points`` (into N), by the same segments."""
+        if self.single:
+            return _Blocks(np.array([len(points)]), block)
+        segment_of_point = np.repeat(np.arange(len(self.counts)), self.counts)
+        return _Blocks(np.bincount(segment_of_point[points], minlength=len(self.counts)), block)
+
+    def columns_of(self, y: np.ndarray, parent: _Blocks, points: np.ndarray) -> np.ndarray:
+        """The (3, size) layout of the points ``points`` (ascending indices into N) of y (3, parent.size)."""
+        out = np.zeros((len(y), self.size), dtype=y.dtype)
+        cols = points if parent.single else parent.pos[points]
+        if self.single:
+            out[:, :self.n_points] = y[:, cols]
+        else:
+            out[:, self.pos] = y[:, cols]
+        return out
+
+    def products(self, mats: np.ndarray, y: np.ndarray, per: int):
+        """For each chunk of ``per`` blocks: (start column, width m, M_s φ(Y) (R, m)), with φ the quadratic
+        features of :meth:`BodyModel._quadratic_features` of y (3, size) and M_s (R, 10) = mats[s] the matrix
+        of each block's segment s (mats (S, R, 10))."""
+        block, n_rows = self.block, mats.shape[1]
+        width = min(per * block, self.size)
+        phi = np.empty((10, width), dtype=y.dtype)
+        phi[9] = 1.0
+        for b0 in range(0, self.n_blocks, per):
+            nb = min(per, self.n_blocks - b0)
+            i, m = b0 * block, nb * block
+            ph = BodyModel._quadratic_features(y[:, i:i + m], phi[:, :m])
+            if self.single:
+                yield i, m, mats[0] @ ph
+                continue
+            seg = self.segment[b0:b0 + nb]
+            if seg[0] == seg[-1]:
+                yield i, m, mats[seg[0]] @ ph
+                continue
+            out = np.empty((n_rows, m), dtype=y.dtype)
+            np.matmul(mats[seg], ph.reshape(10, nb, block).transpose(1, 0, 2),
+                      out=out.reshape(n_rows, nb, block).transpose(1, 0, 2))
+            yield i, m, out

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from tracking.body import BodyModel
+from tracking.body import BodyModel, FramePoints
 from tracking.motion_model import MotionModel
 
 
@@ -173,8 +173,8 @@ class SequenceProblem:
         self.priors = priors or PriorWeights()
         self.max_distance_m = max_distance_m
         self.dofs = model_dofs(model, body.skeleton)
-        self.attachments = [np.full(len(c), -1) for c in self.clouds]
-        self._attached_at: list[tuple[np.ndarray, np.ndarray] | None] = [None] * self.n_frames
+        self._data = _FrameData(body, self.clouds)
+        self.attachments = self._data.attachments
         self.reattach_tolerance_m = reattach_tolerance_m
         self._merits = _MeritCache()
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
@@ -219,18 +219,17 @@ class SequenceProblem:
         attachment (bone origins, plus bone rotations at a 0.2 m lever arm): attaching costs several times
         an evaluation of F_t, and late LM steps barely move most frames."""
         g, _, _, angles = self.frame_angles(x)
-        _reattach_moved(self.body, g, angles, self.clouds, self.attachments, self._attached_at,
-                        self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
+        self._data.reattach(g, angles, self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
 
     def merit(self, x: np.ndarray) -> float:
         """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² (:meth:`BodyModel.attached_cost`)
         + the priors)."""
         g, _, _, angles = self.frame_angles(x)
-        return self._merits.sequence_merit(x, self.body, g, angles, self.clouds, self.max_distance_m,
+        return self._merits.sequence_merit(x, self.body, g, angles, self._data.frames, self.max_distance_m,
                                            self._prior_matrix @ x - self._prior_offset, self.frame_weights)
 
     def _scales(self) -> np.ndarray:
-        return _frame_scales(self.attachments, self.frame_weights)
+        return self._data.scales(self.frame_weights)
 
     # -- priors ----------------------------------------------------------------------------------------
     def _build_prior_matrix(self) -> sp.csr_matrix:
@@ -261,11 +260,9 @@ class SequenceProblem:
     # -- residuals and Jacobian ------------------------------------------------------------------------
     def residuals(self, x: np.ndarray) -> np.ndarray:
         g, _, _, angles = self.frame_angles(x)
-        scales = self._scales()
-        parts = [self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t]) * scales[t]
-                 for t in range(self.n_frames)]
-        parts.append(self._prior_matrix @ x - self._prior_offset)
-        return np.concatenate(parts)
+        r = self.body.residuals_frames(g, angles, self._data.frames, self._data.attachment)
+        prior_r = self._prior_matrix @ x - self._prior_offset
+        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r])
 
     def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
         g, mu, alpha, angles = self.frame_angles(x)
@@ -299,45 +296,36 @@ class SequenceProblem:
         return np.concatenate(residual_parts), sp.vstack([data_j, self._prior_matrix]).tocsr()
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(r, JᵀJ (n, n) dense, Jᵀr (n,)) assembled frame by frame from the part moments of
-        :meth:`BodyModel.normal_statistics` without forming J (n = 7T + W·m is a few hundred per chunk):
-        frame t's twists E_b over (G_t, θ) are mapped to (G_t, μ_t, α) by the chain rule of Eq. 9."""
+        """(r, JᵀJ (n, n) dense, Jᵀr (n,)) from the part moments of every frame at once
+        (:meth:`BodyModel.normal_statistics_frames`) without forming J (n = 7T + W·m is a few hundred per
+        chunk): frame t's twists E_b over (G_t, θ) are mapped to (G_t, μ_t, α) by the chain rule of Eq. 9
+        (one stacked matmul), its (7 + m)² block summed into JᵀJ by one scatter-add."""
         g, mu, alpha, angles = self.frame_angles(x)
         t_count, m = self.n_frames, self.m
-        dtheta_dmu = self.model.dtheta_dphase(mu, alpha)
-        dtheta_dalpha = self.model.dtheta_dcoefficients(mu)
-        scales = self._scales()
+        dtheta = np.concatenate([self.model.dtheta_dphase(mu, alpha)[:, :, None],
+                                 self.model.dtheta_dcoefficients(mu)], axis=2)  # (T, ndof, 1 + m): ∂θ/∂(μ_t, α)
         n = self.n_parameters
-        jtj = self._prior_normal.copy()
         prior_r = self._prior_matrix @ x - self._prior_offset
-        jtr = self._prior_matrix.T @ prior_r
-        parts = []
-        for t, r, twists, moments, weighted in _frame_statistics(self.body, g, angles, self.clouds, self.attachments,
-                                                                 self.dofs):
-            s = scales[t]
-            parts.append(r * s)
-            if len(r) == 0:
-                continue
-            chain = np.empty((twists.shape[0], 6, 7 + m))  # E_b ∂(G, θ)/∂(G_t, μ_t, α)
-            chain[:, :, :6] = twists[:, :, :6]
-            np.matmul(twists[:, :, 6:], np.column_stack([dtheta_dmu[t], dtheta_dalpha[t]]), out=chain[:, :, 6:])
-            a, v = _moment_normal(chain, moments, weighted)
-            col = np.concatenate([6 * t + np.arange(6), [6 * t_count + t],
-                                  7 * t_count + self.window[t] * m + np.arange(m)])
-            jtj[np.ix_(col, col)] += a * s**2
-            jtr[col] += v * s**2
-        parts.append(prior_r)
-        assert jtj.shape == (n, n)
-        return np.concatenate(parts), jtj, jtr
+        r, twists, moments, weighted = self.body.normal_statistics_frames(g, angles, self._data.frames,
+                                                                          self._data.attachment, self.dofs)
+        chain = np.empty(twists.shape[:3] + (7 + m,))  # E_b ∂(G, θ)/∂(G_t, μ_t, α), (T, B, 6, 7 + m)
+        chain[..., :6] = twists[..., :6]
+        np.matmul(twists[..., 6:], dtheta[:, None], out=chain[..., 6:])
+        a, v = _moment_normal(chain, moments, weighted)  # (T, 7 + m, 7 + m), (T, 7 + m)
+        s2 = self._scales() ** 2
+        col = np.concatenate([6 * np.arange(t_count)[:, None] + np.arange(6), 6 * t_count + np.arange(t_count)[:, None],
+                              7 * t_count + self.window[:, None] * m + np.arange(m)], axis=1)  # (T, 7 + m)
+        flat = (col[:, :, None] * n + col[:, None, :]).ravel()
+        jtj = self._prior_normal + np.bincount(flat, weights=(a * s2[:, None, None]).ravel(),
+                                               minlength=n * n).reshape(n, n)
+        jtr = self._prior_matrix.T @ prior_r + np.bincount(col.ravel(), weights=(v * s2[:, None]).ravel(), minlength=n)
+        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r]), jtj, jtr
 
     def frame_costs(self, x: np.ndarray) -> np.ndarray:
         """F_t / n_t for every frame (T,): the mean squared field residual of each frame."""
         g, _, _, angles = self.frame_angles(x)
-        out = np.empty(self.n_frames)
-        for t in range(self.n_frames):
-            r = self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t])
-            out[t] = float(r @ r) / max(len(r), 1)
-        return out
+        r = self.body.residuals_frames(g, angles, self._data.frames, self._data.attachment)
+        return self._data.per_frame(r * r) / np.maximum(self._data.attached_counts(), 1)
 
 
 class SequenceRefineProblem:
@@ -365,8 +353,8 @@ class SequenceRefineProblem:
         self.dofs = model_dofs(model, body.skeleton)
         self.max_distance_m = max_distance_m
         self.reattach_tolerance_m = reattach_tolerance_m
-        self.attachments = [np.full(len(c), -1) for c in self.clouds]
-        self._attached_at: list[tuple[np.ndarray, np.ndarray] | None] = [None] * self.n_frames
+        self._data = _FrameData(body, self.clouds)
+        self.attachments = self._data.attachments
         self._merits = _MeritCache()
         self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).tocsr()
@@ -417,53 +405,44 @@ class SequenceRefineProblem:
     def reattach(self, x: np.ndarray) -> None:
         """Eq. 3 for the frames whose body moved by more than the tolerance (see :class:`SequenceProblem`)."""
         g, _, angles = self.frame_angles(x)
-        _reattach_moved(self.body, g, angles, self.clouds, self.attachments, self._attached_at,
-                        self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
+        self._data.reattach(g, angles, self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
 
     def merit(self, x: np.ndarray) -> float:
         """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² + the prior rows' squares)."""
         g, _, angles = self.frame_angles(x)
-        return self._merits.sequence_merit(x, self.body, g, angles, self.clouds, self.max_distance_m,
+        return self._merits.sequence_merit(x, self.body, g, angles, self._data.frames, self.max_distance_m,
                                            self._prior_matrix @ x - self._prior_offset, self.frame_weights)
 
     def _scales(self) -> np.ndarray:
-        return _frame_scales(self.attachments, self.frame_weights)
+        return self._data.scales(self.frame_weights)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         g, _, angles = self.frame_angles(x)
-        scales = self._scales()
-        parts = [self.body.residuals(g[t], angles[t], self.clouds[t], self.attachments[t]) * scales[t]
-                 for t in range(self.n_frames)]
-        parts.append(self._prior_matrix @ x - self._prior_offset)
-        return np.concatenate(parts)
+        r = self.body.residuals_frames(g, angles, self._data.frames, self._data.attachment)
+        prior_r = self._prior_matrix @ x - self._prior_offset
+        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r])
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
         """(r, JᵀJ sparse (n, n), Jᵀr (n,)) from each frame's (6 + ndof)² block (from the part moments of
-        :meth:`BodyModel.normal_statistics`) and the prior rows."""
+        every frame at once, :meth:`BodyModel.normal_statistics_frames`) and the prior rows."""
         g, _, angles = self.frame_angles(x)
         t_count, k = self.n_frames, self.n_dofs
-        scales = self._scales()
         prior_r = self._prior_matrix @ x - self._prior_offset
         jtr = self._prior_matrix.T @ prior_r
-        parts, rows, cols, vals = [], [], [], []
-        for t, r, twists, moments, weighted in _frame_statistics(self.body, g, angles, self.clouds, self.attachments,
-                                                                 self.dofs):
-            s = scales[t]
-            parts.append(r * s)
-            if len(r) == 0:
-                continue
-            a, v = _moment_normal(twists, moments, weighted)
-            col = np.concatenate([6 * t + np.arange(6), 6 * t_count + k * t + np.arange(k)])
-            rows.append(np.repeat(col, len(col)))
-            cols.append(np.tile(col, len(col)))
-            vals.append((a * s**2).ravel())
-            jtr[col] += v * s**2
-        parts.append(prior_r)
+        r, twists, moments, weighted = self.body.normal_statistics_frames(g, angles, self._data.frames,
+                                                                          self._data.attachment, self.dofs)
+        used = np.flatnonzero(self._data.attached_counts() > 0)  # frames without points add no block
+        a, v = _moment_normal(twists[used], moments[used], weighted[used])  # (T', 6 + K, 6 + K), (T', 6 + K)
+        s2 = self._scales()[used] ** 2
+        col = np.concatenate([6 * used[:, None] + np.arange(6), 6 * t_count + k * used[:, None] + np.arange(k)],
+                             axis=1)  # (T', 6 + K), distinct
+        q = col.shape[1]
+        jtr[col.ravel()] += (v * s2[:, None]).ravel()
         n = self.n_parameters
-        data = sp.csr_matrix((np.concatenate(vals) if vals else np.zeros(0),
-                              (np.concatenate(rows) if rows else np.zeros(0, int),
-                               np.concatenate(cols) if cols else np.zeros(0, int))), shape=(n, n))
-        return np.concatenate(parts), (data + self._prior_normal).tocsr(), jtr
+        data = sp.csr_matrix(((a * s2[:, None, None]).ravel(), (np.repeat(col, q, axis=1).ravel(),
+                                                                 np.tile(col, (1, q)).ravel())), shape=(n, n))
+        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r]), \
+            (data + self._prior_normal).tocsr(), jtr
 
 
 class _MeritCache:
@@ -485,54 +464,82 @@ class _MeritCache:
         return None if found is None else [a.astype(np.intp) for a in found]
 
     def sequence_merit(self, x: np.ndarray, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray,
-                       clouds: list[np.ndarray], max_distance_m: float, prior_residuals: np.ndarray,
+                       frames: FramePoints, max_distance_m: float, prior_residuals: np.ndarray,
                        frame_weights: np.ndarray | None = None) -> float:
-        costs, attachments = body.attached_costs(global_poses, angles, clouds, max_distance_m)
-        self.store(x, attachments)
+        """½ (Σ_t w_t F_t/N_t + |prior residuals|²) of :meth:`BodyModel.attached_costs`; the attachment of all
+        frames stored as one array (:class:`_FrameData`)."""
+        costs, attachments = body.attached_costs(global_poses, angles, frames, max_distance_m)
+        self.store(x, [np.concatenate(attachments) if attachments else np.zeros(0, dtype=int)])
         data = float(costs.sum() if frame_weights is None else costs @ frame_weights)
         return 0.5 * (data + float(prior_residuals @ prior_residuals))
 
 
-def _frame_scales(attachments: list[np.ndarray], frame_weights: np.ndarray | None) -> np.ndarray:
-    """Per frame √(w_t / n_t): residuals scaled so that frame t's F_t is a mean over its n_t attached points,
-    weighted by w_t (1 unless given)."""
-    n = np.array([max(int(np.count_nonzero(a >= 0)), 1) for a in attachments])
-    return np.sqrt((1.0 if frame_weights is None else frame_weights) / n)
+class _FrameData:
+    """The clouds of a sequence problem as one :class:`FramePoints`, their current attachment (Eq. 3) as one
+    array (N,) (``attachments``: per-frame views of it, T × (N_t,)) and the bone frames each frame was last
+    attached at."""
 
+    def __init__(self, body: BodyModel, clouds: list[np.ndarray]) -> None:
+        self.body = body
+        self.frames = FramePoints.of(clouds)
+        self.attachment = np.full(len(self.frames.points), -1, dtype=np.intp)
+        self.attachments = self.frames.split(self.attachment)
+        n_frames, n_parts = len(clouds), len(body.part_names)
+        self._last_rot = np.zeros((n_frames, n_parts, 3, 3))
+        self._last_pos = np.zeros((n_frames, n_parts, 3))
+        self._attached = np.zeros(n_frames, dtype=bool)
 
-def _reattach_moved(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],
-                    attachments: list[np.ndarray], attached_at: list, max_distance_m: float,
-                    tolerance_m: float, known: list[np.ndarray] | None = None) -> None:
-    """Re-attach (Eq. 3, in place) every frame whose bones moved by more than ``tolerance_m`` since its last
-    attachment (bone origins, plus bone rotations at a 0.2 m lever arm); ``known``: every frame's attachment
-    at these poses, already computed (by a merit evaluation)."""
-    for t in range(len(clouds)):
-        rot, pos = body.bone_frames(global_poses[t], angles[t])
+    def attached_counts(self) -> np.ndarray:
+        """(T,) the attached points n_t of each frame."""
+        return np.bincount(self.frames.frame[self.attachment >= 0], minlength=len(self.frames.counts))
+
+    def per_frame(self, values: np.ndarray) -> np.ndarray:
+        """Σ per frame (T,) of values (n,) given at the attached points (in their order)."""
+        return np.bincount(self.frames.frame[self.attachment >= 0], weights=values, minlength=len(self.frames.counts))
+
+    def scales(self, frame_weights: np.ndarray | None) -> np.ndarray:
+        """Per frame √(w_t / n_t): residuals scaled so that frame t's F_t is a mean over its n_t attached points,
+        weighted by w_t (1 unless given)."""
+        return np.sqrt((1.0 if frame_weights is None else frame_weights) / np.maximum(self.attached_counts(), 1))
+
+    def point_scales(self, frame_weights: np.ndarray | None) -> np.ndarray:
+        """(n,) :meth:`scales` at each attached point."""
+        return np.repeat(self.scales(frame_weights), self.attached_counts())
+
+    def reattach(self, global_poses: np.ndarray, angles: np.ndarray, max_distance_m: float, tolerance_m: float,
+                 known: list[np.ndarray] | None = None) -> None:
+        """Re-attach (Eq. 3, in place) every frame whose bones moved by more than ``tolerance_m`` since its last
+        attachment (bone origins, plus bone rotations at a 0.2 m lever arm), all of them in one
+        :meth:`BodyModel.attach_frames`; ``known``: the attachment (N,) of every frame at these poses, already
+        computed (by a merit evaluation), as a one-element list."""
+        rot, pos = self.body.bone_frames_many(global_poses, angles)
         if known is not None:
-            attachments[t], attached_at[t] = known[t], (rot, pos)
-            continue
-        last = attached_at[t]
-        if last is not None:
-            moved = np.max(np.linalg.norm(pos - last[1], axis=1) + 0.2 * np.linalg.norm(rot - last[0], axis=(1, 2)))
-            if moved < tolerance_m:
-                continue
-        attachments[t] = body.attach(global_poses[t], angles[t], clouds[t], max_distance_m=max_distance_m)
-        attached_at[t] = (rot, pos)
-
-
-def _frame_statistics(body: BodyModel, global_poses: np.ndarray, angles: np.ndarray, clouds: list[np.ndarray],
-                      attachments: list[np.ndarray], dofs: list[tuple[int, int]]):
-    """Per frame t: (t, residuals (n_t,), twists E (B, 6, 6 + K), moments H (B, 6, 6), S (B, 6)) of
-    :meth:`BodyModel.normal_statistics`, unscaled."""
-    for t in range(len(clouds)):
-        yield (t, *body.normal_statistics(global_poses[t], angles[t], clouds[t], attachments[t], dofs))
+            self.attachment[:] = known[0]
+            self._last_rot[:], self._last_pos[:], self._attached[:] = rot, pos, True
+            return
+        moved = np.max(np.linalg.norm(pos - self._last_pos, axis=2)
+                       + 0.2 * np.linalg.norm(rot - self._last_rot, axis=(2, 3)), axis=1)
+        todo = np.flatnonzero(~self._attached | (moved >= tolerance_m))
+        if not len(todo):
+            return
+        counts = self.frames.counts[todo]
+        rows = np.arange(int(counts.sum())) + np.repeat(self.frames.starts[todo] - (np.cumsum(counts) - counts), counts)
+        self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo],
+                                                        FramePoints(self.frames.points[rows], counts),
+                                                        max_distance_m=max_distance_m)
+        self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
 
 
 def _moment_normal(twists: np.ndarray, moments: np.ndarray, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """JᵀJ = Σ_b E_bᵀ H_b E_b (q, q) and Jᵀr = Σ_b E_bᵀ S_b (q,) from twists E (B, 6, q), moments H (B, 6, 6)
-    and S (B, 6) (:meth:`BodyModel.normal_statistics`); parts without points (H_b = 0) are skipped."""
-    used = np.flatnonzero(moments[:, 0, 0] > 0.0) if len(moments) else np.zeros(0, dtype=int)
-    e = twists[used]
-    he = np.matmul(moments[used], e)
-    flat = e.reshape(-1, e.shape[2])
-    return flat.T @ he.reshape(-1, e.shape[2]), flat.T @ weighted[used].reshape(-1)
+    and S (B, 6) (:meth:`BodyModel.normal_statistics`); parts without points (H_b = 0) are skipped. For T
+    frames at once (E (T, B, 6, q), H (T, B, 6, 6), S (T, B, 6)): (T, q, q) and (T, q), every part summed
+    (those without points add exact zeros)."""
+    if twists.ndim == 3:
+        used = np.flatnonzero(moments[:, 0, 0] > 0.0) if len(moments) else np.zeros(0, dtype=int)
+        a, v = _moment_normal(twists[None, used], moments[None, used], weighted[None, used])
+        return a[0], v[0]
+    lead, q = twists.shape[0], twists.shape[-1]
+    he = np.matmul(moments, twists).reshape(lead, -1, q)
+    flat = twists.reshape(lead, -1, q).transpose(0, 2, 1)
+    return flat @ he, (flat @ weighted.reshape(lead, -1, 1))[..., 0]
