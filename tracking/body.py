@@ -75,6 +75,7 @@ def _root_rotation(g: np.ndarray) -> np.ndarray:
 _SINGLE_THREAD_MNK = 2**18
 _FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
 _FIELD_CHUNK = 4096  # BodyModel._attached_field: points per pass
+_FRAMES_PASS_POINTS = 1 << 15  # frame-batched kernels: whole segments up to about this many points per pass
 
 
 def _thin_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -536,6 +537,16 @@ class BodyModel:
         counts = np.asarray(counts, dtype=np.intp)
         if len(x) == 0:
             return np.zeros(0, dtype=np.intp), np.zeros(0)
+        if len(counts) == 1:
+            return self._attach_group(x, counts, form, max_distance_m,
+                                      np.float32 if len(x) >= _FLOAT32_POINTS else np.float64, chunk)
+        groups = _segment_groups(counts, _FRAMES_PASS_POINTS)
+        if len(groups) > 1:  # bounded temporaries: a few passes over whole segments
+            ends = np.cumsum(counts)
+            out = [self._attach_segments(x[ends[s0] - counts[s0]:ends[s1 - 1]], counts[s0:s1],
+                                         (coef[s0:s1], weights, root[s0:s1], centres[s0:s1]), max_distance_m, chunk)
+                   for s0, s1 in groups]
+            return np.concatenate([p for p, _ in out]), np.concatenate([f for _, f in out])
         small = (counts > 0) & (counts < _FLOAT32_POINTS)
         large = counts >= _FLOAT32_POINTS
         if not small.any() or not large.any():
@@ -773,7 +784,8 @@ class BodyModel:
         """:meth:`attached_cost` of every frame t (G_t (T, 6), cloud T × (N_t, 3)) with every angle set k
         (Θ_k (K, J, 3)): the table (T, K) of a phase search. As in :meth:`rigidly_attached_cost`, the body is
         posed at G = 0 once per angle set and each frame's points are moved into its frame once; no forward
-        kinematics per (t, k), and all T·K (frame, angle set) pairs attached in one :meth:`_attach_segments`."""
+        kinematics per (t, k), and the T·K (frame, angle set) pairs attached together by
+        :meth:`_attach_segments`, in groups of frames of about ``_FRAMES_PASS_POINTS`` pair points."""
         g = np.asarray(global_poses, dtype=float).reshape(-1, 6)
         a = np.asarray(joint_angles, dtype=float)
         if len(g) != len(clouds) or a.ndim != 3 or a.shape[1:] != (self.skeleton.n_joints, 3):
@@ -781,24 +793,29 @@ class BodyModel:
                              f"(K, {self.skeleton.n_joints}, 3), found {g.shape} and {a.shape}")
         if not max_distance_m > 0:
             raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
-        frames = FramePoints.of(clouds)
         n_sets = len(a)
-        if frames.counts.sum() == 0 or n_sets == 0:
-            return np.zeros((len(g), n_sets))
+        counts = np.array([len(c) for c in clouds], dtype=np.intp)
+        table = np.zeros((len(g), n_sets))
+        if counts.sum() == 0 or n_sets == 0:
+            return table
         rot, pos, _, _ = self._kinematics_many(np.zeros((n_sets, 6)), a)
         coef, weights, root, centres = self._attach_form(rot, pos, max_distance_m)
         offset = self.skeleton.offsets[0]
-        # X' = R(G_t)ᵀ (X − p_root(G_t)) + p_root(0) for every frame's points (rows of R(G_t)ᵀ as columns)
-        rotations = np.stack([_root_rotation(pose) for pose in g])[frames.frame]  # (N, 3, 3)
-        moved = np.matmul((frames.points - (g[:, :3] + offset)[frames.frame])[:, None, :], rotations)[:, 0] + offset
-        # segments (t, k): frame t's moved points with angle set k
-        counts = np.repeat(frames.counts, n_sets)
-        rows = _segment_rows(frames.counts, np.repeat(np.arange(len(g)), n_sets))
-        which = np.tile(np.arange(n_sets), len(g))
-        part, f_part = self._attach_segments(moved[rows], counts, (coef[which], weights, root[which], centres[which]),
-                                             max_distance_m)
-        segment = np.repeat(np.arange(len(counts)), counts)
-        return self._segment_costs(part, f_part, segment, counts).reshape(len(g), n_sets)
+        # segments (t, k): frame t's points with angle set k, a group of frames per pass (bounded temporaries)
+        for t0, t1 in _segment_groups(counts * n_sets, _FRAMES_PASS_POINTS):
+            frames = FramePoints.of(clouds[t0:t1])
+            rotation = np.stack([_root_rotation(pose) for pose in g[t0:t1]])[frames.frame]  # (n, 3, 3)
+            # X' = R(G_t)ᵀ (X − p_root(G_t)) + p_root(0): each frame's points in the body's G = 0 frame
+            moved = np.matmul((frames.points - (g[t0:t1, :3] + offset)[frames.frame])[:, None, :], rotation)[:, 0]
+            moved += offset
+            pairs = np.repeat(frames.counts, n_sets)
+            which = np.tile(np.arange(n_sets), t1 - t0)
+            rows = _segment_rows(frames.counts, np.repeat(np.arange(t1 - t0), n_sets))
+            form = (coef[which], weights, root[which], centres[which])
+            part, f_part = self._attach_segments(moved[rows], pairs, form, max_distance_m)
+            table[t0:t1] = self._segment_costs(part, f_part, np.repeat(np.arange(len(pairs)), pairs),
+                                               pairs).reshape(t1 - t0, n_sets)
+        return table
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
@@ -1017,8 +1034,15 @@ class BodyModel:
         a frame without attached points)."""
         g, a = self._check_frames(global_poses, joint_angles, frames)
         att = self._check_attachment(attachment, len(frames.points))
-        return self._normal_statistics_frames(g, a, frames.points, frames.frame if len(g) > 1 else None, att,
-                                              self._check_dofs(dofs))
+        d = self._check_dofs(dofs)
+        if len(g) == 1:
+            return self._normal_statistics_frames(g, a, frames.points, None, att, d)
+        out = []  # a few passes over whole frames: temporaries bounded whatever T
+        for t0, t1 in _segment_groups(frames.counts, _FRAMES_PASS_POINTS):
+            rows = slice(frames.starts[t0], frames.starts[t1 - 1] + frames.counts[t1 - 1])
+            out.append(self._normal_statistics_frames(g[t0:t1], a[t0:t1], frames.points[rows],
+                                                      frames.frame[rows] - t0, att[rows], d))
+        return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
 
     def _normal_statistics_frames(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, frame: np.ndarray | None,
                                   att: np.ndarray, d: np.ndarray
@@ -1111,6 +1135,19 @@ class BodyModel:
             raise InputError(f"n: expected a non-negative count, found {n!r}")
         mesh = self.skin_mesh(global_pose, joint_angles, voxel_m=0.01)
         return sample_mesh(self, global_pose, joint_angles, mesh, n, rng)
+
+
+def _segment_groups(counts: np.ndarray, budget: int) -> list[tuple[int, int]]:
+    """Consecutive groups [s0, s1) of the segments of sizes ``counts`` (S,), each of at most ``budget`` points
+    or one segment: the passes of the frame-batched kernels (temporaries bounded whatever T)."""
+    ends = np.cumsum(counts)
+    groups, start = [], 0
+    while start < len(counts):
+        base = ends[start] - counts[start]
+        stop = max(start + 1, int(np.searchsorted(ends, base + budget, side="right")))
+        groups.append((start, stop))
+        start = stop
+    return groups
 
 
 def _segment_rows(counts: np.ndarray, segments: np.ndarray) -> np.ndarray:
