@@ -94,7 +94,8 @@ def test_kinematics_agree_with_skeleton_module():
     np.testing.assert_allclose(rot[needed], rot_ref[needed], atol=1e-13)
     np.testing.assert_allclose(pos[needed], pos_ref[needed], atol=1e-13)
     dofs = body.relevant_dofs()
-    twists = body._dof_twists(rot, pos, factors, partial, np.array(dofs))
+    twists = body._dof_twists(rot[None], pos[None], tuple(f[None] for f in factors), tuple(e[None] for e in partial),
+                              np.array(dofs))[0]  # T = 1 pose
     ref = dof_axes(sk, g, a, [(-1, 0), (-1, 1), (-1, 2)] + dofs, rot_ref, pos_ref)
     np.testing.assert_allclose(-twists[3:].T, ref.axes, atol=1e-13)
     np.testing.assert_allclose(twists[:3].T, np.cross(ref.axes, ref.centres), atol=1e-12)
