@@ -392,12 +392,12 @@ class BodyModel:
         before[:, :, 2] = e01
         omega = np.empty((n_poses, 3 + k, 3))
         omega[:, 0], omega[:, 1], omega[:, 2] = rzy[:, :, 0], rz[:, :, 1], (0.0, 0.0, 1.0)
-        column = np.swapaxes(before, -1, -2)[:, j, slot, ax]  # (T, K, 3): column ax of the product
+        column = before.transpose(0, 1, 2, 4, 3)[:, j, slot, ax]  # (T, K, 3): column ax of the product
         np.matmul(rot[:, self._parent0[j]], column[..., None], out=omega[:, 3:, :, None])
         centre = np.empty((n_poses, 3 + k, 3))
         centre[:, :3] = pos[:, :1]
         centre[:, 3:] = pos[:, j]
-        o, c = np.moveaxis(omega, -1, 0), np.moveaxis(centre, -1, 0)  # (3, T, 3 + K)
+        o, c = omega.transpose(2, 0, 1), centre.transpose(2, 0, 1)  # (3, T, 3 + K)
         out = np.empty((n_poses, 6, 3 + k))
         np.multiply(o[1], c[2], out=out[:, 0])
         out[:, 0] -= o[2] * c[1]
@@ -405,7 +405,7 @@ class BodyModel:
         out[:, 1] -= o[0] * c[2]
         np.multiply(o[0], c[1], out=out[:, 2])
         out[:, 2] -= o[1] * c[0]
-        np.negative(np.swapaxes(omega, -1, -2), out=out[:, 3:])
+        np.negative(o.transpose(1, 0, 2), out=out[:, 3:])
         return out
 
     def _prim_transforms(self, rot: np.ndarray, pos: np.ndarray):
@@ -503,7 +503,7 @@ class BodyModel:
         nearest C; :meth:`_attach_segments` with one segment. ``form``: :meth:`_attach_form`'s result for this
         pose, when already computed (then rot, pos unused)."""
         coef, weights, root, centres = form if form is not None else self._attach_form(rot, pos, max_distance_m)
-        return self._attach_segments(x, np.array([len(x)]), (coef[None], weights, root[None], centres[None]),
+        return self._attach_segments(x, (len(x),), (coef[None], weights, root[None], centres[None]),
                                      max_distance_m, chunk)
 
     def _attach_segments(self, x: np.ndarray, counts: np.ndarray, form: tuple, max_distance_m: float,
@@ -533,13 +533,13 @@ class BodyModel:
         whole within a segment and every BLAS call spans at least four points, where OpenBLAS's results do
         not depend on the matrix width), so the attachment of a frame equals the one-frame call exactly.
         """
-        coef, weights, root, centres = form
-        counts = np.asarray(counts, dtype=np.intp)
         if len(x) == 0:
             return np.zeros(0, dtype=np.intp), np.zeros(0)
         if len(counts) == 1:
             return self._attach_group(x, counts, form, max_distance_m,
                                       np.float32 if len(x) >= _FLOAT32_POINTS else np.float64, chunk)
+        coef, weights, root, centres = form
+        counts = np.asarray(counts, dtype=np.intp)
         groups = _segment_groups(counts, _FRAMES_PASS_POINTS)
         if len(groups) > 1:  # bounded temporaries: a few passes over whole segments
             ends = np.cumsum(counts)
@@ -819,19 +819,19 @@ class BodyModel:
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
     def _field_table(self, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """Per primitive (with the dummy last) the constants of Eq. 2 for :meth:`_attached_field`, (13, P+1):
-        rows 3m + k hold √a_i S_i[k, m], rows 9 + k √a_i (S_i o_i)_k and row 12 a_i + ln b_i, so that
-        f_i(X) = exp(row 12 − |√a_i (S_i X − S_i o_i)|²) (S_i, o_i as in :meth:`_prim_transforms`). For T poses
-        (rot (T, J, 3, 3), pos (T, J, 3)) the T tables side by side, (13, T·(P+1)): pose t's primitive i is
-        column t·(P+1) + i (:meth:`_prim_columns`)."""
+        """Per primitive (with the dummy last) the constants of Eq. 2 for :meth:`_attached_field` of T poses
+        (rot (T, J, 3, 3), pos (T, J, 3)), (13, T·(P+1)), pose t's primitive i in column t·(P+1) + i
+        (:meth:`_prim_columns`): rows 3m + k hold √a_i S_i[k, m], rows 9 + k √a_i (S_i o_i)_k and row 12
+        a_i + ln b_i, so that f_i(X) = exp(row 12 − |√a_i (S_i X − S_i o_i)|²) (S_i, o_i as in
+        :meth:`_prim_transforms`)."""
         pj = self.primitives.joint
-        rj = rot[..., pj, :, :]
-        sa = self._sqrt_a_scaled_axes @ np.swapaxes(rj, -1, -2)  # √a_i S_i, (…, P, 3, 3)
-        origin = pos[..., pj, :] + (rj @ self.primitives.centres[:, :, None])[..., 0]
-        lead = rot.shape[:-3]
-        table = np.zeros((13, *lead, self._n_prim + 1))
-        table[:9, ..., :-1] = np.moveaxis(np.swapaxes(sa, -1, -2).reshape(*sa.shape[:-2], 9), -1, 0)
-        table[9:12, ..., :-1] = np.moveaxis((sa @ origin[..., None])[..., 0], -1, 0)
+        n_poses, n_prim = len(rot), self._n_prim
+        rj = rot[:, pj]
+        sa = self._sqrt_a_scaled_axes @ rj.transpose(0, 1, 3, 2)  # √a_i S_i, (T, P, 3, 3)
+        origin = pos[:, pj] + (rj @ self.primitives.centres[:, :, None])[..., 0]
+        table = np.zeros((13, n_poses, n_prim + 1))
+        table[:9, :, :-1] = sa.transpose(3, 2, 0, 1).reshape(9, n_poses, n_prim)
+        table[9:12, :, :-1] = (sa @ origin[..., None])[..., 0].transpose(2, 0, 1)
         table[12] = self._log_b_plus_a
         return table.reshape(13, -1)
 
@@ -1100,7 +1100,8 @@ class BodyModel:
         if len(att) and att.min() < 0:
             raise InputError("part: expected part indices ≥ 0, found −1")
         rot, pos, _, _ = self._kinematics(g, a)
-        f, grad = self._attached_field(x, self._prim_columns(att), self._field_table(rot, pos), gradient=True)
+        f, grad = self._attached_field(x, self._prim_columns(att), self._field_table(rot[None], pos[None]),
+                                       gradient=True)
         return f, grad.T
 
     def bone_frames(self, global_pose: np.ndarray, joint_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1203,19 +1204,22 @@ class _Blocks:
     def subset(self, points: np.ndarray, block: int) -> _Blocks:
         """The layout of the points of ascending indices ``points`` (into N), by the same segments."""
         if self.single:
-            return _Blocks(np.array([len(points)]), block)
+            return _Blocks((len(points),), block)
         segment_of_point = np.repeat(np.arange(len(self.counts)), self.counts)
         return _Blocks(np.bincount(segment_of_point[points], minlength=len(self.counts)), block)
 
     def columns_of(self, y: np.ndarray, parent: _Blocks, points: np.ndarray) -> np.ndarray:
-        """The (3, size) layout of the points ``points`` (ascending indices into N) of y (3, parent.size)."""
-        out = np.zeros((len(y), self.size), dtype=y.dtype)
+        """The (3, size) layout of the points ``points`` (ascending indices into N) of y (3, parent.size), one
+        gather (the padding repeats some point of the parent)."""
         cols = points if parent.single else parent.pos[points]
+        source = np.empty(self.size, dtype=np.intp)
         if self.single:
-            out[:, :self.n_points] = y[:, cols]
+            source[:self.n_points] = cols
+            source[self.n_points:] = cols[0]
         else:
-            out[:, self.pos] = y[:, cols]
-        return out
+            source.fill(cols[0])
+            source[self.pos] = cols
+        return y[:, source]
 
     def products(self, mats: np.ndarray, y: np.ndarray, per: int):
         """For each chunk of ``per`` blocks: (start column, width m, M_s φ(Y) (R, m)), with φ the quadratic
