@@ -1189,15 +1189,16 @@ class _Blocks:
 
     def relative_points(self, x: np.ndarray, root: np.ndarray, real) -> np.ndarray:
         """(3, size) of dtype ``real``: X − p_root,s (float64, then rounded) of each point x (N, 3) of segment s
-        (root (S, 3)), zeros... in the padding (the padding's values are never read)."""
+        (root (S, 3)); the padding holds some point's values (never read)."""
         yt = np.empty((3, self.size), dtype=real)
         if self.single:
             np.subtract(x.T, root[0][:, None], out=yt[:, :self.n_points], casting="same_kind")
             yt[:, self.n_points:] = 0.0
             return yt
-        padded = np.zeros((self.size, 3))
-        padded[self.pos] = x
-        np.subtract(padded.reshape(self.n_blocks, self.block, 3).transpose(2, 0, 1), root[self.segment].T[:, :, None],
+        source = np.zeros(self.size, dtype=np.intp)  # the point of each column (the padding: point 0)
+        source[self.pos] = np.arange(self.n_points)
+        xt = np.take(np.ascontiguousarray(x.T), source, axis=1)  # (3, size): a row gather, 3× faster than (N, 3)
+        np.subtract(xt.reshape(3, self.n_blocks, self.block), root[self.segment].T[:, :, None],
                     out=yt.reshape(3, self.n_blocks, self.block), casting="same_kind")
         return yt
 
