@@ -74,7 +74,7 @@ def _root_rotation(g: np.ndarray) -> np.ndarray:
 
 _SINGLE_THREAD_MNK = 2**18
 _FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
-_FIELD_CHUNK = 4096  # BodyModel._attached_field: points per pass
+_FIELD_CHUNK = 16384  # BodyModel._attached_field: points per pass (8192–16384 are fastest here)
 _FRAMES_PASS_POINTS = 1 << 15  # frame-batched kernels: whole segments up to about this many points per pass
 
 
