@@ -174,6 +174,7 @@ class SequenceProblem:
         self.max_distance_m = max_distance_m
         self.dofs = model_dofs(model, body.skeleton)
         self._data = _FrameData(body, self.clouds)
+        self.clouds = self._data.frames.split(self._data.frames.points)  # views: the points held once
         self.attachments = self._data.attachments
         self.reattach_tolerance_m = reattach_tolerance_m
         self._merits = _MeritCache()
@@ -354,6 +355,7 @@ class SequenceRefineProblem:
         self.max_distance_m = max_distance_m
         self.reattach_tolerance_m = reattach_tolerance_m
         self._data = _FrameData(body, self.clouds)
+        self.clouds = self._data.frames.split(self._data.frames.points)  # views: the points held once
         self.attachments = self._data.attachments
         self._merits = _MeritCache()
         self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
@@ -488,10 +490,13 @@ class _FrameData:
         self._last_rot = np.zeros((n_frames, n_parts, 3, 3))
         self._last_pos = np.zeros((n_frames, n_parts, 3))
         self._attached = np.zeros(n_frames, dtype=bool)
+        self._counts: np.ndarray | None = None  # attached_counts, until the next reattach
 
     def attached_counts(self) -> np.ndarray:
-        """(T,) the attached points n_t of each frame."""
-        return np.bincount(self.frames.frame[self.attachment >= 0], minlength=len(self.frames.counts))
+        """(T,) the attached points n_t of each frame (kept until the attachment changes by :meth:`reattach`)."""
+        if self._counts is None:
+            self._counts = np.bincount(self.frames.frame[self.attachment >= 0], minlength=len(self.frames.counts))
+        return self._counts
 
     def per_frame(self, values: np.ndarray) -> np.ndarray:
         """Σ per frame (T,) of values (n,) given at the attached points (in their order)."""
@@ -513,6 +518,7 @@ class _FrameData:
         :meth:`BodyModel.attach_frames`; ``known``: the attachment (N,) of every frame at these poses, already
         computed (by a merit evaluation), as a one-element list."""
         rot, pos = self.body.bone_frames_many(global_poses, angles)
+        self._counts = None
         if known is not None:
             self.attachment[:] = known[0]
             self._last_rot[:], self._last_pos[:], self._attached[:] = rot, pos, True
