@@ -194,6 +194,7 @@ class BodyModel:
         self.skeleton = skeleton
         self.shape = shape
         self._fk_cache: dict[bytes, tuple] = {}
+        self._frames_cache: dict[bytes, tuple] = {}  # _kinematics_frames: the last few batches of poses
         self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._rigid_forms: dict[bytes, tuple] = {}
         prims = build_primitives(skeleton, self.shape)
@@ -325,11 +326,19 @@ class BodyModel:
         if len(global_poses) == 1:
             rot, pos, (rz, rzy), (e0, e01) = self._kinematics(global_poses[0], joint_angles[0])
             return rot[None], pos[None], (rz[None], rzy[None]), (e0[None], e01[None])
+        key = global_poses.tobytes() + joint_angles.tobytes()  # a sequence problem asks for the same T poses
+        hit = self._frames_cache.get(key)  # several times per x (merit, reattach, normal equations)
+        if hit is not None:
+            return hit
         self.prefetch_kinematics(global_poses, joint_angles)
         kin = [self._kinematics(g, a) for g, a in zip(global_poses, joint_angles, strict=True)]
-        return (np.stack([k[0] for k in kin]), np.stack([k[1] for k in kin]),
-                (np.stack([k[2][0] for k in kin]), np.stack([k[2][1] for k in kin])),
-                (np.stack([k[3][0] for k in kin]), np.stack([k[3][1] for k in kin])))
+        out = (np.stack([k[0] for k in kin]), np.stack([k[1] for k in kin]),
+               (np.stack([k[2][0] for k in kin]), np.stack([k[2][1] for k in kin])),
+               (np.stack([k[3][0] for k in kin]), np.stack([k[3][1] for k in kin])))
+        if len(self._frames_cache) >= 4:
+            self._frames_cache.pop(next(iter(self._frames_cache)))
+        self._frames_cache[key] = out
+        return out
 
     def _kinematics_many(self, global_poses: np.ndarray, joint_angles: np.ndarray):
         """Forward kinematics of T poses (T, 6), (T, J, 3): rotations (T, J, 3, 3), positions (T, J, 3) of
@@ -1021,8 +1030,8 @@ class BodyModel:
         S (B, 6). (:meth:`normal_statistics_frames` with one frame.)
         """
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
-        r, twists, moments, weighted = self._normal_statistics_frames(g[None], a[None], x, None, att,
-                                                                      self._check_dofs(dofs))
+        r, twists, moments, weighted = self._normal_statistics_frames(self._kinematics_frames(g[None], a[None]), x,
+                                                                      None, att, self._check_dofs(dofs))
         return r, twists[0], moments[0], weighted[0]
 
     def normal_statistics_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
@@ -1035,25 +1044,28 @@ class BodyModel:
         g, a = self._check_frames(global_poses, joint_angles, frames)
         att = self._check_attachment(attachment, len(frames.points))
         d = self._check_dofs(dofs)
+        kinematics = self._kinematics_frames(g, a)
         if len(g) == 1:
-            return self._normal_statistics_frames(g, a, frames.points, None, att, d)
+            return self._normal_statistics_frames(kinematics, frames.points, None, att, d)
         out = []  # a few passes over whole frames: temporaries bounded whatever T
         for t0, t1 in _segment_groups(frames.counts, _FRAMES_PASS_POINTS):
             rows = slice(frames.starts[t0], frames.starts[t1 - 1] + frames.counts[t1 - 1])
-            out.append(self._normal_statistics_frames(g[t0:t1], a[t0:t1], frames.points[rows],
-                                                      frames.frame[rows] - t0, att[rows], d))
+            rot, pos, (rz, rzy), (e0, e01) = kinematics
+            part = (rot[t0:t1], pos[t0:t1], (rz[t0:t1], rzy[t0:t1]), (e0[t0:t1], e01[t0:t1]))
+            out.append(self._normal_statistics_frames(part, frames.points[rows], frames.frame[rows] - t0, att[rows], d))
         return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
 
-    def _normal_statistics_frames(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, frame: np.ndarray | None,
+    def _normal_statistics_frames(self, kinematics: tuple, x: np.ndarray, frame: np.ndarray | None,
                                   att: np.ndarray, d: np.ndarray
                                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`normal_statistics_frames` on checked arrays (frame (N,) each point's pose; None: one pose).
+        """:meth:`normal_statistics_frames` on checked arrays: the T poses' stacked kinematics
+        (:meth:`_kinematics_frames`), frame (N,) each point's pose (None: one pose).
 
         The attached points are sorted by (frame, part) (a radix sort), their fields, gradients and screws
         evaluated at once, so that each of the T·B moments H_b, S_b of Eq. 4's normal equations is one product
         over a run of consecutive points (one BLAS call per run: the same sums, in the same order, as a call
         for one frame, and no cheaper when blocked: the products are a pass over the screws either way)."""
-        n_frames, n_parts, k = len(g), len(self.part_names), len(d)
+        n_frames, n_parts, k = len(kinematics[0]), len(self.part_names), len(d)
         x, att, mask = self._select_attached(x, att)
         if frame is not None and not mask.all():
             frame = frame[mask]
@@ -1062,8 +1074,8 @@ class BodyModel:
         order = np.argsort(key.astype(np.int8 if n_runs < 128 else np.int16 if n_runs < 32768 else np.int32),
                            kind="stable")  # radix sort
         x, att, key = np.take(x, order, axis=0), att[order], key[order]
-        screw, twists = self._screws(self._kinematics_frames(g, a), x,
-                                     self._prim_columns(att, None if frame is None else key // n_parts), d)
+        screw, twists = self._screws(kinematics, x, self._prim_columns(att, None if frame is None else key // n_parts),
+                                     d)
         runs = np.bincount(key, minlength=n_runs)
         ends = np.cumsum(runs)
         moments = np.zeros((n_runs, 6, 6))
