@@ -745,12 +745,15 @@ class BodyModel:
             raise InputError(f"max_distance_m: expected a positive distance, found {max_distance_m!r}")
         return g, a
 
-    def _segment_costs(self, part: np.ndarray, f_part: np.ndarray, segment: np.ndarray, counts: np.ndarray
-                       ) -> np.ndarray:
-        """Per segment (S,) F/N of :meth:`attached_cost` from the attachment (N,) and fields (N,) of points whose
-        segment is ``segment`` (N,): Σ (f^b − C)² over the attached points plus C² per outlier, over N_s."""
-        r = np.where(part >= 0, f_part - self.level, self.level)
-        return np.bincount(segment, weights=r * r, minlength=len(counts)) / np.maximum(counts, 1)
+    def _segment_costs(self, part: np.ndarray, f_part: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """Per segment (S,) F/N of :meth:`attached_cost` from the attachment (N,) and fields (N,) of consecutive
+        segments of sizes ``counts`` (S,): Σ (f^b − C)² over the attached points plus C² per outlier, over N_s."""
+        out = np.zeros(len(counts))
+        used = np.flatnonzero(counts)
+        if len(used):
+            r = np.where(part >= 0, f_part - self.level, self.level)
+            out[used] = np.add.reduceat(r * r, (np.cumsum(counts) - counts)[used]) / counts[used]
+        return out
 
     def attached_costs(self, global_poses: np.ndarray, joint_angles: np.ndarray,
                        clouds: list[np.ndarray] | FramePoints, max_distance_m: float
@@ -761,7 +764,7 @@ class BodyModel:
         frames = clouds if isinstance(clouds, FramePoints) else FramePoints.of(clouds)
         g, a = self._check_frames(global_poses, joint_angles, frames, max_distance_m)
         part, f_part = self._attach_frames(g, a, frames, max_distance_m)
-        return self._segment_costs(part, f_part, frames.frame, frames.counts), frames.split(part)
+        return self._segment_costs(part, f_part, frames.counts), frames.split(part)
 
     def rigidly_attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                               max_distance_m: float) -> tuple[float, np.ndarray]:
@@ -822,8 +825,7 @@ class BodyModel:
             rows = _segment_rows(frames.counts, np.repeat(np.arange(t1 - t0), n_sets))
             form = (coef[which], weights, root[which], centres[which])
             part, f_part = self._attach_segments(moved[rows], pairs, form, max_distance_m)
-            table[t0:t1] = self._segment_costs(part, f_part, np.repeat(np.arange(len(pairs)), pairs),
-                                               pairs).reshape(t1 - t0, n_sets)
+            table[t0:t1] = self._segment_costs(part, f_part, pairs).reshape(t1 - t0, n_sets)
         return table
 
     # ---------------------------------------------------------------- Eq. 4 and its Jacobian
