@@ -74,7 +74,7 @@ def _root_rotation(g: np.ndarray) -> np.ndarray:
 
 _SINGLE_THREAD_MNK = 2**18
 _FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
-_FIELD_CHUNK = 16384  # BodyModel._attached_field: points per pass (8192–16384 are fastest here)
+_FIELD_CHUNK = 8192  # BodyModel._attached_field: points per pass (8192–16384 are fastest here)
 _FRAMES_PASS_POINTS = 1 << 15  # frame-batched kernels: whole segments up to about this many points per pass
 
 
@@ -194,7 +194,7 @@ class BodyModel:
         self.skeleton = skeleton
         self.shape = shape
         self._fk_cache: dict[bytes, tuple] = {}
-        self._frames_cache: dict[bytes, tuple] = {}  # _kinematics_frames: the last few batches of poses
+        self._frames_cache: dict[bytes, tuple] = {}  # _kinematics_frames: the last batch of poses
         self._attach_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._rigid_forms: dict[bytes, tuple] = {}
         prims = build_primitives(skeleton, self.shape)
@@ -335,8 +335,7 @@ class BodyModel:
         out = (np.stack([k[0] for k in kin]), np.stack([k[1] for k in kin]),
                (np.stack([k[2][0] for k in kin]), np.stack([k[2][1] for k in kin])),
                (np.stack([k[3][0] for k in kin]), np.stack([k[3][1] for k in kin])))
-        if len(self._frames_cache) >= 4:
-            self._frames_cache.pop(next(iter(self._frames_cache)))
+        self._frames_cache.clear()  # one batch: ~20 kB a pose, and the merit's last x is the one accepted
         self._frames_cache[key] = out
         return out
 
