@@ -20,7 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tracking.body import BodyModel, BodyShape
+from tracking.body import BodyModel, BodyShape, FramePoints
 from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
 
@@ -101,7 +101,8 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
         return skeleton, shape, np.zeros(len(SEGMENT_GROUPS) + 2), np.zeros(1)
     pick = np.array(usable)[np.unique(np.linspace(0, len(usable) - 1, min(frames, len(usable))).astype(int))]
     n_groups = len(SEGMENT_GROUPS) + 2   # segment groups, then trunk and limb girth
-    attachments: list[np.ndarray] = []
+    points = FramePoints.of([clouds[t] for t in pick])  # the picked frames' points, evaluated at once
+    attachment = np.full(len(points.points), -1)
     base = BodyModel(skeleton, shape)
     built: dict[bytes, BodyModel] = {}  # the last body built (the root offset x[-1] changes no body)
     last: dict[bytes, np.ndarray] = {}  # the last residuals (the solver asks for them twice at each x)
@@ -121,8 +122,7 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
 
     def reattach(x):
         body, g = unpack(x)
-        attachments[:] = [body.attach(g[k], joint_angles[t], clouds[t], max_distance_m=max_distance_m)
-                          for k, t in enumerate(pick)]
+        attachment[:] = body.attach_frames(g, angles, points, max_distance_m=max_distance_m)
         last.clear()  # the residuals depend on the attachment
 
     def residuals(x):
@@ -130,8 +130,9 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
         if key in last:
             return last[key]
         body, g = unpack(x)
-        parts = [body.residuals(g[k], joint_angles[t], clouds[t], attachments[k]) / np.sqrt(
-            max(len(attachments[k][attachments[k] >= 0]), 1)) for k, t in enumerate(pick)]
+        attached = np.bincount(points.frame[attachment >= 0], minlength=len(pick))  # n_k per frame
+        parts = [body.residuals_frames(g, angles, points, attachment) / np.repeat(np.sqrt(np.maximum(attached, 1)),
+                                                                                  attached)]
         parts.append(x[:n_groups] / prior_sigma * 0.1)
         # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
         kinematics = [body._kinematics(g[k], angles[k]) for k in range(len(pick))]  # prefetched by unpack
