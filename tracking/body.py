@@ -192,8 +192,9 @@ class BodyModel:
         """Pickled without its caches (a body sent to a worker process, :mod:`tracking.parallel`, would carry
         up to 256 poses' kinematics); they refill on use."""
         state = self.__dict__.copy()
-        for name in ("_fk_cache", "_attach_cache", "_rigid_forms", "_dof_cache"):
-            state[name] = {}
+        for name in state:
+            if name.endswith("_cache") or name == "_rigid_forms":  # every cache is a dict named so
+                state[name] = {}
         return state
 
     def _set_geometry(self, skeleton: Skeleton, shape: BodyShape) -> None:

@@ -29,8 +29,10 @@ def bench():
 
 # cheap but sound: 500 points, 8 iterations, one style, no proportion fit or final refinement, and the first frame's
 # phase given (the walk starts at μ = 0), which spares the initial phase search — a fixed cost
+# — and in one process: with a worker (tracking.parallel) this process holds only its half of each block of frames,
+# untraced work happens elsewhere, and the short run's smaller blocks would make the difference no measure of growth
 CHEAP = {"max_points": 500, "max_iterations": 8, "style": "steady", "fit_proportions": False, "refine_stiffness": 0.0,
-         "init_phase": 0.0}
+         "init_phase": 0.0, "workers": 0}
 SHORT, LONG = 20, 80
 
 
