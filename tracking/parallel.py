@@ -9,10 +9,16 @@ Threads do not help here: every call is a few dozen numpy operations on arrays o
 and between them the interpreter holds the GIL (measured on 28 frames × 3 000 points: a merit takes 11 ms
 in one thread, 18 ms in two). Processes do (6 ms in two).
 
-Large objects a function needs on every call (the body model, the clouds) are sent to the workers once
-(:meth:`FramePool.share`) and named by a :class:`Shared` handle in the calls. Workers are forked (Linux,
-macOS) when the pool first needs them, so they start with the modules already imported; where fork is not
-available, or ``workers`` is 0, everything runs here. A worker that fails raises its error here.
+Large objects a function needs on every call (the clouds) are shared once (:meth:`FramePool.share`): before
+the workers start they inherit them, without a copy. Workers are forked (on Linux) when the pool first needs
+them, so they start with the modules already imported; elsewhere, or with ``workers`` 0, everything runs
+here. A worker that fails raises its error here.
+
+Where it pays: the recursive global pose (two halves of the sequence side by side: 0.33 → 0.20 s on the
+sample walk once the worker runs) and the phase search's cost tables. It does not pay inside the batch fits'
+evaluations (a few ms each): sending the attachments and bringing back the part moments cost more than the
+half of the work they save (measured: the sample walk 82 → 72 ms a frame, but the 09_05 run 87 → 102 and
+the sample run 76 → 93), so those stay in one process.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from __future__ import annotations
 import itertools
 import multiprocessing as mp
 import os
+import sys
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -133,8 +140,10 @@ class FramePool:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = default_workers() if workers is None else max(int(workers), 0)
-        if self.workers and ("fork" not in mp.get_all_start_methods() or mp.current_process().daemon):
-            self.workers = 0  # no fork here, or a daemonic process (e.g. a Dask worker), which may not fork
+        if self.workers and (not sys.platform.startswith("linux") or mp.current_process().daemon):
+            # fork only on Linux (macOS's system libraries are not fork-safe), and not in a daemonic process
+            # (e.g. a Dask worker), which may not have children
+            self.workers = 0
         self._connections: list = []
         self._processes: list = []
         self._keys = itertools.count()
