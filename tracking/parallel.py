@@ -6,8 +6,8 @@ first block here and the others in worker processes at the same time, and joins 
 frame order, so the result is the one a single process computes, whatever the number of workers.
 
 Threads do not help here: every call is a few dozen numpy operations on arrays of a few thousand points,
-and between them the interpreter holds the GIL (measured on 28 frames × 3 000 points: a merit takes 11 ms
-in one thread, 18 ms in two). Processes do (6 ms in two).
+and between them the interpreter holds the GIL (measured on 28 frames × 3 000 points: a merit took 11 ms
+in one thread, 18 ms in two, one call per frame; 11.7 and 10.0 ms with the frame-batched kernels).
 
 Large objects a function needs on every call (the clouds) are shared once (:meth:`FramePool.share`): before
 the workers start they inherit them, without a copy. Workers are forked (on Linux) when the pool first needs
