@@ -7,7 +7,8 @@ to Eq. 7 by Levenberg–Marquardt. The few (≤ 7) shape parameters each change 
 Jacobian columns are taken by forward differences of the exact residuals (one evaluation of Eq. 7 per
 parameter and iteration, on :meth:`BodyModel.resized` bodies, cheap next to the pose fit; the pose
 Jacobians stay analytic). A Gaussian prior on the
-log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions.
+log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions, and one on the thigh's
+against the shank's (σ = 0.03) keeps the knee from sliding along the leg.
 
 Groups (left and right alike): pelvis width (hip joints), thigh (hip → knee), shank (knee → ankle),
 trunk (spine, neck, head), upper arm and forearm, and the whole body's size; plus two girths (the trunk's
@@ -86,7 +87,7 @@ def regirth(shape: BodyShape, log_trunk: float, log_limbs: float) -> BodyShape:
 
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
-                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0
+                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0, ratio_sigma: float = 0.03
                     ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
     """Fit segment log-scales, trunk and limb girths and a root height offset with the poses held.
 
@@ -95,7 +96,13 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     ``frames`` evenly spread frames that have points. The ground is z = 0: ``floor_weight`` (per metre)
     pulls the lowest soles of the third of the frames where they are lowest (the stance frames, also when
     running) onto it, which fixes the leg length that a cloud seen from above the hips cannot.
+    ``ratio_sigma``: a prior on the thigh's log-scale against the shank's. A surface fit hardly sees where
+    the knee sits along the leg; without it the fit traded one for the other (subject 09's run: thigh 6–13 %
+    short, shank 5–12 % long, the knee placed high). Over seven sequences × three seeds, mean lower-body
+    MPJPE 36.9 mm without, 36.5 / 36.1 / 35.8 mm at σ = 0.06 / 0.03 / 0.015; 0.03 (a few per cent) is kept
+    rather than the tightest tried, so that a person whose ratio differs from the generic one still moves it.
     """
+    thigh, shank = list(SEGMENT_GROUPS).index("thigh"), list(SEGMENT_GROUPS).index("shank")
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
     if not usable:
         return skeleton, shape, np.zeros(len(SEGMENT_GROUPS) + 2), np.zeros(1)
@@ -134,6 +141,9 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
         parts = [body.residuals_frames(g, angles, points, attachment) / np.repeat(np.sqrt(np.maximum(attached, 1)),
                                                                                   attached)]
         parts.append(x[:n_groups] / prior_sigma * 0.1)
+        # thigh against shank: the surface barely says where the knee sits along the leg, so their ratio
+        # keeps near the generic one (log-ratio σ = ratio_sigma)
+        parts.append(np.array([(x[thigh] - x[shank]) / ratio_sigma * 0.1]))
         # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
         kinematics = [body._kinematics(g[k], angles[k]) for k in range(len(pick))]  # prefetched by unpack
         heights = _soles(body, np.stack([kin[0] for kin in kinematics]), np.stack([kin[1] for kin in kinematics]))

@@ -28,6 +28,8 @@ def test_recovers_a_longer_thigh_and_thicker_limbs():
     skeleton, shape, log_scales, dz = fit_proportions(generic, BodyShape.default(), clouds, g, angles,
                                                       frames=t_count, max_iterations=10)
     assert abs(np.exp(log_scales[names.index("thigh")]) - 1.08) < 0.03
+    # the prior on thigh against shank (ratio_sigma) does not drag the shank along: it stays generic
+    assert abs(np.exp(log_scales[names.index("shank")]) - 1.0) < 0.03
     assert abs(shape.thigh_radius / BodyShape.default().thigh_radius - 1.15) < 0.05
     _, p_fit = forward_kinematics(skeleton, g + [0, 0, dz[0], 0, 0, 0], angles)
     _, p_true = forward_kinematics(true_skeleton, g, angles)
