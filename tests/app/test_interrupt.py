@@ -49,9 +49,18 @@ class Run:
 
     def __init__(self, input_dir: Path, out: Path, *extra: str) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", "track", str(input_dir), "-o", str(out),
-                                      *extra], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                     text=True)
+        # a run started in the background by a shell (`make test &`) ignores SIGINT, and so would its children:
+        # the child gets the default disposition (a handler here is reset to it at exec), as from a terminal
+        ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        if ignored:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", "track", str(input_dir), "-o", str(out),
+                                          *extra], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.PIPE, text=True)
+        finally:
+            if ignored:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
         self.lines: list[str] = []
         self._cond = threading.Condition()
         self._thread = threading.Thread(target=self._read, daemon=True)
