@@ -8,7 +8,8 @@ place (treadmill) and a run → walk transition (cached under benchmarks/.cache/
 variable, variable in one process (``workers=0``: no worker processes; the same poses), no motion
 model, and "unseen-subject": variable style with a multi model learnt from the shipped clips of every
 other CMU subject (cached there too). Stereo runs once per sequence; each
-method then tracks the same clouds. Prints one line per (sequence, method):
+method then tracks the same clouds, the frames where stereo found the person at the image edge weighted
+a tenth as `strider track` weighs them (``app.pipeline.weigh_partial_views``). Prints one line per (sequence, method):
 lower-body MPJPE (mm), knee-flexion RMSE (deg), leg swaps, the largest LM iteration count of any stage,
 tracking ms per frame, wall and CPU (amortised over the sequence, stereo excluded; CPU time, of this
 process and of the tracker's worker processes, is less sensitive to other work on a shared machine), and
@@ -34,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
-from app.pipeline import compute_clouds  # noqa: E402
+from app.pipeline import compute_clouds, weigh_partial_views  # noqa: E402
 from tracking.cycles import all_cycles, cycles_from_clips  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.model_files import shipped_clips  # noqa: E402
@@ -125,7 +126,7 @@ def main() -> int:
     model = load_motion_model("multi")
     rows = []
     for name, folder in sequences(args.quick).items():
-        clouds, rig, _ = compute_clouds(folder, quiet=True)
+        clouds, rig, report = compute_clouds(folder, quiet=True)
         truth_names, _, truth = read_joints_csv(folder / "truth/joints.csv")
         meta = json.loads((folder / "truth/meta.json").read_text())
         true_switch = switch_frame(meta.get("activity", []))
@@ -133,7 +134,10 @@ def main() -> int:
         for method, options in METHODS.items():
             used = model_without(subject_of(meta)) if method == "unseen-subject" else model
             clock, cpu = time.perf_counter(), cpu_seconds()
-            track = track_sequence(clouds, rig.fps, used, replace(options, viewpoint=viewpoint))
+            # frames where stereo found the person at the image edge weigh a tenth, as in `strider track`
+            options = weigh_partial_views(replace(options, viewpoint=viewpoint), len(clouds),
+                                          report["frames_at_image_border"])
+            track = track_sequence(clouds, rig.fps, used, options)
             ms = (time.perf_counter() - clock) * 1000 / len(clouds)
             cpu_ms = (cpu_seconds() - cpu) * 1000 / len(clouds)
             ev = evaluate(track.joint_positions, track.skeleton.names, truth, truth_names)
