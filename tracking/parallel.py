@@ -28,8 +28,7 @@ import multiprocessing as mp
 import os
 import sys
 import traceback
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,9 +101,6 @@ def _worker_loop(connection, store: dict[int, Any], inherited: list) -> None:
                 return
             if kind == "share":
                 store[message[1]] = message[2]
-                continue
-            if kind == "drop":
-                store.pop(message[1], None)
                 continue
             _, function, frames, args = message
             try:
@@ -186,23 +182,6 @@ class FramePool:
         for connection in self._connections:
             connection.send(("share", handle.key, value))
         return handle
-
-    def release(self, handle: Shared) -> None:
-        """Forget a shared object (here and in the workers)."""
-        self._shared.pop(handle.key, None)
-        self._by_id.pop(id(handle.value), None)
-        for connection in self._connections:
-            connection.send(("drop", handle.key))
-
-    @contextmanager
-    def scope(self) -> Iterator[None]:
-        """Objects shared inside the block are released at its end (e.g. one problem's body and data)."""
-        before = set(self._shared)
-        try:
-            yield
-        finally:
-            for key in [k for k in self._shared if k not in before]:
-                self.release(Shared(key, self._shared[key]))
 
     def map_frames(self, function: Callable[..., Any], weights: Sequence[float], *args: Any) -> list[Any]:
         """``function(frames, *args)`` over contiguous blocks of the frames (one weight per frame, e.g. its

@@ -60,17 +60,6 @@ def test_worker_errors_come_back_and_leave_the_pool_usable():
         assert join_blocks(pool.map_frames(_fail_on, [1] * 10, -1)) == list(range(10))
 
 
-def test_released_objects_are_gone_from_the_workers():
-    with FramePool(workers=1) as pool:
-        if pool.workers == 0:
-            pytest.skip("no fork on this platform")
-        handle = pool.share([np.ones((2, 3))] * 4)
-        assert join_blocks(pool.map_frames(_block_sums, [1] * 4, handle, 1.0))[0].tolist() == [6.0] * 4
-        pool.release(handle)
-        with pytest.raises(KeyError):
-            pool.map_frames(_block_sums, [1] * 4, handle, 1.0)
-
-
 def _where(frames: slice, local) -> list[bool]:
     return [local is not None] * (frames.stop - frames.start)
 
@@ -81,17 +70,6 @@ def test_local_only_arguments_stay_here():
             pytest.skip("no fork on this platform")
         got = join_blocks(pool.run_blocks(_where, [slice(0, 2), slice(2, 3)], LocalOnly(print)))
         assert got == [True, True, False]
-
-
-def test_scope_releases_what_was_shared_inside():
-    with FramePool(workers=1) as pool:
-        outer = pool.share([np.ones((1, 3))] * 2)
-        with pool.scope():
-            inner = pool.share([np.ones((2, 3))] * 2)
-            assert join_blocks(pool.map_frames(_block_sums, [1, 1], inner, 1.0))[0].tolist() == [6.0, 6.0]
-        assert join_blocks(pool.map_frames(_block_sums, [1, 1], outer, 1.0))[0].tolist() == [3.0, 3.0]
-        with pytest.raises(KeyError):
-            pool.map_frames(_block_sums, [1, 1], inner, 1.0)
 
 
 def _exited(pid: int) -> bool:
