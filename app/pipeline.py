@@ -58,12 +58,15 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     ``person_disparity_px`` is the disparity f·B/Z of the person over the rig's widest pair (Z the median
     distance of the clouds' points from camera 0, median over the frames; None with nobody found): under
     :data:`LOW_DISPARITY_PX` the depth noise swamps the limbs (robustness benchmark: 6 m, a 90° lens or
-    320×240 images, 8–9 px, gave 46–58 mm against 15–23 mm at 16–47 px).
+    320×240 images, 8–9 px, gave 46–58 mm against 15–23 mm at 16–47 px); ``person_range_noise_m`` the range
+    noise σ expected at that distance (:func:`stereo.triangulate.person_range_noise`), which the tracker's
+    field follows (:func:`with_stereo_findings`).
     """
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
     from stereo.pipeline import StereoProcessor
     from stereo.segment import sample_indices
+    from stereo.triangulate import person_range_noise
 
     folder = open_input_folder(input_dir)
     processor = StereoProcessor.for_folder(folder)
@@ -94,9 +97,11 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
             if clouds_dir is not None:
                 write_cloud_ply(clouds_dir / f"{index:06d}.ply", cloud)
             progress.step(note=f"{len(cloud.points)} points")
+    distance = float(np.median(distances)) if distances else None
     summary = {"points_per_frame": counts, "frames_at_image_border": at_border,
                "background_median_frames": median_frames,
-               "person_disparity_px": focal_baseline / float(np.median(distances)) if distances else None,
+               "person_disparity_px": focal_baseline / distance if distance else None,
+               "person_range_noise_m": person_range_noise(distance, focal_baseline) if distance else None,
                "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
     processor.close()
     return clouds, folder.rig, summary
@@ -141,6 +146,17 @@ def track_clouds(clouds: list[np.ndarray], fps: float, model: MotionModel, job: 
 
 
 PARTIAL_VIEW_WEIGHT = 0.1   # the weight of a frame's points when the person is partly out of camera 0's view
+
+
+def with_stereo_findings(options: TrackerOptions, t_count: int, summary: dict) -> TrackerOptions:
+    """``options`` told what stereo found (:func:`compute_clouds`' summary): the frames partly out of view
+    weighed down (:func:`weigh_partial_views`) and the person's range noise (``range_noise_m``, unless set),
+    which softens the body's field for noisy clouds (:func:`tracking.tracker.field_sharpness_for`)."""
+    options = weigh_partial_views(options, t_count, summary.get("frames_at_image_border", []))
+    noise = summary.get("person_range_noise_m")
+    if options.range_noise_m is None and noise is not None:
+        options = replace(options, range_noise_m=float(noise))
+    return options
 
 
 def weigh_partial_views(options: TrackerOptions, t_count: int, frames_at_border) -> TrackerOptions:
@@ -196,8 +212,7 @@ def run_track(job: TrackJob) -> Track:
         clock = time.perf_counter()
         if job.options.viewpoint is None:
             job = replace(job, options=replace(job.options, viewpoint=tuple(rig.cameras[0].center_world)))
-        job = replace(job, options=weigh_partial_views(job.options, len(clouds),
-                                                       stereo_summary.get("frames_at_image_border", [])))
+        job = replace(job, options=with_stereo_findings(job.options, len(clouds), stereo_summary))
         track = flag_partial_views(track_clouds(tracker_input(clouds), fps, model, job),
                                    stereo_summary.get("frames_at_image_border", []))
         tracking_s = time.perf_counter() - clock

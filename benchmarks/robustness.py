@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
-from app.pipeline import compute_clouds, tracker_input, weigh_partial_views  # noqa: E402
+from app.pipeline import compute_clouds, tracker_input, with_stereo_findings  # noqa: E402
 from stereo.rig import Camera, Rig, look_at, write_rig_yaml  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.motion_model import load_motion_model  # noqa: E402
@@ -299,8 +299,8 @@ def run(v: Variation, model, stereo_eval: bool) -> Row:
         row.frames = len(clouds)
         row.min_points = int(min(summary["points_per_frame"]))
         row.disparity_px = summary.get("person_disparity_px") or float("nan")
-        options = weigh_partial_views(replace(options, viewpoint=tuple(rig.cameras[0].center_world)), len(clouds),
-                                      summary.get("frames_at_image_border", []))   # as strider track does
+        options = with_stereo_findings(replace(options, viewpoint=tuple(rig.cameras[0].center_world)), len(clouds),
+                                       summary)   # as strider track does
         clock = time.perf_counter()
         track = track_sequence(tracker_input(clouds), rig.fps, model, options)
         row.ms_per_frame = (time.perf_counter() - clock) * 1000 / len(clouds)

@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
-from app.pipeline import compute_clouds, weigh_partial_views  # noqa: E402
+from app.pipeline import compute_clouds, with_stereo_findings  # noqa: E402
 from tracking.cycles import all_cycles, cycles_from_clips  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.model_files import shipped_clips  # noqa: E402
@@ -134,9 +134,9 @@ def main() -> int:
         for method, options in METHODS.items():
             used = model_without(subject_of(meta)) if method == "unseen-subject" else model
             clock, cpu = time.perf_counter(), cpu_seconds()
-            # frames where stereo found the person at the image edge weigh a tenth, as in `strider track`
-            options = weigh_partial_views(replace(options, viewpoint=viewpoint), len(clouds),
-                                          report["frames_at_image_border"])
+            # as in `strider track`: frames where stereo found the person at the image edge weigh a tenth, and
+            # the field follows the range noise
+            options = with_stereo_findings(replace(options, viewpoint=viewpoint), len(clouds), report)
             track = track_sequence(clouds, rig.fps, used, options)
             ms = (time.perf_counter() - clock) * 1000 / len(clouds)
             cpu_ms = (cpu_seconds() - cpu) * 1000 / len(clouds)

@@ -46,6 +46,21 @@ def ray_norms(K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.sqrt(1.0 + x[None, :] ** 2 + y[:, None] ** 2).astype(np.float32)
 
 
+# the noise of the refined disparities of a person's points (pixels, σ): the spread of the fused clouds of the
+# rendered sample sequences about the true skin, IQR/1.35 along the rays, at 2.8–7 m with f·B = 55 px·m
+# (14–90 mm there, i.e. 0.1 px; :func:`person_range_noise`)
+DISPARITY_NOISE_PX = 0.1
+
+
+def person_range_noise(distance_m: float, focal_baseline_px_m: float,
+                       disparity_noise_px: float = DISPARITY_NOISE_PX) -> float:
+    """The typical range noise σ_r (metres) of points ``distance_m`` from the reference camera, from Eq. 1:
+    σ_r = r·σ_d/d with d = f·B/r, i.e. σ_d·r²/(f·B) (``focal_baseline_px_m`` = f·B of the widest pair)."""
+    if not (distance_m > 0 and focal_baseline_px_m > 0):
+        raise ValueError(f"need a positive distance and f·B, got {distance_m!r}, {focal_baseline_px_m!r}")
+    return float(disparity_noise_px * distance_m * distance_m / focal_baseline_px_m)
+
+
 def range_from_disparity(pair: RectifiedPair, disparity_px: np.ndarray, sigma_px: np.ndarray,
                          norms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Range (H, W) float32 metres from camera ``pair.left`` and its σ (Eq. 1); NaN where d is NaN or ≤ 0."""

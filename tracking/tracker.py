@@ -44,7 +44,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from stereo.errors import InputError
-from tracking.body import BodyModel
+from tracking.body import BodyModel, BodyShape
 from tracking.motion_model import MotionModel
 from tracking.parallel import FramePool, LocalOnly
 from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
@@ -109,6 +109,9 @@ class TrackerOptions:
     # worker processes besides this one for the per-frame work (tracking.parallel); None: the cores less one,
     # 0: all in this process. The results do not depend on it.
     workers: int | None = None
+    # the range noise σ (m) of the person's points, when known (the stereo's, from the rig and the distance):
+    # the body's field is softened for noisy clouds (field_sharpness_for); None: the shape's own sharpness
+    range_noise_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -544,16 +547,44 @@ def _chunks(t_count: int, size: int, overlap: int) -> list[tuple[int, int, int, 
         start += step
 
 
+NOISE_SHARPNESS = 1.32        # field sharpness × range noise σ, once the noise exceeds the shape's own scale
+MIN_SHARPNESS_PER_M = 25.0    # … and no softer than this
+
+
+def field_sharpness_for(range_noise_m: float | None, shape: BodyShape | None = None) -> float:
+    """The sharpness of Eq. 2's field (per metre: |∇f| ≈ C·sharpness at the skin) for clouds whose range noise
+    is σ = ``range_noise_m``: the shape's own (60 /m: the field falls by e over 17 mm) while σ ≤ 22 mm, else
+    ``NOISE_SHARPNESS``/σ, at least ``MIN_SHARPNESS_PER_M`` (beyond the paper, whose field parameters were set
+    by hand for one rig).
+
+    With noise well beyond the field's fall-off, most points sit where f − C has saturated outside the skin
+    or grown exponentially inside it, and the fit is pulled by the few inside ones rather than centred in the
+    noise. A field that falls over about the noise (1/sharpness ≈ 0.76 σ) weighs the points by their distance
+    in units of σ. Measured over three seeds (lower-body MPJPE, the shape's 60 /m → this rule): 6 m away (σ 65
+    mm) 72.1 → 56.4 mm, 320×240 images (43 mm) 67.8 → 60.8, the sample run (43 mm) 50.1 → 47.1, the capsule
+    run (28 mm) 58.2 → 52.0, walk → run 48.9 → 45.7; the clean sequences (σ ≤ 22 mm) are unchanged. A softer
+    rule (1.0/σ) or the field at 40 /m throughout cost the clean ones 2–6 mm.
+    """
+    sharpness = (shape or BodyShape()).field_sharpness_per_m
+    if range_noise_m is None or not range_noise_m > 0:
+        return sharpness
+    return float(min(sharpness, max(MIN_SHARPNESS_PER_M, NOISE_SHARPNESS / range_noise_m)))
+
+
 def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions,
             pool: FramePool | None = None) -> tuple[list[np.ndarray], Initialisation, BodyModel, dict[str, float]]:
     """What every tracking method starts from: the seeded point subsets, the initialisation (step 1), the
-    body dressed on its skeleton, and the timings dict with the initialisation's seconds."""
+    body dressed on its skeleton (its field as sharp as the clouds' noise allows, :func:`field_sharpness_for`;
+    the initialisation's searches keep the shape's own), and the timings dict with the initialisation's
+    seconds."""
     clock = time.perf_counter()
     clouds = subsample(clouds, options.max_points, options.seed)
     if pool is not None:
         pool.share(clouds)  # before the workers are forked: they inherit the clouds, nothing is copied
     init = initialise(clouds, fps, model, options, pool=pool)
-    return clouds, init, BodyModel(init.skeleton), {"initialise": time.perf_counter() - clock}
+    shape = BodyShape()
+    shape = replace(shape, field_sharpness_per_m=field_sharpness_for(options.range_noise_m, shape))
+    return clouds, init, BodyModel(init.skeleton, shape), {"initialise": time.perf_counter() - clock}
 
 
 def track_sequence(clouds: list[np.ndarray], fps: float, model: MotionModel,
@@ -776,6 +807,7 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
     settings = {k: v for k, v in options.__dict__.items() if k not in ("priors", "skeleton")}
     settings["skeleton"] = "given" if options.skeleton is not None else "generic, scaled to the stature"
     settings["priors"] = dict(options.priors.__dict__)
+    settings["field_sharpness_per_m"] = round(float(body.shape.field_sharpness_per_m), 3)
     if init is not None:
         settings["initialisation"] = {
             "stature_m": round(float(init.height_m), 4),

@@ -10,7 +10,14 @@ from types import SimpleNamespace
 
 from sample_input import cut_sample
 
-from app.pipeline import PARTIAL_VIEW_WEIGHT, compute_clouds, flag_partial_views, run_summary, weigh_partial_views
+from app.pipeline import (
+    PARTIAL_VIEW_WEIGHT,
+    compute_clouds,
+    flag_partial_views,
+    run_summary,
+    weigh_partial_views,
+    with_stereo_findings,
+)
 
 
 def test_summary_names_frames_partly_out_of_view() -> None:
@@ -62,9 +69,22 @@ def test_summary_warns_of_a_low_disparity(tmp_path: Path) -> None:
     assert "disparity is only 8.5 px" in run_summary(track, 1.0, Path("out"), stereo={"person_disparity_px": 8.5})
     for fine in (15.0, None):
         assert "disparity" not in run_summary(track, 1.0, Path("out"), stereo={"person_disparity_px": fine})
-    # the sample walk: f = 554 px, 10 cm baseline, 2.9–4.2 m → about 15 px
+    # the sample walk: f = 554 px, 10 cm baseline, 2.9–4.2 m → about 15 px, and a range noise of
+    # 0.1 px · Z² / (f·B) ≈ 1.5–3.2 cm
     _, _, summary = compute_clouds(cut_sample(tmp_path / "walk3", 3), quiet=True)
     assert 12 < summary["person_disparity_px"] < 20
+    assert 0.015 < summary["person_range_noise_m"] < 0.035
+
+
+def test_the_tracker_is_told_the_range_noise_and_the_partial_views() -> None:
+    from tracking.tracker import TrackerOptions
+
+    summary = {"frames_at_image_border": [0], "person_range_noise_m": 0.05}
+    options = with_stereo_findings(TrackerOptions(), 3, summary)
+    assert options.range_noise_m == 0.05 and options.frame_weights == (PARTIAL_VIEW_WEIGHT, 1.0, 1.0)
+    # a noise the caller set stays; a summary without one (nobody found) changes nothing
+    assert with_stereo_findings(TrackerOptions(range_noise_m=0.01), 3, summary).range_noise_m == 0.01
+    assert with_stereo_findings(TrackerOptions(), 3, {"person_range_noise_m": None}).range_noise_m is None
 
 
 def test_nobody_in_any_frame_is_one_clear_error(tmp_path: Path, capfd) -> None:

@@ -89,3 +89,14 @@ def test_fusion_tolerance_grows_with_sigma() -> None:
     tight, _ = fuse_ranges(r_a, np.array([0.02], np.float32), ds, r_b, np.array([0.02], np.float32), ds, params)
     loose, _ = fuse_ranges(r_a, np.array([0.08], np.float32), ds, r_b, np.array([0.08], np.float32), ds, params)
     assert np.isnan(tight[0]) and loose[0] == pytest.approx(5.1, abs=1e-5)
+
+
+def test_person_range_noise_grows_with_the_square_of_the_distance() -> None:
+    from stereo.triangulate import DISPARITY_NOISE_PX, person_range_noise
+
+    # f·B = 55.4 px·m (554 px, 10 cm): 0.1 px at 3 m is 16 mm, at 6 m four times that
+    assert person_range_noise(3.0, 55.4) == pytest.approx(DISPARITY_NOISE_PX * 9.0 / 55.4)
+    assert person_range_noise(6.0, 55.4) == pytest.approx(4.0 * person_range_noise(3.0, 55.4))
+    assert person_range_noise(6.0, 3 * 55.4) == pytest.approx(person_range_noise(6.0, 55.4) / 3.0)
+    with pytest.raises(ValueError):
+        person_range_noise(0.0, 55.4)

@@ -109,3 +109,37 @@ def test_workers_change_nothing(walk):
     np.testing.assert_array_equal(tracks[0].global_poses, tracks[1].global_poses)
     np.testing.assert_array_equal(tracks[0].joint_angles, tracks[1].joint_angles)
     assert tracks[0].activity == tracks[1].activity
+
+
+def test_field_sharpness_follows_the_range_noise():
+    from tracking.body import BodyShape
+    from tracking.tracker import MIN_SHARPNESS_PER_M, NOISE_SHARPNESS, field_sharpness_for
+
+    own = BodyShape().field_sharpness_per_m
+    assert field_sharpness_for(None) == own and field_sharpness_for(0.01) == own   # clean clouds: the shape's
+    assert field_sharpness_for(0.043) == pytest.approx(NOISE_SHARPNESS / 0.043)     # 1/sharpness ≈ 0.76 σ
+    assert field_sharpness_for(0.5) == MIN_SHARPNESS_PER_M                          # and no softer than this
+    noises = np.linspace(0.005, 0.2, 40)
+    assert np.all(np.diff([field_sharpness_for(s) for s in noises]) <= 0)
+    assert field_sharpness_for(0.01, BodyShape(field_sharpness_per_m=40.0)) == 40.0
+
+
+def test_noisy_clouds_track_better_with_the_field_softened(walk):
+    # 6 cm of range noise along the sensor's rays (a 10 cm baseline at about 6 m): told the noise, the tracker
+    # softens the field (tracking.tracker.field_sharpness_for) and is centred in the noise, not pulled by the
+    # few points inside the skin
+    clouds, truth, names, _ = walk
+    rng = np.random.default_rng(3)
+    noisy = []
+    for c in clouds:
+        ray = (c - VIEWPOINT) / np.linalg.norm(c - VIEWPOINT, axis=1, keepdims=True)
+        noisy.append(c + ray * rng.normal(scale=0.06, size=(len(c), 1)))
+    errors = {}
+    for noise in (None, 0.06):
+        track = track_sequence(noisy, 14.0, load_motion_model("multi"),
+                               TrackerOptions(viewpoint=tuple(VIEWPOINT), range_noise_m=noise))
+        errors[noise] = evaluate(track.joint_positions, track.skeleton.names, truth, names).mpjpe_lower
+        assert track.settings["field_sharpness_per_m"] == pytest.approx(
+            60.0 if noise is None else 25.0)
+    # 30.6 mm with the shape's field, 26.9 mm softened, when written (session 5)
+    assert errors[0.06] < min(0.032, errors[None] - 0.002), {k: round(v * 1000, 1) for k, v in errors.items()}
