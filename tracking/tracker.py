@@ -29,6 +29,9 @@ Steps (:func:`track_sequence`):
 4. **Refinement** of every angle about Θ(μ_t, α_t), coupled between neighbouring frames
    (:func:`refine_frames`).
 
+Steps 2–3 use a body whose field is softened when the clouds are noisy (``TrackerOptions.range_noise_m``,
+:func:`field_sharpness_for`); step 1's searches and step 4 the shape's own sharp field.
+
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
 """
@@ -563,7 +566,8 @@ def field_sharpness_for(range_noise_m: float | None, shape: BodyShape | None = N
     in units of σ. Measured over three seeds (lower-body MPJPE, the shape's 60 /m → this rule): 6 m away (σ 65
     mm) 72.1 → 56.4 mm, 320×240 images (43 mm) 67.8 → 60.8, the sample run (43 mm) 50.1 → 47.1, the capsule
     run (28 mm) 58.2 → 52.0, walk → run 48.9 → 45.7; the clean sequences (σ ≤ 22 mm) are unchanged. A softer
-    rule (1.0/σ) or the field at 40 /m throughout cost the clean ones 2–6 mm.
+    rule (1.0/σ) or the field at 40 /m throughout cost the clean ones 2–6 mm. The refinement (step 4) then
+    goes back to the shape's own sharpness (:func:`_track_with_model`).
     """
     sharpness = (shape or BodyShape()).field_sharpness_per_m
     if range_noise_m is None or not range_noise_m > 0:
@@ -656,6 +660,11 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     theta = model.theta(mu, alpha)
     if options.refine_stiffness > 0:
         clock = time.perf_counter()
+        # the refinement with the shape's own sharpness: softened for noisy clouds, the batch fit is centred
+        # in the noise; from there, the sharp field's pull on each angle (the corrections tied between
+        # neighbouring frames) is worth more than its bias (three seeds: the sample run 47.1 → 44.9 mm,
+        # 6 m away 56.4 → 53.9, 320×240 60.8 → 57.1, the capsule run 52.0 → 50.7, walk → run 45.7 → 43.6)
+        body = body.resized(body.skeleton, replace(body.shape, field_sharpness_per_m=BodyShape().field_sharpness_per_m))
         g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
@@ -807,7 +816,7 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
     settings = {k: v for k, v in options.__dict__.items() if k not in ("priors", "skeleton")}
     settings["skeleton"] = "given" if options.skeleton is not None else "generic, scaled to the stature"
     settings["priors"] = dict(options.priors.__dict__)
-    settings["field_sharpness_per_m"] = round(float(body.shape.field_sharpness_per_m), 3)
+    settings["field_sharpness_per_m"] = round(field_sharpness_for(options.range_noise_m), 3)  # the batch fit's
     if init is not None:
         settings["initialisation"] = {
             "stature_m": round(float(init.height_m), 4),
