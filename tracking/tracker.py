@@ -560,14 +560,16 @@ def field_sharpness_for(range_noise_m: float | None, shape: BodyShape | None = N
     ``NOISE_SHARPNESS``/σ, at least ``MIN_SHARPNESS_PER_M`` (beyond the paper, whose field parameters were set
     by hand for one rig).
 
-    With noise well beyond the field's fall-off, most points sit where f − C has saturated outside the skin
-    or grown exponentially inside it, and the fit is pulled by the few inside ones rather than centred in the
-    noise. A field that falls over about the noise (1/sharpness ≈ 0.76 σ) weighs the points by their distance
-    in units of σ. Measured over three seeds (lower-body MPJPE, the shape's 60 /m → this rule): 6 m away (σ 65
-    mm) 72.1 → 56.4 mm, 320×240 images (43 mm) 67.8 → 60.8, the sample run (43 mm) 50.1 → 47.1, the capsule
-    run (28 mm) 58.2 → 52.0, walk → run 48.9 → 45.7; the clean sequences (σ ≤ 22 mm) are unchanged. A softer
-    rule (1.0/σ) or the field at 40 /m throughout cost the clean ones 2–6 mm. The refinement (step 4) then
-    goes back to the shape's own sharpness (:func:`_track_with_model`).
+    With noise well beyond the field's fall-off, most points lie where f − C is either flat (saturated, outside
+    the skin) or steep (exponential, inside it), and the fit leans on the few points near the level set; a
+    field that falls over about the noise (1/sharpness ≈ 0.76 σ) weighs the points by their distance in units
+    of σ, and the data then weigh less against the priors. (Measured and not kept: a residual symmetric
+    about the skin, C − C²/f inside, let the body swallow the points, 36 → 62 mm; C·ln(f/C) inside drew the
+    body towards the sensor.) Over three seeds, lower-body MPJPE with the shape's 60 /m → this rule in steps
+    2–3 and the sharp field in the refinement (:func:`_track_with_model`): 6 m away (σ 65 mm) 72.1 → 53.9 mm,
+    320×240 images (43 mm) 67.8 → 57.1, the sample run (43 mm) 50.1 → 44.9, the capsule run (28 mm) 58.2 →
+    50.7, walk → run 48.9 → 43.6, the 09_05 run 29.0 → 27.8; the clean sequences (σ ≤ 22 mm) are unchanged.
+    A softer rule (1.0/σ), a sharper one (1.7/σ) or the field at 40 /m throughout did worse.
     """
     sharpness = (shape or BodyShape()).field_sharpness_per_m
     if range_noise_m is None or not range_noise_m > 0:
