@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g = p.add_argument_group("tracking (as in `strider track`, the same for every capture)")
     g.add_argument("--style", choices=("steady", "variable"), default="variable",
                    help="one α for the sequence (Eq. 8) or one per window of frames (Eq. 10; default)")
-    g.add_argument("--window", type=int, default=3, help="frames per α window in the variable style (default 3)")
+    g.add_argument("--window", type=int, default=2, help="frames per α window in the variable style (default 2)")
     g.add_argument("--no-motion-model", action="store_true", help="the per-frame baseline of §4.1")
     g.add_argument("--method", choices=("deterministic", "particle", "annealed"), default="deterministic",
                    help="tracking method (default deterministic)")

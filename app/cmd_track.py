@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT", help="output folder")
     p.add_argument("--style", choices=("steady", "variable"), default="variable",
                    help="one α for the sequence (Eq. 8) or one per window of frames (Eq. 10; default)")
-    p.add_argument("--window", type=int, default=3, help="frames per α window in the variable style (default 3)")
+    p.add_argument("--window", type=int, default=2, help="frames per α window in the variable style (default 2)")
     p.add_argument("--no-motion-model", action="store_true",
                    help="the baseline of §4.1: each frame fitted over all joint angles separately")
     p.add_argument("--method", choices=("deterministic", "particle", "annealed"), default="deterministic",

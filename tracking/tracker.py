@@ -87,7 +87,10 @@ class TrackerOptions:
 
     style: str = "variable"                # "steady" (Eq. 8) or "variable" (Eq. 10)
     use_motion_model: bool = True          # False: the §4.1 per-frame baseline
-    window_frames: int = 3                 # frames per α block in the variable style
+    # frames per α block in the variable style. 2 rather than 3: over nine sequences × three seeds, mean lower-
+    # body MPJPE 33.3 → 33.1 mm, knee 6.5 → 6.3°, and the transitions switch activity at frames 14 and 10
+    # (truth 12 and 10) instead of 15 and 9; 1 frame: 33.2 mm, the walk → run 48 mm
+    window_frames: int = 2
     max_iterations: int = 15
     max_distance_m: float = 0.1            # attachment outlier distance (Eq. 3)
     max_points: int = 3000                 # points per frame kept for fitting (random subset, seeded)
