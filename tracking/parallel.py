@@ -102,9 +102,18 @@ def _worker_loop(connection, store: dict[int, Any], inherited: list) -> None:
             if kind == "share":
                 store[message[1]] = message[2]
                 continue
-            _, function, frames, args = message
+            if kind == "release":
+                store.pop(message[1], None)
+                continue
+            if kind == "keys":
+                connection.send(("ok", sorted(store)))
+                continue
+            _, function, frames, args = message[:4]
             try:
                 result = function(frames, *(_resolve(a, store) for a in args))
+                if kind == "build":  # a resident object: kept here under its key, only "ok" goes back
+                    store[message[4]] = result
+                    result = None
                 connection.send(("ok", result))
             except Exception as exc:  # noqa: BLE001 — everything goes back to the caller
                 try:
@@ -183,6 +192,57 @@ class FramePool:
             connection.send(("share", handle.key, value))
         return handle
 
+    def is_shared(self, value: Any) -> bool:
+        """Whether this very object was shared (:meth:`share`): as an argument it is sent as its handle."""
+        return id(value) in self._by_id
+
+    def build(self, factory: Callable[..., Any], blocks: Sequence[slice], *args: Any) -> Shared:
+        """A resident object per block: ``factory(block, *args)`` (arguments as in :meth:`run_blocks`) made
+        in the process that runs the block (the first here, the others in the workers, one block each) and
+        kept there; only the handle comes back. Passed to :meth:`run_blocks` with the same ``blocks``, the
+        handle names each process's own object (e.g. :class:`tracking.frame_terms.FrameTerms`: a block's
+        points and attachment, which then never cross a pipe). :meth:`release` it when done."""
+        blocks = list(blocks)
+        if len(blocks) > self.parts:
+            raise ValueError(f"build: {len(blocks)} blocks for {self.parts} processes")
+        key = next(self._keys)
+        if len(blocks) > 1:
+            self._start()
+        sent_args = tuple(self._by_id.get(id(a), a) for a in args)
+        for connection, block in zip(self._connections, blocks[1:], strict=False):
+            connection.send(("build", factory, block, sent_args, key))
+        sent = self._connections[:max(len(blocks) - 1, 0)]
+        answers: list[tuple[str, Any]] | None = None
+        try:
+            here = factory(blocks[0], *(_resolve(a, self._shared) for a in args)) if blocks else None
+            answers = [self._receive(connection) for connection in sent]
+            self._raise_first(answers)
+        except BaseException:
+            if answers is None:  # raised here: the workers' answers are read all the same
+                answers = [self._receive(connection) for connection in sent]
+            self.release(Shared(key, None))  # nothing half-built is left in a worker
+            raise
+        self._shared[key] = here
+        return Shared(key, here)
+
+    def release(self, handle: Shared) -> None:
+        """Forget a shared or resident object, here and in the workers (their stores do not grow with the
+        problems built and released)."""
+        value = self._shared.pop(handle.key, None)
+        if self._by_id.get(id(value)) == handle:
+            del self._by_id[id(value)]
+        for connection in self._connections:
+            try:
+                connection.send(("release", handle.key))
+            except OSError:
+                pass
+
+    def worker_keys(self) -> list[list[int]]:
+        """The keys each worker holds (shared and resident objects), for tests."""
+        for connection in self._connections:
+            connection.send(("keys",))
+        return [value for _, value in (self._receive(connection) for connection in self._connections)]
+
     def map_frames(self, function: Callable[..., Any], weights: Sequence[float], *args: Any) -> list[Any]:
         """``function(frames, *args)`` over contiguous blocks of the frames (one weight per frame, e.g. its
         points; blocks of about equal weight, one per process): :meth:`run_blocks` of :func:`split_frames`."""
@@ -209,12 +269,16 @@ class FramePool:
                 results.append(function(turn[0], *(_resolve(a, self._shared) for a in args)))
             finally:  # the workers' answers are read even when this block raised, so none is left in a pipe
                 answers = [self._receive(connection) for connection in sent]
-            errors = [value for status, value in answers if status != "ok"]
-            if errors:  # the worker's own exception (e.g. an InputError), its traceback as the cause
-                exc, text = errors[0]
-                raise (exc if exc is not None else WorkerError(text)) from WorkerError(text)
+            self._raise_first(answers)
             results.extend(value for _, value in answers)
         return results
+
+    @staticmethod
+    def _raise_first(answers: list[tuple[str, Any]]) -> None:
+        errors = [value for status, value in answers if status != "ok"]
+        if errors:  # the worker's own exception (e.g. an InputError), its traceback as the cause
+            exc, text = errors[0]
+            raise (exc if exc is not None else WorkerError(text)) from WorkerError(text)
 
     @staticmethod
     def _receive(connection) -> tuple[str, Any]:

@@ -22,12 +22,16 @@ constant gait frequency (second differences of μ) and smooth global motion (sec
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 
 from tracking.body import BodyModel, FramePoints
+from tracking.frame_terms import FrameBlocks, MeritKeys, SequenceSlice
+from tracking.frame_terms import moment_normal as _moment_normal
 from tracking.motion_model import MotionModel
+from tracking.parallel import FramePool
 
 
 def model_dofs(model: MotionModel, skeleton) -> list[tuple[int, int]]:
@@ -152,7 +156,43 @@ class FramePoseProblem:
                 np.vstack([np.hstack([jg * s, jt * s]), prior_j]))
 
 
-class SequenceProblem:
+class _HeldFrames:
+    """What the sequence problems share about their data terms (``_terms``, a :class:`FrameBlocks`): the
+    state gathered for checks, and :meth:`close`."""
+
+    clouds: list[np.ndarray]
+    n_frames: int
+    frame_weights: np.ndarray | None
+    _terms: FrameBlocks
+
+    def _scales(self, counts: np.ndarray | None = None) -> np.ndarray:
+        return _frame_scales(self._attached_counts() if counts is None else counts, self.frame_weights)
+
+    @cached_property
+    def _points(self) -> FramePoints:
+        return FramePoints.of(self.clouds)
+
+    def _attached_counts(self) -> np.ndarray:
+        return np.bincount(self._points.frame[self._terms.attachment() >= 0], minlength=self.n_frames)
+
+    @property
+    def attachments(self) -> list[np.ndarray]:
+        """The current attachment of each frame's points, T × (N_t,) (gathered from the blocks; views of the
+        attachment itself when it is all kept here)."""
+        return self._points.split(self._terms.attachment())
+
+    def close(self) -> None:
+        """Free the data terms (in the pool's workers too)."""
+        self._terms.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SequenceProblem(_HeldFrames):
     """Eq. 7 over T frames. x = [G (T·6), μ (T), α (W·m)], ``window[t]`` the α block of frame t.
 
     Steady style: W = 1 (Eq. 8). Variable style: W > 1 (Eq. 10).
@@ -161,7 +201,8 @@ class SequenceProblem:
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
                  *, priors: PriorWeights | None = None, max_distance_m: float = 0.1,
                  reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None,
-                 style_breaks: np.ndarray | None = None, frame_weights: np.ndarray | None = None) -> None:
+                 style_breaks: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
+                 pool: FramePool | None = None, source: SequenceSlice | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -173,11 +214,12 @@ class SequenceProblem:
         self.priors = priors or PriorWeights()
         self.max_distance_m = max_distance_m
         self.dofs = model_dofs(model, body.skeleton)
-        self._data = _FrameData(body, self.clouds)
-        self.clouds = self._data.frames.split(self._data.frames.points)  # views: the points held once
-        self.attachments = self._data.attachments
         self.reattach_tolerance_m = reattach_tolerance_m
-        self._merits = _MeritCache()
+        # the data terms, block by block where they are evaluated (pool: in its workers too; source: where
+        # they take their clouds from, see FrameBlocks); close() frees them
+        self._terms = FrameBlocks(body, self.clouds, max_distance_m=max_distance_m, tolerance_m=reattach_tolerance_m,
+                                  dofs=self.dofs, pool=pool, source=source)
+        self._keys = MeritKeys()
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
         # style_breaks (W − 1,) bool: no style smoothness between windows w and w + 1 (an activity change)
         self.style_breaks = (np.zeros(max(self.n_windows - 1, 0), dtype=bool) if style_breaks is None
@@ -211,26 +253,23 @@ class SequenceProblem:
         alpha = alpha_w[self.window]
         theta = self.model.theta(mu, alpha)
         angles = self.model.joint_angles(theta, self.body.skeleton)
-        self.body.prefetch_kinematics(g, angles)
         return g, mu, alpha, angles
 
     # -- attachment (Eq. 3) ----------------------------------------------------------------------------
     def reattach(self, x: np.ndarray) -> None:
         """Eq. 3 for every frame whose body moved by more than ``reattach_tolerance_m`` since its last
-        attachment (bone origins, plus bone rotations at a 0.2 m lever arm): attaching costs several times
-        an evaluation of F_t, and late LM steps barely move most frames."""
+        attachment (:meth:`tracking.frame_terms.FrameTerms.reattach`); at an x the merit was evaluated at,
+        that evaluation's attachment."""
         g, _, _, angles = self.frame_angles(x)
-        self._data.reattach(g, angles, self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
+        self._terms.reattach(g, angles, self._keys.get(x))
 
     def merit(self, x: np.ndarray) -> float:
-        """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² (:meth:`BodyModel.attached_cost`)
+        """½ (Σ_t w_t F_t/N_t re-attached at x with outliers charged C² (:meth:`BodyModel.attached_costs`)
         + the priors)."""
         g, _, _, angles = self.frame_angles(x)
-        return self._merits.sequence_merit(x, self.body, g, angles, self._data.frames, self.max_distance_m,
-                                           self._prior_matrix @ x - self._prior_offset, self.frame_weights)
-
-    def _scales(self) -> np.ndarray:
-        return self._data.scales(self.frame_weights)
+        costs = self._terms.costs(g, angles, self._keys.new(x))
+        prior_r = self._prior_matrix @ x - self._prior_offset
+        return _merit(costs, self.frame_weights, prior_r)
 
     # -- priors ----------------------------------------------------------------------------------------
     def _build_prior_matrix(self) -> sp.csr_matrix:
@@ -260,21 +299,31 @@ class SequenceProblem:
 
     # -- residuals and Jacobian ------------------------------------------------------------------------
     def residuals(self, x: np.ndarray) -> np.ndarray:
+        """Every attached point's residual √(w_t/n_t)·(f − C) (Eq. 4), frame after frame, then the prior rows
+        (the attachment gathered from the blocks: for checks; the solver takes :meth:`reduced_residuals`)."""
         g, _, _, angles = self.frame_angles(x)
-        r = self.body.residuals_frames(g, angles, self._data.frames, self._data.attachment)
-        prior_r = self._prior_matrix @ x - self._prior_offset
-        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r])
+        return _point_residuals(self.body, g, angles, self._points, self._terms.attachment(), self.frame_weights,
+                                self._prior_matrix @ x - self._prior_offset)
+
+    def reduced_residuals(self, x: np.ndarray) -> np.ndarray:
+        """A vector of the norm of :meth:`residuals`: per frame √(w_t/n_t · Σ_i r_i²) (T,), then the prior
+        rows; from the per-frame sums of the blocks (:meth:`FrameBlocks.sums`), no point residual crosses a
+        pipe. (:func:`tracking.solver.levenberg_marquardt` uses only ‖r‖².)"""
+        g, _, _, angles = self.frame_angles(x)
+        squares, counts = self._terms.sums(g, angles)
+        return _reduced(squares, _frame_scales(counts, self.frame_weights), self._prior_matrix @ x - self._prior_offset)
 
     def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
         g, mu, alpha, angles = self.frame_angles(x)
         t_count, m = self.n_frames, self.m
         dtheta_dmu = self.model.dtheta_dphase(mu, alpha)          # (T, ndof)
         dtheta_dalpha = self.model.dtheta_dcoefficients(mu)       # (T, ndof, m)
-        scales = self._scales()
+        attachments = self.attachments
+        scales = _frame_scales(np.array([np.count_nonzero(a >= 0) for a in attachments]), self.frame_weights)
         residual_parts, rows, cols, vals = [], [], [], []
         offset = 0
         for t in range(t_count):
-            r, jg, jt = self.body.residuals_and_jacobian(g[t], angles[t], self.clouds[t], self.attachments[t],
+            r, jg, jt = self.body.residuals_and_jacobian(g[t], angles[t], self.clouds[t], attachments[t],
                                                          self.dofs)
             n = len(r)
             s = scales[t]
@@ -297,39 +346,41 @@ class SequenceProblem:
         return np.concatenate(residual_parts), sp.vstack([data_j, self._prior_matrix]).tocsr()
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(r, JᵀJ (n, n) dense, Jᵀr (n,)) from the part moments of every frame at once
-        (:meth:`BodyModel.normal_statistics_frames`) without forming J (n = 7T + W·m is a few hundred per
-        chunk): frame t's twists E_b over (G_t, θ) are mapped to (G_t, μ_t, α) by the chain rule of Eq. 9
-        (one stacked matmul), its (7 + m)² block summed into JᵀJ by one scatter-add."""
+        """(r, JᵀJ, Jᵀr) of :meth:`reduced_normal_equations` with r every point's residual (:meth:`residuals`)."""
+        _, jtj, jtr = self.reduced_normal_equations(x)
+        return self.residuals(x), jtj, jtr
+
+    def reduced_normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r of :meth:`reduced_residuals`, JᵀJ (n, n) dense, Jᵀr (n,)) without forming J (n = 7T + W·m is a
+        few hundred per chunk): each frame's (7 + m)² block over (G_t, μ_t, α) from its part moments, where
+        the frame's terms are kept (:meth:`tracking.frame_terms.FrameTerms.normal`: its twists mapped by the
+        chain rule of Eq. 9, ∂θ/∂(μ_t, α) computed here), scaled by w_t/n_t and summed into JᵀJ by one
+        scatter-add, the priors' rows added."""
         g, mu, alpha, angles = self.frame_angles(x)
         t_count, m = self.n_frames, self.m
         dtheta = np.concatenate([self.model.dtheta_dphase(mu, alpha)[:, :, None],
                                  self.model.dtheta_dcoefficients(mu)], axis=2)  # (T, ndof, 1 + m): ∂θ/∂(μ_t, α)
         n = self.n_parameters
         prior_r = self._prior_matrix @ x - self._prior_offset
-        r, twists, moments, weighted = self.body.normal_statistics_frames(g, angles, self._data.frames,
-                                                                          self._data.attachment, self.dofs)
-        chain = np.empty(twists.shape[:3] + (7 + m,))  # E_b ∂(G, θ)/∂(G_t, μ_t, α), (T, B, 6, 7 + m)
-        chain[..., :6] = twists[..., :6]
-        np.matmul(twists[..., 6:], dtheta[:, None], out=chain[..., 6:])
-        a, v = _moment_normal(chain, moments, weighted)  # (T, 7 + m, 7 + m), (T, 7 + m)
-        s2 = self._scales() ** 2
+        a, v, squares, counts = self._terms.normal(g, angles, dtheta)  # (T, 7 + m, 7 + m), (T, 7 + m), (T,), (T,)
+        scales = _frame_scales(counts, self.frame_weights)
+        s2 = scales ** 2
         col = np.concatenate([6 * np.arange(t_count)[:, None] + np.arange(6), 6 * t_count + np.arange(t_count)[:, None],
                               7 * t_count + self.window[:, None] * m + np.arange(m)], axis=1)  # (T, 7 + m)
         flat = (col[:, :, None] * n + col[:, None, :]).ravel()
         jtj = self._prior_normal + np.bincount(flat, weights=(a * s2[:, None, None]).ravel(),
                                                minlength=n * n).reshape(n, n)
         jtr = self._prior_matrix.T @ prior_r + np.bincount(col.ravel(), weights=(v * s2[:, None]).ravel(), minlength=n)
-        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r]), jtj, jtr
+        return _reduced(squares, scales, prior_r), jtj, jtr
 
     def frame_costs(self, x: np.ndarray) -> np.ndarray:
         """F_t / n_t for every frame (T,): the mean squared field residual of each frame."""
         g, _, _, angles = self.frame_angles(x)
-        r = self.body.residuals_frames(g, angles, self._data.frames, self._data.attachment)
-        return self._data.per_frame(r * r) / np.maximum(self._data.attached_counts(), 1)
+        squares, counts = self._terms.sums(g, angles)
+        return squares / np.maximum(counts, 1)
 
 
-class SequenceRefineProblem:
+class SequenceRefineProblem(_HeldFrames):
     """Step 4 of the tracker over T frames: every model DOF of every frame about the motion model's pose.
 
     x = [G (T·6), θ (T·ndof)]. Residuals: each frame's points (Eq. 4, scaled by 1/√n_t as above);
@@ -343,7 +394,8 @@ class SequenceRefineProblem:
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], theta_model: np.ndarray,
                  *, stiffness: float, smoothness: float, priors: PriorWeights | None = None,
                  max_distance_m: float = 0.1, reattach_tolerance_m: float = 0.003,
-                 frame_weights: np.ndarray | None = None) -> None:
+                 frame_weights: np.ndarray | None = None, pool: FramePool | None = None,
+                 source: SequenceSlice | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -354,10 +406,9 @@ class SequenceRefineProblem:
         self.dofs = model_dofs(model, body.skeleton)
         self.max_distance_m = max_distance_m
         self.reattach_tolerance_m = reattach_tolerance_m
-        self._data = _FrameData(body, self.clouds)
-        self.clouds = self._data.frames.split(self._data.frames.points)  # views: the points held once
-        self.attachments = self._data.attachments
-        self._merits = _MeritCache()
+        self._terms = FrameBlocks(body, self.clouds, max_distance_m=max_distance_m, tolerance_m=reattach_tolerance_m,
+                                  dofs=self.dofs, pool=pool, source=source)  # as in SequenceProblem
+        self._keys = MeritKeys()
         self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).tocsr()
 
@@ -400,42 +451,49 @@ class SequenceRefineProblem:
 
     def frame_angles(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         g, theta = self.unpack(x)
-        angles = self.model.joint_angles(theta, self.body.skeleton)
-        self.body.prefetch_kinematics(g, angles)
-        return g, theta, angles
+        return g, theta, self.model.joint_angles(theta, self.body.skeleton)
 
     def reattach(self, x: np.ndarray) -> None:
         """Eq. 3 for the frames whose body moved by more than the tolerance (see :class:`SequenceProblem`)."""
         g, _, angles = self.frame_angles(x)
-        self._data.reattach(g, angles, self.max_distance_m, self.reattach_tolerance_m, self._merits.attachments(x))
+        self._terms.reattach(g, angles, self._keys.get(x))
 
     def merit(self, x: np.ndarray) -> float:
-        """½ (Σ_t F_t/N_t re-attached at x with outliers charged C² + the prior rows' squares)."""
+        """½ (Σ_t w_t F_t/N_t re-attached at x with outliers charged C² + the prior rows' squares)."""
         g, _, angles = self.frame_angles(x)
-        return self._merits.sequence_merit(x, self.body, g, angles, self._data.frames, self.max_distance_m,
-                                           self._prior_matrix @ x - self._prior_offset, self.frame_weights)
-
-    def _scales(self) -> np.ndarray:
-        return self._data.scales(self.frame_weights)
+        costs = self._terms.costs(g, angles, self._keys.new(x))
+        return _merit(costs, self.frame_weights, self._prior_matrix @ x - self._prior_offset)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
+        """As :meth:`SequenceProblem.residuals`."""
         g, _, angles = self.frame_angles(x)
-        r = self.body.residuals_frames(g, angles, self._data.frames, self._data.attachment)
-        prior_r = self._prior_matrix @ x - self._prior_offset
-        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r])
+        return _point_residuals(self.body, g, angles, self._points, self._terms.attachment(), self.frame_weights,
+                                self._prior_matrix @ x - self._prior_offset)
+
+    def reduced_residuals(self, x: np.ndarray) -> np.ndarray:
+        """As :meth:`SequenceProblem.reduced_residuals`."""
+        g, _, angles = self.frame_angles(x)
+        squares, counts = self._terms.sums(g, angles)
+        return _reduced(squares, _frame_scales(counts, self.frame_weights), self._prior_matrix @ x - self._prior_offset)
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
-        """(r, JᵀJ sparse (n, n), Jᵀr (n,)) from each frame's (6 + ndof)² block (from the part moments of
-        every frame at once, :meth:`BodyModel.normal_statistics_frames`) and the prior rows."""
+        """(r, JᵀJ, Jᵀr) of :meth:`reduced_normal_equations` with r every point's residual (:meth:`residuals`)."""
+        _, jtj, jtr = self.reduced_normal_equations(x)
+        return self.residuals(x), jtj, jtr
+
+    def reduced_normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
+        """(r of :meth:`reduced_residuals`, JᵀJ sparse (n, n), Jᵀr (n,)) from each frame's (6 + ndof)² block
+        (from its part moments, where the frame's terms are kept: :meth:`tracking.frame_terms.FrameTerms.normal`)
+        scaled by w_t/n_t, and the prior rows."""
         g, _, angles = self.frame_angles(x)
         t_count, k = self.n_frames, self.n_dofs
         prior_r = self._prior_matrix @ x - self._prior_offset
         jtr = self._prior_matrix.T @ prior_r
-        r, twists, moments, weighted = self.body.normal_statistics_frames(g, angles, self._data.frames,
-                                                                          self._data.attachment, self.dofs)
-        used = np.flatnonzero(self._data.attached_counts() > 0)  # frames without points add no block
-        a, v = _moment_normal(twists[used], moments[used], weighted[used])  # (T', 6 + K, 6 + K), (T', 6 + K)
-        s2 = self._scales()[used] ** 2
+        a, v, squares, counts = self._terms.normal(g, angles)  # (T, 6 + K, 6 + K), (T, 6 + K), (T,), (T,)
+        scales = _frame_scales(counts, self.frame_weights)
+        used = np.flatnonzero(counts > 0)  # frames without points add no block
+        a, v = a[used], v[used]
+        s2 = scales[used] ** 2
         col = np.concatenate([6 * used[:, None] + np.arange(6), 6 * t_count + k * used[:, None] + np.arange(k)],
                              axis=1)  # (T', 6 + K), distinct
         q = col.shape[1]
@@ -443,8 +501,32 @@ class SequenceRefineProblem:
         n = self.n_parameters
         data = sp.csr_matrix(((a * s2[:, None, None]).ravel(), (np.repeat(col, q, axis=1).ravel(),
                                                                  np.tile(col, (1, q)).ravel())), shape=(n, n))
-        return np.concatenate([r * self._data.point_scales(self.frame_weights), prior_r]), \
-            (data + self._prior_normal).tocsr(), jtr
+        return _reduced(squares, scales, prior_r), (data + self._prior_normal).tocsr(), jtr
+
+
+def _frame_scales(counts: np.ndarray, frame_weights: np.ndarray | None) -> np.ndarray:
+    """Per frame √(w_t / n_t): residuals scaled so that frame t's F_t is a mean over its n_t attached points,
+    weighted by w_t (1 unless given)."""
+    return np.sqrt((1.0 if frame_weights is None else frame_weights) / np.maximum(counts, 1))
+
+
+def _merit(costs: np.ndarray, frame_weights: np.ndarray | None, prior_residuals: np.ndarray) -> float:
+    """½ (Σ_t w_t F_t/N_t + |prior residuals|²) from the per-frame costs (T,) (:meth:`FrameBlocks.costs`)."""
+    data = float(costs.sum() if frame_weights is None else costs @ frame_weights)
+    return 0.5 * (data + float(prior_residuals @ prior_residuals))
+
+
+def _reduced(squares: np.ndarray, scales: np.ndarray, prior_residuals: np.ndarray) -> np.ndarray:
+    """[s_t √(Σ_i r_i²) per frame (T,), prior residuals]: the norm of the scaled point residuals and priors."""
+    return np.concatenate([scales * np.sqrt(squares), prior_residuals])
+
+
+def _point_residuals(body: BodyModel, g: np.ndarray, angles: np.ndarray, points: FramePoints, attachment: np.ndarray,
+                     frame_weights: np.ndarray | None, prior_residuals: np.ndarray) -> np.ndarray:
+    """[√(w_t/n_t)·(f − C) of every attached point (Eq. 4), frame after frame, prior residuals]."""
+    counts = np.bincount(points.frame[attachment >= 0], minlength=len(points.counts))
+    r = body.residuals_frames(g, angles, points, attachment)
+    return np.concatenate([r * np.repeat(_frame_scales(counts, frame_weights), counts), prior_residuals])
 
 
 class _MeritCache:
@@ -464,88 +546,3 @@ class _MeritCache:
     def attachments(self, x: np.ndarray) -> list[np.ndarray] | None:
         found = self._entries.get(np.asarray(x, dtype=float).tobytes())
         return None if found is None else [a.astype(np.intp) for a in found]
-
-    def sequence_merit(self, x: np.ndarray, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray,
-                       frames: FramePoints, max_distance_m: float, prior_residuals: np.ndarray,
-                       frame_weights: np.ndarray | None = None) -> float:
-        """½ (Σ_t w_t F_t/N_t + |prior residuals|²) of :meth:`BodyModel.attached_costs`; the attachment of all
-        frames stored as one array (:class:`_FrameData`)."""
-        costs, attachments = body.attached_costs(global_poses, angles, frames, max_distance_m)
-        self.store(x, [np.concatenate(attachments) if attachments else np.zeros(0, dtype=int)])
-        data = float(costs.sum() if frame_weights is None else costs @ frame_weights)
-        return 0.5 * (data + float(prior_residuals @ prior_residuals))
-
-
-class _FrameData:
-    """The clouds of a sequence problem as one :class:`FramePoints`, their current attachment (Eq. 3) as one
-    array (N,) (``attachments``: per-frame views of it, T × (N_t,)) and the bone frames each frame was last
-    attached at."""
-
-    def __init__(self, body: BodyModel, clouds: list[np.ndarray]) -> None:
-        self.body = body
-        self.frames = FramePoints.of(clouds)
-        self.attachment = np.full(len(self.frames.points), -1, dtype=np.intp)
-        self.attachments = self.frames.split(self.attachment)
-        n_frames, n_parts = len(clouds), len(body.part_names)
-        self._last_rot = np.zeros((n_frames, n_parts, 3, 3))
-        self._last_pos = np.zeros((n_frames, n_parts, 3))
-        self._attached = np.zeros(n_frames, dtype=bool)
-        self._counts: np.ndarray | None = None  # attached_counts, until the next reattach
-
-    def attached_counts(self) -> np.ndarray:
-        """(T,) the attached points n_t of each frame (kept until the attachment changes by :meth:`reattach`)."""
-        if self._counts is None:
-            self._counts = np.bincount(self.frames.frame[self.attachment >= 0], minlength=len(self.frames.counts))
-        return self._counts
-
-    def per_frame(self, values: np.ndarray) -> np.ndarray:
-        """Σ per frame (T,) of values (n,) given at the attached points (in their order)."""
-        return np.bincount(self.frames.frame[self.attachment >= 0], weights=values, minlength=len(self.frames.counts))
-
-    def scales(self, frame_weights: np.ndarray | None) -> np.ndarray:
-        """Per frame √(w_t / n_t): residuals scaled so that frame t's F_t is a mean over its n_t attached points,
-        weighted by w_t (1 unless given)."""
-        return np.sqrt((1.0 if frame_weights is None else frame_weights) / np.maximum(self.attached_counts(), 1))
-
-    def point_scales(self, frame_weights: np.ndarray | None) -> np.ndarray:
-        """(n,) :meth:`scales` at each attached point."""
-        return np.repeat(self.scales(frame_weights), self.attached_counts())
-
-    def reattach(self, global_poses: np.ndarray, angles: np.ndarray, max_distance_m: float, tolerance_m: float,
-                 known: list[np.ndarray] | None = None) -> None:
-        """Re-attach (Eq. 3, in place) every frame whose bones moved by more than ``tolerance_m`` since its last
-        attachment (bone origins, plus bone rotations at a 0.2 m lever arm), all of them in one
-        :meth:`BodyModel.attach_frames`; ``known``: the attachment (N,) of every frame at these poses, already
-        computed (by a merit evaluation), as a one-element list."""
-        rot, pos = self.body.bone_frames_many(global_poses, angles)
-        self._counts = None
-        if known is not None:
-            self.attachment[:] = known[0]
-            self._last_rot[:], self._last_pos[:], self._attached[:] = rot, pos, True
-            return
-        moved = np.max(np.linalg.norm(pos - self._last_pos, axis=2)
-                       + 0.2 * np.linalg.norm(rot - self._last_rot, axis=(2, 3)), axis=1)
-        todo = np.flatnonzero(~self._attached | (moved >= tolerance_m))
-        if not len(todo):
-            return
-        counts = self.frames.counts[todo]
-        rows = np.arange(int(counts.sum())) + np.repeat(self.frames.starts[todo] - (np.cumsum(counts) - counts), counts)
-        self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo],
-                                                        FramePoints(self.frames.points[rows], counts),
-                                                        max_distance_m=max_distance_m)
-        self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
-
-
-def _moment_normal(twists: np.ndarray, moments: np.ndarray, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """JᵀJ = Σ_b E_bᵀ H_b E_b (q, q) and Jᵀr = Σ_b E_bᵀ S_b (q,) from twists E (B, 6, q), moments H (B, 6, 6)
-    and S (B, 6) (:meth:`BodyModel.normal_statistics`); parts without points (H_b = 0) are skipped. For T
-    frames at once (E (T, B, 6, q), H (T, B, 6, 6), S (T, B, 6)): (T, q, q) and (T, q), every part summed
-    (those without points add exact zeros)."""
-    if twists.ndim == 3:
-        used = np.flatnonzero(moments[:, 0, 0] > 0.0) if len(moments) else np.zeros(0, dtype=int)
-        a, v = _moment_normal(twists[None, used], moments[None, used], weighted[None, used])
-        return a[0], v[0]
-    lead, q = twists.shape[0], twists.shape[-1]
-    he = np.matmul(moments, twists).reshape(lead, -1, q)
-    flat = twists.reshape(lead, -1, q).transpose(0, 2, 1)
-    return flat @ he, (flat @ weighted.reshape(lead, -1, 1))[..., 0]

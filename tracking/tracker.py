@@ -45,6 +45,7 @@ from threadpoolctl import threadpool_limits
 
 from stereo.errors import InputError
 from tracking.body import BodyModel
+from tracking.frame_terms import SequenceSlice
 from tracking.motion_model import MotionModel
 from tracking.parallel import FramePool, LocalOnly
 from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
@@ -501,10 +502,14 @@ def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
 
 def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
               phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions,
-              prior_coefficients: np.ndarray | None = None, frame_weights: np.ndarray | None = None
+              prior_coefficients: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
+              pool: FramePool | None = None, source: SequenceSlice | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start; prior_coefficients (T, m):
-    the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters."""
+    the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters.
+    ``pool``: the frames' data terms evaluated in its processes too, each block's kept there
+    (:class:`tracking.frame_terms.FrameBlocks`; ``source``: where in the shared sequence the chunk's clouds
+    are); the result is the same without it."""
     t_count = len(clouds)
     window = _windows(t_count, style, options.window_frames)
     means, breaks = None, None
@@ -512,19 +517,20 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
         means = np.array([prior_coefficients[window == w].mean(axis=0) for w in range(int(window.max()) + 1)])
         # where the phase search changed activity, the style may jump: no smoothness across the change
         breaks = np.any(np.abs(np.diff(means, axis=0)) > 1e-9, axis=1)
-    problem = SequenceProblem(body, model, clouds, window, priors=options.priors,
-                              max_distance_m=options.max_distance_m, coefficient_means=means,
-                              style_breaks=breaks, frame_weights=frame_weights)
-    coefficients = np.asarray(coefficients, dtype=float)
-    if coefficients.ndim == 1:
-        alpha_w = np.tile(coefficients, (problem.n_windows, 1))
-    else:
-        alpha_w = np.array([coefficients[window == w].mean(axis=0) for w in range(problem.n_windows)])
-    x0 = problem.pack(global_poses, phases, alpha_w)
-    problem.reattach(x0)
-    result = levenberg_marquardt(problem.residuals, None, x0, normal_equations=problem.normal_equations,
-                                 max_iterations=options.max_iterations, on_accept=problem.reattach,
-                                 merit=problem.merit, extrapolate_from_last=True)
+    with SequenceProblem(body, model, clouds, window, priors=options.priors,
+                         max_distance_m=options.max_distance_m, coefficient_means=means,
+                         style_breaks=breaks, frame_weights=frame_weights, pool=pool, source=source) as problem:
+        coefficients = np.asarray(coefficients, dtype=float)
+        if coefficients.ndim == 1:
+            alpha_w = np.tile(coefficients, (problem.n_windows, 1))
+        else:
+            alpha_w = np.array([coefficients[window == w].mean(axis=0) for w in range(problem.n_windows)])
+        x0 = problem.pack(global_poses, phases, alpha_w)
+        problem.reattach(x0)
+        result = levenberg_marquardt(problem.reduced_residuals, None, x0,
+                                     normal_equations=problem.reduced_normal_equations,
+                                     max_iterations=options.max_iterations, on_accept=problem.reattach,
+                                     merit=problem.merit, extrapolate_from_last=True)
     g, mu, alpha_w = problem.unpack(result.x)
     return g.copy(), mu.copy(), alpha_w[window].copy(), result.iterations
 
@@ -601,7 +607,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     one_activity = len(set(model.classify(alpha))) == 1
     if one_activity:
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
-                                   prior_coefficients=prior_alpha, progress=progress)
+                                   prior_coefficients=prior_alpha, progress=progress, pool=pool)
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
         progress("proportions", 0, 1)
@@ -617,15 +623,16 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         log.info("segment scales %s", np.round(np.exp(log_scales), 3))
         if one_activity and options.style == "steady":
             g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
-                                       prior_coefficients=prior_alpha, progress=progress)
+                                       prior_coefficients=prior_alpha, progress=progress, pool=pool)
     if options.style == "variable":
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
-                                   prior_coefficients=prior_alpha, progress=progress)
+                                   prior_coefficients=prior_alpha, progress=progress, pool=pool)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
     if options.refine_stiffness > 0:
         clock = time.perf_counter()
-        g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress)
+        g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress,
+                                                       pool)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
     activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
@@ -659,17 +666,18 @@ def _frame_weights(options: TrackerOptions, t_count: int, frames: slice) -> np.n
 
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
                 alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
-                prior_coefficients: np.ndarray | None = None, progress: ProgressCallback = _no_progress
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                prior_coefficients: np.ndarray | None = None, progress: ProgressCallback = _no_progress,
+                pool: FramePool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m).
-    prior_coefficients (T, m): see :func:`batch_fit`."""
+    prior_coefficients (T, m): see :func:`batch_fit`; ``pool``: each chunk's data terms shared out in it,
+    its workers taking their frames from ``clouds`` (shared in it by :func:`prepare`)."""
     progress(f"batch {style}", 0, len(clouds))
     g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
         sl = slice(start, stop)
         g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], alpha[sl], style, options,
                                         None if prior_coefficients is None else prior_coefficients[sl],
-                                        _frame_weights(options, len(clouds), sl))
+                                        _frame_weights(options, len(clouds), sl), pool, SequenceSlice(clouds, start))
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
         # keep phases continuous across chunks: shift the chunk by whole cycles to match
@@ -681,8 +689,8 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
 
 
 def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
-                  lost: np.ndarray, options: TrackerOptions, progress: ProgressCallback = _no_progress
-                  ) -> tuple[np.ndarray, np.ndarray, int]:
+                  lost: np.ndarray, options: TrackerOptions, progress: ProgressCallback = _no_progress,
+                  pool: FramePool | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
     Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
@@ -690,25 +698,28 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     (:class:`SequenceRefineProblem`), started from the batch solution, so the PCA space no longer caps the
     accuracy (e.g. ankle flexion, style details) while the motion model still holds the legs where the data
     is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
-    the largest iteration count.
+    the largest iteration count. ``pool``: as in :func:`_batch_pass` (the same result without it).
     """
     progress("refinement", 0, len(clouds))
     g, theta = g.copy(), theta.copy()
+    sequence = clouds
     clouds = [c if not bad else c[:0] for c, bad in zip(clouds, lost, strict=True)]
     most = 0
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
         sl = slice(start, stop)
-        problem = SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
-                                        smoothness=options.refine_smoothness, priors=options.priors,
-                                        max_distance_m=options.max_distance_m,
-                                        frame_weights=_frame_weights(options, len(clouds), sl))
-        x = problem.pack(g[sl], theta[sl])
-        problem.reattach(x)
-        result = levenberg_marquardt(problem.residuals, None, x, normal_equations=problem.normal_equations,
-                                     max_iterations=options.max_iterations, ftol=REFINE_FTOL,
-                                     on_accept=problem.reattach, merit=problem.merit, extrapolate_from_last=True,
-                                     band_order=problem.band_order)
-        g_c, theta_c = problem.unpack(result.x)
+        with SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
+                                   smoothness=options.refine_smoothness, priors=options.priors,
+                                   max_distance_m=options.max_distance_m,
+                                   frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
+                                   source=SequenceSlice(sequence, start)) as problem:
+            x = problem.pack(g[sl], theta[sl])
+            problem.reattach(x)
+            result = levenberg_marquardt(problem.reduced_residuals, None, x,
+                                         normal_equations=problem.reduced_normal_equations,
+                                         max_iterations=options.max_iterations, ftol=REFINE_FTOL,
+                                         on_accept=problem.reattach, merit=problem.merit,
+                                         extrapolate_from_last=True, band_order=problem.band_order)
+            g_c, theta_c = problem.unpack(result.x)
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], theta[keep_from:keep_to] = g_c[keep], theta_c[keep]
         most = max(most, result.iterations)

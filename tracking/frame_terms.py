@@ -1,0 +1,282 @@
+"""The per-frame data terms of the sequence problems, kept in the process that evaluates them (beyond the paper).
+
+Eq. 7 is a sum over frames, Σ_t F_t, and F_t (Eq. 4) needs only frame t's cloud, its attachment (Eq. 3) and
+its pose (G_t, Θ_t). :class:`FrameTerms` owns all of that for a contiguous block of frames — the points, the
+current attachment, the bone frames each frame was last attached at, the attachments of the last few merit
+evaluations — and answers with per-frame arrays only: the merit costs F_t/N_t (T_b,), Σ r² and n_t (T_b,),
+and each frame's normal-equation block JᵀJ_t (q, q) and Jᵀr_t (q,) (from the part moments,
+:func:`moment_normal`). :class:`FrameBlocks` holds one FrameTerms per block of a problem's frames: the first
+in this process, the others resident in the workers of a :class:`tracking.parallel.FramePool` (built
+there, from the clouds the workers inherited, so no cloud crosses a pipe), and joins their answers in frame
+order. The priors, the scaling √(w_t/n_t), the assembly of JᵀJ and the solver stay with the problem
+(:mod:`tracking.problem`), in this process.
+
+Each frame's arithmetic is the same whatever frames are batched with it (the frame-batched kernels of
+:class:`tracking.body.BodyModel` work frame by frame on sorted runs), and every FrameTerms holds its own
+copy of the body with its own kinematics cache, so the per-frame arrays — and so the fits — are the same
+for any number of workers, bit for bit.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracking.body import BodyModel, FramePoints
+from tracking.parallel import FramePool, Shared, join_blocks, split_frames
+
+MERIT_MEMORY = 3  # merit evaluations whose attachments are kept (the solver re-attaches at the last or the one before)
+
+
+@dataclass(frozen=True)
+class SequenceSlice:
+    """Where a problem's T clouds come from: frame t is ``clouds[start + t]`` of a sequence (shared in the
+    pool before its workers were forked, :meth:`tracking.parallel.FramePool.share`), emptied where the
+    problem's own cloud is empty (the refinement drops lost frames)."""
+
+    clouds: list[np.ndarray]
+    start: int
+
+
+def moment_normal(twists: np.ndarray, moments: np.ndarray, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """JᵀJ = Σ_b E_bᵀ H_b E_b (q, q) and Jᵀr = Σ_b E_bᵀ S_b (q,) from twists E (B, 6, q), moments H (B, 6, 6)
+    and S (B, 6) (:meth:`BodyModel.normal_statistics`, Eq. 4's normal equations); parts without points
+    (H_b = 0) are skipped. For T frames at once (E (T, B, 6, q), H (T, B, 6, 6), S (T, B, 6)): (T, q, q) and
+    (T, q), every part summed (those without points add exact zeros); each frame's product is one matmul of
+    the stack, the same whatever frames are stacked with it."""
+    if twists.ndim == 3:
+        used = np.flatnonzero(moments[:, 0, 0] > 0.0) if len(moments) else np.zeros(0, dtype=int)
+        a, v = moment_normal(twists[None, used], moments[None, used], weighted[None, used])
+        return a[0], v[0]
+    lead, q = twists.shape[0], twists.shape[-1]
+    he = np.matmul(moments, twists).reshape(lead, -1, q)
+    flat = twists.reshape(lead, -1, q).transpose(0, 2, 1)
+    return flat @ he, (flat @ weighted.reshape(lead, -1, 1))[..., 0]
+
+
+class FrameTerms:
+    """The data terms F_t (Eq. 4) of a block of T_b frames, with their state: the points (one
+    :class:`FramePoints`), the attachment (Eq. 3, (N,)), the bone frames each frame was last attached at, and
+    the attachments found by the last :data:`MERIT_MEMORY` merit evaluations (by their integer keys).
+
+    Every method takes the block's poses G (T_b, 6) and joint angles Θ (T_b, J, 3) and returns per-frame
+    arrays only. ``body`` is copied with empty caches (:meth:`BodyModel.__getstate__`): each process's
+    FrameTerms computes its kinematics itself, as any other would."""
+
+    def __init__(self, body: BodyModel, clouds: list[np.ndarray], *, max_distance_m: float, tolerance_m: float,
+                 dofs: list[tuple[int, int]]) -> None:
+        self.body = copy.copy(body)
+        self.frames = FramePoints.of(clouds)
+        self.max_distance_m = max_distance_m
+        self.tolerance_m = tolerance_m
+        self.dofs = list(dofs)
+        n_frames, n_parts = len(clouds), len(body.part_names)
+        self.attachment = np.full(len(self.frames.points), -1, dtype=np.intp)
+        self._last_rot = np.zeros((n_frames, n_parts, 3, 3))
+        self._last_pos = np.zeros((n_frames, n_parts, 3))
+        self._attached = np.zeros(n_frames, dtype=bool)
+        self._counts: np.ndarray | None = None
+        self._merits: dict[int, np.ndarray] = {}
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames.counts)
+
+    def attached_counts(self) -> np.ndarray:
+        """(T_b,) the attached points n_t of each frame (kept until the next :meth:`reattach`)."""
+        if self._counts is None:
+            self._counts = np.bincount(self.frames.frame[self.attachment >= 0], minlength=self.n_frames)
+        return self._counts
+
+    def _per_frame(self, values: np.ndarray) -> np.ndarray:
+        """Σ per frame (T_b,) of values (n,) given at the attached points, in their order (one sequential sum
+        per frame)."""
+        return np.bincount(self.frames.frame[self.attachment >= 0], weights=values, minlength=self.n_frames)
+
+    def costs(self, global_poses: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
+        """F_t/N_t (T_b,) of every frame re-attached at the poses, outliers charged C²
+        (:meth:`BodyModel.attached_costs`); the attachment kept under ``key`` for :meth:`reattach`."""
+        costs, attachments = self.body.attached_costs(global_poses, angles, self.frames, self.max_distance_m)
+        while len(self._merits) >= MERIT_MEMORY:
+            self._merits.pop(next(iter(self._merits)))
+        self._merits[key] = (np.concatenate(attachments) if attachments else np.zeros(0, dtype=int)).astype(np.int8)
+        return costs
+
+    def reattach(self, global_poses: np.ndarray, angles: np.ndarray, key: int | None = None) -> None:
+        """Eq. 3, in place, for every frame whose bones moved by more than ``tolerance_m`` since its last
+        attachment (bone origins, plus bone rotations at a 0.2 m lever arm; attaching costs several times an
+        evaluation of F_t, and late LM steps barely move most frames), all of them in one
+        :meth:`BodyModel.attach_frames`. ``key``: a merit evaluation at these poses (:meth:`costs`): its
+        attachment of every frame is taken as it is, when still kept."""
+        rot, pos = self.body.bone_frames_many(global_poses, angles)
+        self._counts = None
+        known = self._merits.get(key) if key is not None else None
+        if known is not None:
+            self.attachment[:] = known
+            self._last_rot[:], self._last_pos[:], self._attached[:] = rot, pos, True
+            return
+        moved = np.max(np.linalg.norm(pos - self._last_pos, axis=2)
+                       + 0.2 * np.linalg.norm(rot - self._last_rot, axis=(2, 3)), axis=1)
+        todo = np.flatnonzero(~self._attached | (moved >= self.tolerance_m))
+        if not len(todo):
+            return
+        counts = self.frames.counts[todo]
+        rows = np.arange(int(counts.sum())) + np.repeat(self.frames.starts[todo] - (np.cumsum(counts) - counts), counts)
+        self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo],
+                                                        FramePoints(self.frames.points[rows], counts),
+                                                        max_distance_m=self.max_distance_m)
+        self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
+
+    def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Σ_i r_i² over each frame's attached points (Eq. 4, unscaled) and n_t, both (T_b,)."""
+        r = self.body.residuals_frames(global_poses, angles, self.frames, self.attachment)
+        return self._per_frame(r * r), self.attached_counts()
+
+    def normal(self, global_poses: np.ndarray, angles: np.ndarray, dtheta: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Each frame's unscaled normal-equation blocks JᵀJ_t (T_b, q, q) and Jᵀr_t (T_b, q) from its part
+        moments (:meth:`BodyModel.normal_statistics_frames`, :func:`moment_normal`), with Σ r² and n_t as
+        :meth:`sums`. Over (G_t, θ_t) (q = 6 + ndof, the refinement), or, given ``dtheta`` = ∂θ/∂(μ_t, α)
+        (T_b, ndof, 1 + m), over (G_t, μ_t, α) by the chain rule of Eq. 9 (q = 7 + m, the batch fit)."""
+        r, twists, moments, weighted = self.body.normal_statistics_frames(global_poses, angles, self.frames,
+                                                                          self.attachment, self.dofs)
+        if dtheta is not None:
+            dtheta = np.ascontiguousarray(dtheta)  # the same kernel (and rounding) whoever calls
+            chain = np.empty(twists.shape[:3] + (6 + dtheta.shape[2],))  # E_b ∂(G, θ)/∂(G_t, μ_t, α)
+            chain[..., :6] = twists[..., :6]
+            np.matmul(twists[..., 6:], dtheta[:, None], out=chain[..., 6:])
+            twists = chain
+        a, v = moment_normal(twists, moments, weighted)
+        return a, v, self._per_frame(r * r), self.attached_counts()
+
+
+def _build(block: slice, body: BodyModel, clouds: list[np.ndarray], start: int, counts: np.ndarray,
+           max_distance_m: float, tolerance_m: float, dofs: list[tuple[int, int]]) -> FrameTerms:
+    """The FrameTerms of frames ``block`` of a problem, frame t's cloud ``clouds[start + t]`` (empty where
+    ``counts[t]`` is 0)."""
+    frames = range(block.start, block.stop)
+    own = [clouds[start + t] if counts[t] else np.zeros((0, 3)) for t in frames]
+    if any(len(c) != counts[t] for c, t in zip(own, frames, strict=True)):
+        raise ValueError("FrameTerms: the shared clouds are not the problem's")
+    return FrameTerms(body, own, max_distance_m=max_distance_m, tolerance_m=tolerance_m, dofs=dofs)
+
+
+def _rows(values: np.ndarray, block: slice) -> np.ndarray:
+    """The block's rows, C-contiguous: the layout an array has after a pipe (numpy picks its matmul kernel,
+    and so the rounding, by the layout), here as in a worker."""
+    return np.ascontiguousarray(values[block])
+
+
+def _costs(block: slice, terms: FrameTerms, g: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
+    return terms.costs(_rows(g, block), _rows(angles, block), key)
+
+
+def _reattach(block: slice, terms: FrameTerms, g: np.ndarray, angles: np.ndarray, key: int | None) -> None:
+    terms.reattach(_rows(g, block), _rows(angles, block), key)
+
+
+def _sums(block: slice, terms: FrameTerms, g: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return terms.sums(_rows(g, block), _rows(angles, block))
+
+
+def _normal(block: slice, terms: FrameTerms, g: np.ndarray, angles: np.ndarray, dtheta: np.ndarray | None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    return terms.normal(_rows(g, block), _rows(angles, block), None if dtheta is None else _rows(dtheta, block))
+
+
+def _attachment(block: slice, terms: FrameTerms) -> np.ndarray:
+    return terms.attachment
+
+
+class FrameBlocks:
+    """The data terms of a problem's T frames as one :class:`FrameTerms` per block (module docstring): the
+    blocks :func:`split_frames` of the point counts, one per process of ``pool`` (none: all here), each
+    resident where it runs. Calls take every frame's G (T, 6) and Θ (T, J, 3) and return per-frame arrays
+    over all T frames in frame order. :meth:`close` (or ``with``) frees the workers' blocks.
+
+    ``source``: where the workers take their clouds from (a sequence shared in ``pool`` before the fork),
+    instead of receiving them; the problem's own ``clouds`` otherwise."""
+
+    def __init__(self, body: BodyModel, clouds: list[np.ndarray], *, max_distance_m: float, tolerance_m: float,
+                 dofs: list[tuple[int, int]], pool: FramePool | None = None, source: SequenceSlice | None = None
+                 ) -> None:
+        self.pool = pool if pool is not None else FramePool(workers=0)
+        self.counts = np.array([len(c) for c in clouds], dtype=np.intp)
+        self.blocks = split_frames(self.counts, self.pool.parts)
+        self._open = True
+        if source is not None and self.pool.workers and len(self.blocks) > 1 and self.pool.is_shared(source.clouds):
+            sequence, start = source.clouds, source.start
+        else:
+            sequence, start = clouds, 0
+        self._handle: Shared = self.pool.build(_build, self.blocks, body, sequence, start, self.counts,
+                                               max_distance_m, tolerance_m, dofs)
+
+    @property
+    def here(self) -> FrameTerms | None:
+        """The FrameTerms of the first block (this process's)."""
+        return self._handle.value
+
+    def _run(self, function, *args) -> list:
+        return self.pool.run_blocks(function, self.blocks, self._handle, *args)
+
+    def costs(self, global_poses: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
+        """:meth:`FrameTerms.costs` of every frame (T,)."""
+        return join_blocks(self._run(_costs, global_poses, angles, key)) if self.blocks else np.zeros(0)
+
+    def reattach(self, global_poses: np.ndarray, angles: np.ndarray, key: int | None = None) -> None:
+        """:meth:`FrameTerms.reattach` of every block, in place where it is kept."""
+        self._run(_reattach, global_poses, angles, key)
+
+    def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`FrameTerms.sums` of every frame: Σ r² (T,) and n_t (T,)."""
+        if not self.blocks:
+            return np.zeros(0), np.zeros(0, dtype=np.intp)
+        return join_blocks(self._run(_sums, global_poses, angles))
+
+    def normal(self, global_poses: np.ndarray, angles: np.ndarray, dtheta: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`FrameTerms.normal` of every frame: JᵀJ_t (T, q, q), Jᵀr_t (T, q), Σ r² (T,), n_t (T,)."""
+        return join_blocks(self._run(_normal, global_poses, angles, dtheta))
+
+    def attachment(self) -> np.ndarray:
+        """The current attachment of every point (N,), frame after frame (gathered from the workers: for
+        checks and the per-point residuals, not the solver's path); with one block, the block's own array."""
+        if not self.blocks:
+            return np.zeros(0, dtype=np.intp)
+        return self.here.attachment if len(self.blocks) == 1 else join_blocks(self._run(_attachment))
+
+    def close(self) -> None:
+        """Free the blocks (here and in the workers)."""
+        if self._open:
+            self._open = False
+            self.pool.release(self._handle)
+
+    def __enter__(self) -> FrameBlocks:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class MeritKeys:
+    """The integer key of each of the last :data:`MERIT_MEMORY` merit evaluations, by the bytes of x: the
+    same evaluations every :class:`FrameTerms` keeps the attachments of (:meth:`FrameTerms.costs`)."""
+
+    def __init__(self) -> None:
+        self._keys: dict[bytes, int] = {}
+        self._next = 0
+
+    def new(self, x: np.ndarray) -> int:
+        """The key of a merit evaluation at x (x's earlier one, if any, forgotten)."""
+        raw = np.asarray(x, dtype=float).tobytes()
+        self._keys.pop(raw, None)
+        while len(self._keys) >= MERIT_MEMORY:
+            self._keys.pop(next(iter(self._keys)))
+        self._next += 1
+        self._keys[raw] = self._next
+        return self._next
+
+    def get(self, x: np.ndarray) -> int | None:
+        return self._keys.get(np.asarray(x, dtype=float).tobytes())
