@@ -37,10 +37,15 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Shared:
-    """A handle to an object sent to every worker by :meth:`FramePool.share`; the value here too."""
+    """A handle to an object sent to every worker by :meth:`FramePool.share` (or made in each process by
+    :meth:`FramePool.build`); the value here too. Pickled (sent to a worker) as its key alone: the worker has
+    the value already."""
 
     key: int
     value: Any
+
+    def __reduce__(self):
+        return Shared, (self.key, None)
 
 
 def _nothing() -> None:
