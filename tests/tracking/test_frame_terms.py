@@ -1,0 +1,139 @@
+"""tracking.frame_terms: the sequence problems' data terms kept block by block in the pool's processes give
+the one-process problem's merits, attachments and normal equations, bit for bit; releasing them frees the
+workers' stores."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from tracking.body import BodyModel
+from tracking.frame_terms import FrameBlocks, SequenceSlice
+from tracking.motion_model import load_motion_model
+from tracking.parallel import FramePool, Shared
+from tracking.problem import SequenceProblem, SequenceRefineProblem, model_dofs
+from tracking.skeleton import generic_skeleton
+
+
+@pytest.fixture(scope="module")
+def walk():
+    model = load_motion_model("multi")
+    skeleton = generic_skeleton(1.6)
+    body = BodyModel(skeleton)
+    rng = np.random.default_rng(5)
+    t_count = 7
+    g = np.zeros((t_count, 6))
+    g[:, 0] = np.linspace(0, 0.6, t_count)
+    g[:, 2] = 0.95
+    g[:, 5] = -0.2
+    mu = 0.05 + 0.07 * np.arange(t_count)
+    alpha = model.cycle_coefficients[:2].mean(axis=0)
+    angles = model.joint_angles(model.theta(mu, alpha), skeleton)
+    clouds = []
+    for t in range(t_count):
+        pts, _ = body.sample_skin(g[t], angles[t], 250 + 40 * t, rng)
+        clouds.append(pts + rng.normal(scale=0.01, size=pts.shape))
+    return model, body, clouds, g, mu, alpha
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with FramePool(workers=1) as p:
+        if p.workers == 0:
+            pytest.skip("no fork on this platform")
+        yield p
+
+
+def _evaluations(problem, xs):
+    """merit, reattach and both reduced evaluations along a few points, as the solver calls them."""
+    out = []
+    for x in xs:
+        out.append(problem.merit(x))
+        problem.reattach(x)  # at a merit's x: that merit's attachment
+        out.extend(problem.reduced_normal_equations(x))
+        out.append(problem.reduced_residuals(x + 1e-3))
+        out.append(np.concatenate(problem.attachments))
+    moved = xs[-1] + 2e-2
+    problem.reattach(moved)  # not a merit's x: the frames that moved are attached again
+    out.append(np.concatenate(problem.attachments))
+    out.append(problem.frame_costs(moved) if hasattr(problem, "frame_costs") else problem.reduced_residuals(moved))
+    return out
+
+
+def _assert_same(a, b):
+    assert len(a) == len(b)
+    for u, v in zip(a, b, strict=True):
+        u = u.toarray() if hasattr(u, "toarray") else np.asarray(u)
+        v = v.toarray() if hasattr(v, "toarray") else np.asarray(v)
+        np.testing.assert_array_equal(u, v)
+
+
+def test_batch_problem_in_two_processes_is_the_one_process_problem(walk, pool):
+    model, body, clouds, g, mu, alpha = walk
+    window = np.array([0, 0, 0, 1, 1, 1, 1])
+    weights = np.linspace(0.5, 1.0, len(clouds))
+    results = []
+    for p in (None, pool):
+        with SequenceProblem(body, model, clouds, window, frame_weights=weights, pool=p) as problem:
+            x = problem.pack(g, mu, np.stack([alpha, alpha + 0.1]))
+            problem.reattach(x)
+            if p is not None:
+                assert len(problem._terms.blocks) == 2
+            results.append(_evaluations(problem, [x, x + 1e-3, x - 2e-3]))
+    _assert_same(*results)
+
+
+def test_refine_problem_in_two_processes_is_the_one_process_problem(walk, pool):
+    model, body, clouds, g, mu, alpha = walk
+    theta = model.theta(mu, alpha)
+    lost = [c if t != 2 else c[:0] for t, c in enumerate(clouds)]  # a lost frame: no points, no block
+    pool.share(clouds)
+    results = []
+    for p in (None, pool):
+        with SequenceRefineProblem(body, model, lost, theta, stiffness=0.1, smoothness=0.5, pool=p,
+                                   source=SequenceSlice(clouds, 0)) as problem:
+            x = problem.pack(g, theta + 0.01)
+            problem.reattach(x)
+            results.append(_evaluations(problem, [x, x + 1e-3]))
+    _assert_same(*results)
+
+
+def test_reduced_evaluations_have_the_norm_of_the_point_residuals(walk, pool):
+    model, body, clouds, g, mu, alpha = walk
+    problem = SequenceProblem(body, model, clouds, np.zeros(len(clouds), dtype=int), pool=pool)
+    x = problem.pack(g, mu, alpha[None])
+    problem.reattach(x)
+    r, jtj, jtr = problem.normal_equations(x)
+    short, jtj2, jtr2 = problem.reduced_normal_equations(x)
+    assert len(short) < len(r)
+    np.testing.assert_allclose(short @ short, r @ r, rtol=1e-12)
+    np.testing.assert_array_equal(jtj, jtj2)
+    np.testing.assert_array_equal(jtr, jtr2)
+    np.testing.assert_allclose(problem.reduced_residuals(x) @ problem.reduced_residuals(x), r @ r, rtol=1e-12)
+    problem.close()
+
+
+def test_blocks_from_the_shared_clouds_and_their_release(walk, pool):
+    model, body, clouds, g, mu, alpha = walk
+    pool.share(clouds)
+    before = pool.worker_keys()
+    dofs = model_dofs(model, body.skeleton)
+    for start in range(3):  # chunks of a sequence, one problem after another: the workers' stores do not grow
+        chunk = clouds[start:start + 4]
+        with FrameBlocks(body, chunk, max_distance_m=0.1, tolerance_m=0.003, dofs=dofs, pool=pool,
+                         source=SequenceSlice(clouds, start)) as blocks:
+            assert [len(k) for k in pool.worker_keys()] == [len(k) + 1 for k in before]
+            angles = model.joint_angles(model.theta(mu[start:start + 4], alpha), body.skeleton)
+            blocks.reattach(g[start:start + 4], angles)
+            expected = np.concatenate([body.attach(g[start + t], angles[t], chunk[t]) for t in range(4)])
+            np.testing.assert_array_equal(blocks.attachment(), expected)
+        assert pool.worker_keys() == before
+    with pytest.raises(ValueError, match="not the problem's"):  # a source that does not hold the chunk's clouds
+        FrameBlocks(body, clouds[:4], max_distance_m=0.1, tolerance_m=0.003, dofs=dofs, pool=pool,
+                    source=SequenceSlice(clouds, 2))
+    assert pool.worker_keys() == before  # nothing half-built left
+
+
+def test_a_handle_crosses_the_pipe_as_its_key():
+    handle = Shared(7, np.zeros(100_000))
+    assert len(pickle.dumps(handle)) < 200 and pickle.loads(pickle.dumps(handle)).key == 7
