@@ -10,15 +10,20 @@ and between them the interpreter holds the GIL (measured on 28 frames × 3 000 p
 in one thread, 18 ms in two, one call per frame; 11.7 and 10.0 ms with the frame-batched kernels).
 
 Large objects a function needs on every call (the clouds) are shared once (:meth:`FramePool.share`): before
-the workers start they inherit them, without a copy. Workers are forked (on Linux) when the pool first needs
-them, so they start with the modules already imported; elsewhere, or with ``workers`` 0, everything runs
-here. A worker that fails raises its error here.
+the workers start they inherit them, without a copy; a :class:`Shared` handle crosses a pipe as its key
+alone. State that lives with a block of frames is made where the block runs and stays there
+(:meth:`FramePool.build`: a resident object per process, named by one handle; :meth:`FramePool.release`
+drops it, so the workers' stores do not grow with the chunks of a long sequence). Workers are forked (on
+Linux) when the pool first needs them, so they start with the modules already imported; elsewhere, or with
+``workers`` 0, everything runs here. A worker that fails raises its error here.
 
 Where it pays: the recursive global pose (two halves of the sequence side by side: 0.33 → 0.20 s on the
-sample walk once the worker runs) and the phase search's cost tables. It does not pay inside the batch fits'
-evaluations (a few ms each): sending the attachments and bringing back the part moments cost more than the
-half of the work they save (measured: the sample walk 82 → 72 ms a frame, but the 09_05 run 87 → 102 and
-the sample run 76 → 93), so those stay in one process.
+sample walk once the worker runs), the phase search's cost tables, and the batch fits' and refinement's
+evaluations (merit, residual sums, normal equations: :mod:`tracking.frame_terms`, each block's points and
+attachment resident in its process, only per-frame arrays — costs, Σr², n_t, (q, q) blocks — crossing the
+pipe; batch + refinement stages on the sample walk 1.7 → 1.1 s, benchmarks/README.md). An earlier version
+that sent the attachments and brought back the part moments on every call (~1 MB) lost more than it saved
+(the sample walk 82 → 72 ms a frame, but the 09_05 run 87 → 102 and the sample run 76 → 93).
 """
 
 from __future__ import annotations

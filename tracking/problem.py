@@ -13,6 +13,11 @@ The problems share one body model (soft objects, Eq. 2–4) and one attachment m
 - :class:`SequenceRefineProblem` — all frames, x = [G_1..G_T, θ_1..θ_T]: the tracker's last step, every
   angle about the motion model's pose Θ(μ_t, α_t), its corrections smooth between neighbouring frames.
 
+The sequence problems keep their data terms (points, attachment, merit attachments) in a
+:class:`tracking.frame_terms.FrameBlocks`, block by block in the processes of a pool when given one; the
+solver is handed their *reduced* residuals and normal equations (one entry per frame of the same norm as
+the point residuals, JᵀJ and Jᵀr assembled here from per-frame blocks), which need no per-point array here.
+
 Point residuals of frame t are scaled by 1/√n_t (n_t attached points), so F_t is a mean squared field
 error and every frame counts alike whatever its point count; soft priors are added as extra rows:
 α against the model's eigenvalues, smoothness of α between windows (Eq. 10 "with a smoothness term"),

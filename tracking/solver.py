@@ -2,7 +2,9 @@
 
 The problem is two callables, like ``scipy.optimize.least_squares``: ``residuals(x) -> r (m,)`` and
 ``residuals_and_jacobian(x) -> (r (m,), J (m, n))``, J dense or ``scipy.sparse`` (or, for problems
-with block structure, ``normal_equations(x) -> (r, JᵀJ, Jᵀr)``). Each iteration solves
+with block structure, ``normal_equations(x) -> (r, JᵀJ, Jᵀr)``). Only ‖r‖² is used of r, so a problem may
+return any vector of that norm (the sequence problems' reduced residuals: one entry per frame,
+:mod:`tracking.problem`). Each iteration solves
 
     (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀ r                                                      (LM step)
 

@@ -109,3 +109,16 @@ def test_workers_change_nothing(walk):
     np.testing.assert_array_equal(tracks[0].global_poses, tracks[1].global_poses)
     np.testing.assert_array_equal(tracks[0].joint_angles, tracks[1].joint_angles)
     assert tracks[0].activity == tracks[1].activity
+
+
+def test_workers_change_nothing_chunk_by_chunk(walk):
+    # the batch fits and the refinement in overlapping chunks, each chunk's frame terms resident in the
+    # worker for that chunk only (tracking.frame_terms): still the one-process result
+    clouds, _, _, _ = walk
+    clouds = [c[:400] for c in clouds[:9]]
+    tracks = [track_sequence(clouds, 14.0, load_motion_model("multi"),
+                             TrackerOptions(viewpoint=tuple(VIEWPOINT), max_iterations=3, workers=w,
+                                            chunk_frames=5, chunk_overlap=2))
+              for w in (0, 1)]
+    np.testing.assert_array_equal(tracks[0].global_poses, tracks[1].global_poses)
+    np.testing.assert_array_equal(tracks[0].joint_angles, tracks[1].joint_angles)
