@@ -190,6 +190,16 @@ def _attachment(block: slice, terms: FrameTerms) -> np.ndarray:
     return terms.attachment
 
 
+def _nothing(block: slice, terms: FrameTerms) -> None:
+    return None
+
+
+def _after_reattach(block: slice, terms: FrameTerms, pending: tuple, function, *args):
+    """A pending :meth:`FrameTerms.reattach`, then ``function`` (one round trip for both)."""
+    _reattach(block, terms, *pending)
+    return function(block, terms, *args)
+
+
 class FrameBlocks:
     """The data terms of a problem's T frames as one :class:`FrameTerms` per block (module docstring): the
     blocks :func:`split_frames` of the point counts, one per process of ``pool`` (none: all here), each
@@ -206,6 +216,7 @@ class FrameBlocks:
         self.counts = np.array([len(c) for c in clouds], dtype=np.intp)
         self.blocks = split_frames(self.counts, self.pool.parts)
         self._open = True
+        self._pending: tuple | None = None  # a re-attachment not yet sent (reattach)
         if source is not None and self.pool.workers and len(self.blocks) > 1 and self.pool.is_shared(source.clouds):
             sequence, start = source.clouds, source.start
         else:
@@ -219,6 +230,11 @@ class FrameBlocks:
         return self._handle.value
 
     def _run(self, function, *args) -> list:
+        """``function(block, terms, *args)`` in every block's process, after the re-attachment left pending
+        (:meth:`reattach`) in the same round trip."""
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            return self.pool.run_blocks(_after_reattach, self.blocks, self._handle, pending, function, *args)
         return self.pool.run_blocks(function, self.blocks, self._handle, *args)
 
     def costs(self, global_poses: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
@@ -226,8 +242,12 @@ class FrameBlocks:
         return join_blocks(self._run(_costs, global_poses, angles, key)) if self.blocks else np.zeros(0)
 
     def reattach(self, global_poses: np.ndarray, angles: np.ndarray, key: int | None = None) -> None:
-        """:meth:`FrameTerms.reattach` of every block, in place where it is kept."""
-        self._run(_reattach, global_poses, angles, key)
+        """:meth:`FrameTerms.reattach` of every block, in place where it is kept: done with the next call
+        (the solver re-attaches, then asks for the normal equations: one round trip, not two), in the same
+        order as called, so the results are the same."""
+        if self._pending is not None:
+            self._run(_nothing)
+        self._pending = (global_poses, angles, key)
 
     def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`FrameTerms.sums` of every frame: Σ r² (T,) and n_t (T,)."""
@@ -245,7 +265,8 @@ class FrameBlocks:
         checks and the per-point residuals, not the solver's path); with one block, the block's own array."""
         if not self.blocks:
             return np.zeros(0, dtype=np.intp)
-        return self.here.attachment if len(self.blocks) == 1 else join_blocks(self._run(_attachment))
+        attachments = self._run(_attachment)
+        return self.here.attachment if len(self.blocks) == 1 else join_blocks(attachments)
 
     def close(self) -> None:
         """Free the blocks (here and in the workers)."""

@@ -170,6 +170,16 @@ class _HeldFrames:
     frame_weights: np.ndarray | None
     _terms: FrameBlocks
 
+    _last_angles: tuple[bytes, tuple] | None = None
+
+    def _angles_of(self, x: np.ndarray) -> tuple | None:
+        last = self._last_angles
+        return last[1] if last is not None and last[0] == np.asarray(x, dtype=float).tobytes() else None
+
+    def _keep_angles(self, x: np.ndarray, value: tuple) -> tuple:
+        self._last_angles = (np.asarray(x, dtype=float).tobytes(), value)
+        return value
+
     def _scales(self, counts: np.ndarray | None = None) -> np.ndarray:
         return _frame_scales(self._attached_counts() if counts is None else counts, self.frame_weights)
 
@@ -253,12 +263,16 @@ class SequenceProblem(_HeldFrames):
         return x[: 6 * t].reshape(t, 6), x[6 * t: 7 * t], x[7 * t:].reshape(self.n_windows, self.m)
 
     def frame_angles(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per-frame G (T,6), μ (T,), α (T,m) and full joint angles (T, J, 3) of Eq. 6."""
+        """Per-frame G (T,6), μ (T,), α (T,m) and full joint angles (T, J, 3) of Eq. 6 (those of the last x
+        kept: the solver asks at one x for the merit, the re-attachment and the normal equations)."""
+        known = self._angles_of(x)
+        if known is not None:
+            return known
         g, mu, alpha_w = self.unpack(x)
         alpha = alpha_w[self.window]
         theta = self.model.theta(mu, alpha)
         angles = self.model.joint_angles(theta, self.body.skeleton)
-        return g, mu, alpha, angles
+        return self._keep_angles(x, (g.copy(), mu.copy(), alpha, angles))
 
     # -- attachment (Eq. 3) ----------------------------------------------------------------------------
     def reattach(self, x: np.ndarray) -> None:
@@ -455,8 +469,13 @@ class SequenceRefineProblem(_HeldFrames):
         return sp.vstack(blocks).tocsr(), np.concatenate(offsets)
 
     def frame_angles(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """G (T, 6), θ (T, ndof) and the joint angles (T, J, 3) (the last x's kept, as in
+        :meth:`SequenceProblem.frame_angles`)."""
+        known = self._angles_of(x)
+        if known is not None:
+            return known
         g, theta = self.unpack(x)
-        return g, theta, self.model.joint_angles(theta, self.body.skeleton)
+        return self._keep_angles(x, (g.copy(), theta.copy(), self.model.joint_angles(theta, self.body.skeleton)))
 
     def reattach(self, x: np.ndarray) -> None:
         """Eq. 3 for the frames whose body moved by more than the tolerance (see :class:`SequenceProblem`)."""
