@@ -17,11 +17,12 @@ widths and depths, the limbs' radii: people are not all built alike).
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from tracking.body import BodyModel, BodyShape, FramePoints
+from tracking.parallel import FramePool, split_frames
 from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
 
@@ -85,10 +86,103 @@ def regirth(shape: BodyShape, log_trunk: float, log_limbs: float) -> BodyShape:
     return replace(shape, **values)
 
 
+@dataclass(frozen=True)
+class _Rows:
+    """The soft rows of the proportions fit: the log-scales' prior (σ ``prior_sigma``), the thigh against the
+    shank (σ ``ratio_sigma``), and the floor contact (``floor_weight`` per metre) of the ``n_floor`` lowest
+    soles."""
+
+    prior_sigma: float
+    ratio_sigma: float
+    floor_weight: float
+    n_floor: int
+
+
+class ProportionTerms:
+    """Eq. 7's residuals over the proportions fit's unknowns x (log-scales, girths, root offset), the poses
+    and the picked frames' points held, with their attachment and the body of the last x: one in each
+    process of a pool (:meth:`tracking.parallel.FramePool.build`), each taking some of the forward-difference
+    columns of the Jacobian (one body built and one evaluation per column: most of the fit's time)."""
+
+    def __init__(self, skeleton: Skeleton, shape: BodyShape, clouds: list[np.ndarray], global_poses: np.ndarray,
+                 joint_angles: np.ndarray, max_distance_m: float, rows: _Rows) -> None:
+        self.skeleton, self.shape, self.rows = skeleton, shape, rows
+        self.base = BodyModel(skeleton, shape)
+        self.points = FramePoints.of(clouds)  # the picked frames' points, evaluated at once
+        self.attachment = np.full(len(self.points.points), -1)
+        self.global_poses, self.angles = global_poses, joint_angles
+        self.max_distance_m = max_distance_m
+        self.n_groups = len(SEGMENT_GROUPS) + 2  # segment groups, then trunk and limb girth
+        self._built: dict[bytes, BodyModel] = {}  # the last body built (the root offset x[-1] changes no body)
+        self._last: dict[bytes, np.ndarray] = {}  # the last residuals (the solver asks for them twice at each x)
+
+    def _posed(self, x: np.ndarray) -> tuple[BodyModel, np.ndarray]:
+        g = self.global_poses.copy()
+        g[:, 2] += x[self.n_groups]
+        key = x[:self.n_groups].tobytes()
+        if key not in self._built:
+            self._built.clear()
+            self._built[key] = self.base.resized(rescale(self.skeleton, x[:self.n_groups - 2]),
+                                                 regirth(self.shape, x[self.n_groups - 2], x[self.n_groups - 1]))
+        body = self._built[key]
+        body.prefetch_kinematics(g, self.angles)
+        return body, g
+
+    def reattach(self, x: np.ndarray) -> None:
+        body, g = self._posed(x)
+        self.attachment[:] = body.attach_frames(g, self.angles, self.points, max_distance_m=self.max_distance_m)
+        self._last.clear()  # the residuals depend on the attachment
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """The points' residuals (Eq. 4, frame t's scaled by 1/√n_t), then the soft rows (:class:`_Rows`)."""
+        key = x.tobytes()
+        if key in self._last:
+            return self._last[key]
+        thigh, shank = list(SEGMENT_GROUPS).index("thigh"), list(SEGMENT_GROUPS).index("shank")
+        body, g = self._posed(x)
+        points, attachment, rows = self.points, self.attachment, self.rows
+        attached = np.bincount(points.frame[attachment >= 0], minlength=len(g))  # n_k per frame
+        parts = [body.residuals_frames(g, self.angles, points, attachment) / np.repeat(np.sqrt(np.maximum(attached, 1)),
+                                                                                       attached)]
+        parts.append(x[:self.n_groups] / rows.prior_sigma * 0.1)
+        # thigh against shank: the surface barely says where the knee sits along the leg, so their ratio
+        # keeps near the generic one (log-ratio σ = ratio_sigma)
+        parts.append(np.array([(x[thigh] - x[shank]) / rows.ratio_sigma * 0.1]))
+        # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
+        kinematics = [body._kinematics(g[k], self.angles[k]) for k in range(len(g))]  # prefetched by _posed
+        heights = _soles(body, np.stack([kin[0] for kin in kinematics]), np.stack([kin[1] for kin in kinematics]))
+        parts.append(rows.floor_weight * np.sort(heights)[: rows.n_floor])
+        self._last.clear()
+        self._last[key] = np.concatenate(parts)
+        return self._last[key]
+
+    def columns(self, x: np.ndarray, unknowns: slice, step: float) -> np.ndarray:
+        """Forward-difference columns (r(x + step·e_i) − r(x))/step of the Jacobian for i in ``unknowns``."""
+        r = self.residuals(x)
+        out = np.empty((len(r), len(range(*unknowns.indices(len(x))))))
+        for column, i in enumerate(range(*unknowns.indices(len(x)))):  # one evaluation per unknown (a few)
+            xp = x.copy()
+            xp[i] += step
+            out[:, column] = (self.residuals(xp) - r) / step
+        return out
+
+
+def _proportion_terms(unknowns: slice, *args) -> ProportionTerms:
+    return ProportionTerms(*args)
+
+
+def _reattach_terms(unknowns: slice, terms: ProportionTerms, x: np.ndarray) -> None:
+    terms.reattach(x)
+
+
+def _columns(unknowns: slice, terms: ProportionTerms, x: np.ndarray, step: float) -> np.ndarray:
+    return terms.columns(x, unknowns, step)
+
+
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
-                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0, ratio_sigma: float = 0.03
-                    ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
+                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0, ratio_sigma: float = 0.03,
+                    pool: FramePool | None = None) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
     """Fit segment log-scales, trunk and limb girths and a root height offset with the poses held.
 
     clouds: T × (N_t, 3); global_poses (T, 6); joint_angles (T, J, 3).
@@ -101,71 +195,39 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     short, shank 5–12 % long, the knee placed high). Over seven sequences × three seeds, mean lower-body
     MPJPE 36.9 mm without, 36.5 / 36.1 / 35.8 mm at σ = 0.06 / 0.03 / 0.015; 0.03 (a few per cent) is kept
     rather than the tightest tried, so that a person whose ratio differs from the generic one still moves it.
+
+    ``pool``: the Jacobian's finite-difference columns shared out between its processes, each holding the
+    picked frames (:class:`ProportionTerms`; the columns, ~100 kB, cross the pipe); the result is the same
+    without it.
     """
-    thigh, shank = list(SEGMENT_GROUPS).index("thigh"), list(SEGMENT_GROUPS).index("shank")
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
     if not usable:
         return skeleton, shape, np.zeros(len(SEGMENT_GROUPS) + 2), np.zeros(1)
     pick = np.array(usable)[np.unique(np.linspace(0, len(usable) - 1, min(frames, len(usable))).astype(int))]
     n_groups = len(SEGMENT_GROUPS) + 2   # segment groups, then trunk and limb girth
-    points = FramePoints.of([clouds[t] for t in pick])  # the picked frames' points, evaluated at once
-    attachment = np.full(len(points.points), -1)
-    base = BodyModel(skeleton, shape)
-    built: dict[bytes, BodyModel] = {}  # the last body built (the root offset x[-1] changes no body)
-    last: dict[bytes, np.ndarray] = {}  # the last residuals (the solver asks for them twice at each x)
-    angles = joint_angles[pick]
+    picked = [np.asarray(clouds[t], dtype=float) for t in pick]
+    rows = _Rows(prior_sigma, ratio_sigma, floor_weight, max(1, len(pick) // 3))
+    pool = pool if pool is not None else FramePool(workers=0)
+    n_unknowns = n_groups + 1
+    # the Jacobian's columns shared out between the processes, each holding every picked frame
+    shares = split_frames([1.0] * n_unknowns, pool.parts)
+    handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],
+                        max_distance_m, rows)
+    try:
+        here: ProportionTerms = handle.value
 
-    def unpack(x):
-        g = global_poses[pick].copy()
-        g[:, 2] += x[n_groups]
-        key = x[:n_groups].tobytes()
-        if key not in built:
-            built.clear()
-            built[key] = base.resized(rescale(skeleton, x[:n_groups - 2]),
-                                      regirth(shape, x[n_groups - 2], x[n_groups - 1]))
-        body = built[key]
-        body.prefetch_kinematics(g, angles)
-        return body, g
+        def reattach(x):
+            pool.run_blocks(_reattach_terms, shares, handle, x)  # every process's copy alike
 
-    def reattach(x):
-        body, g = unpack(x)
-        attachment[:] = body.attach_frames(g, angles, points, max_distance_m=max_distance_m)
-        last.clear()  # the residuals depend on the attachment
+        def residuals_and_jacobian(x):
+            return here.residuals(x), np.concatenate(pool.run_blocks(_columns, shares, handle, x, 1e-5), axis=1)
 
-    def residuals(x):
-        key = x.tobytes()
-        if key in last:
-            return last[key]
-        body, g = unpack(x)
-        attached = np.bincount(points.frame[attachment >= 0], minlength=len(pick))  # n_k per frame
-        parts = [body.residuals_frames(g, angles, points, attachment) / np.repeat(np.sqrt(np.maximum(attached, 1)),
-                                                                                  attached)]
-        parts.append(x[:n_groups] / prior_sigma * 0.1)
-        # thigh against shank: the surface barely says where the knee sits along the leg, so their ratio
-        # keeps near the generic one (log-ratio σ = ratio_sigma)
-        parts.append(np.array([(x[thigh] - x[shank]) / ratio_sigma * 0.1]))
-        # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
-        kinematics = [body._kinematics(g[k], angles[k]) for k in range(len(pick))]  # prefetched by unpack
-        heights = _soles(body, np.stack([kin[0] for kin in kinematics]), np.stack([kin[1] for kin in kinematics]))
-        parts.append(floor_weight * np.sort(heights)[: max(1, len(pick) // 3)])
-        last.clear()
-        last[key] = np.concatenate(parts)
-        return last[key]
-
-    def residuals_and_jacobian(x):
-        r = residuals(x)
-        jac = np.empty((len(r), len(x)))
-        h = 1e-5
-        for i in range(len(x)):
-            xp = x.copy()
-            xp[i] += h
-            jac[:, i] = (residuals(xp) - r) / h
-        return r, jac
-
-    x0 = np.zeros(n_groups + 1)
-    reattach(x0)
-    result = levenberg_marquardt(residuals, residuals_and_jacobian, x0, max_iterations=max_iterations,
-                                 on_accept=reattach)
+        x0 = np.zeros(n_unknowns)
+        reattach(x0)
+        result = levenberg_marquardt(here.residuals, residuals_and_jacobian, x0, max_iterations=max_iterations,
+                                     on_accept=reattach)
+    finally:
+        pool.release(handle)
     x = result.x
     return (rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1]), x[:n_groups],
             x[n_groups:])

@@ -614,7 +614,8 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
         skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape,
                                                           subsample(clouds, PROPORTION_POINTS, options.seed + 5),
-                                                          g, angles, max_distance_m=options.max_distance_m)
+                                                          g, angles, max_distance_m=options.max_distance_m,
+                                                          pool=pool)
         body = BodyModel(skeleton, shape)
         g = g.copy()
         g[:, 2] += dz[0]
