@@ -78,22 +78,29 @@ class FrameTerms:
         self._last_pos = np.zeros((n_frames, n_parts, 3))
         self._attached = np.zeros(n_frames, dtype=bool)
         self._counts: np.ndarray | None = None
+        self._frame_of_attached: np.ndarray | None = None
         self._merits: dict[int, np.ndarray] = {}
 
     @property
     def n_frames(self) -> int:
         return len(self.frames.counts)
 
+    def _attached_frames(self) -> np.ndarray:
+        """(n,) the frame of each attached point, in their order (kept until the next :meth:`reattach`)."""
+        if self._frame_of_attached is None:
+            self._frame_of_attached = self.frames.frame[self.attachment >= 0]
+        return self._frame_of_attached
+
     def attached_counts(self) -> np.ndarray:
         """(T_b,) the attached points n_t of each frame (kept until the next :meth:`reattach`)."""
         if self._counts is None:
-            self._counts = np.bincount(self.frames.frame[self.attachment >= 0], minlength=self.n_frames)
+            self._counts = np.bincount(self._attached_frames(), minlength=self.n_frames)
         return self._counts
 
     def _per_frame(self, values: np.ndarray) -> np.ndarray:
         """Σ per frame (T_b,) of values (n,) given at the attached points, in their order (one sequential sum
         per frame)."""
-        return np.bincount(self.frames.frame[self.attachment >= 0], weights=values, minlength=self.n_frames)
+        return np.bincount(self._attached_frames(), weights=values, minlength=self.n_frames)
 
     def costs(self, global_poses: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
         """F_t/N_t (T_b,) of every frame re-attached at the poses, outliers charged C²
@@ -111,7 +118,7 @@ class FrameTerms:
         :meth:`BodyModel.attach_frames`. ``key``: a merit evaluation at these poses (:meth:`costs`): its
         attachment of every frame is taken as it is, when still kept."""
         rot, pos = self.body.bone_frames_many(global_poses, angles)
-        self._counts = None
+        self._counts = self._frame_of_attached = None
         known = self._merits.get(key) if key is not None else None
         if known is not None:
             self.attachment[:] = known
