@@ -204,6 +204,14 @@ class BodyModel:
         self._fk_template[n_needed, :3, :3] = np.eye(3)
         self._fk_template[:n_needed, :3, 3] = skeleton.offsets[self._needed_joints]
 
+    def with_empty_caches(self, poses: int | None = None) -> BodyModel:
+        """This body (its geometry shared, not copied) with empty caches, its kinematics cache holding at most
+        ``poses`` poses (default: as this one's)."""
+        out = copy.copy(self)  # copied by __getstate__: the caches start empty
+        if poses is not None:
+            out._fk_cache_size = max(int(poses), 2)
+        return out
+
     def resized(self, skeleton: Skeleton, shape: BodyShape) -> BodyModel:
         """This body on ``skeleton`` (the same tree, other bone lengths) with girths ``shape``: equal to
         ``BodyModel(skeleton, shape)``, without redoing the tree's tables (for fits of the proportions)."""
@@ -277,14 +285,16 @@ class BodyModel:
         pos[needed] = t[:k, :3, 3]
         return rot, pos, (root[0], root[1]), (e[:, 0], e01)
 
-    def prefetch_kinematics(self, global_poses: np.ndarray, joint_angles: np.ndarray) -> None:
+    def prefetch_kinematics(self, global_poses: np.ndarray, joint_angles: np.ndarray, *, minimum: int = 2) -> None:
         """Forward kinematics of T poses, G (T, 6) and Θ (T, J, 3), in one vectorised pass, kept for the
-        calls that follow (a sequence problem evaluates every frame at each new x)."""
+        calls that follow (a sequence problem evaluates every frame at each new x). Fewer than ``minimum``
+        poses not yet kept are left to the one-pose path (a third faster); 1: every pose by the vectorised
+        pass (the same arithmetic whatever poses come with it, :class:`tracking.frame_terms.FrameTerms`)."""
         g = np.asarray(global_poses, dtype=float)
         a = np.asarray(joint_angles, dtype=float)
         keys = [g[t].tobytes() + a[t].tobytes() for t in range(len(g))]
         todo = [t for t, key in enumerate(keys) if key not in self._fk_cache]
-        if len(todo) < 2 or len(todo) > self._fk_cache_size // 2:
+        if not todo or len(todo) < minimum or len(todo) > self._fk_cache_size // 2:
             return
         rot, pos, (rz, rzy), (e0, e01) = self._kinematics_many(g[todo], a[todo])
         for i, t in enumerate(todo):

@@ -12,14 +12,14 @@ order. The priors, the scaling √(w_t/n_t), the assembly of JᵀJ and the solve
 (:mod:`tracking.problem`), in this process.
 
 Each frame's arithmetic is the same whatever frames are batched with it (the frame-batched kernels of
-:class:`tracking.body.BodyModel` work frame by frame on sorted runs), and every FrameTerms holds its own
-copy of the body with its own kinematics cache, so the per-frame arrays — and so the fits — are the same
-for any number of workers, bit for bit.
+:class:`tracking.body.BodyModel` work frame by frame on sorted runs; the arrays a block receives are made
+C-contiguous, the layout they have after a pipe, since numpy picks its matmul kernel by the layout), and
+every FrameTerms holds its own copy of the body with its own kinematics cache (every pose by the vectorised
+pass), so the per-frame arrays — and so the fits — are the same for any number of workers, bit for bit.
 """
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,7 +67,9 @@ class FrameTerms:
 
     def __init__(self, body: BodyModel, clouds: list[np.ndarray], *, max_distance_m: float, tolerance_m: float,
                  dofs: list[tuple[int, int]]) -> None:
-        self.body = copy.copy(body)
+        # its own kinematics cache, room for two sets of the block's poses (the solver comes back to the last
+        # or the one before), every pose computed by the vectorised pass (_pose)
+        self.body = body.with_empty_caches(poses=2 * len(clouds) + 2)
         self.frames = FramePoints.of(clouds)
         self.max_distance_m = max_distance_m
         self.tolerance_m = tolerance_m
@@ -80,6 +82,12 @@ class FrameTerms:
         self._counts: np.ndarray | None = None
         self._frame_of_attached: np.ndarray | None = None
         self._merits: dict[int, np.ndarray] = {}
+
+    def _pose(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
+        """The block's kinematics at these poses, every pose by the one vectorised pass
+        (:meth:`BodyModel.prefetch_kinematics`): a frame's arithmetic does not depend on the poses that are
+        already kept, so not on the block's size either."""
+        self.body.prefetch_kinematics(global_poses, angles, minimum=1)
 
     @property
     def n_frames(self) -> int:
@@ -105,6 +113,7 @@ class FrameTerms:
     def costs(self, global_poses: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
         """F_t/N_t (T_b,) of every frame re-attached at the poses, outliers charged C²
         (:meth:`BodyModel.attached_costs`); the attachment kept under ``key`` for :meth:`reattach`."""
+        self._pose(global_poses, angles)
         costs, attachments = self.body.attached_costs(global_poses, angles, self.frames, self.max_distance_m)
         while len(self._merits) >= MERIT_MEMORY:
             self._merits.pop(next(iter(self._merits)))
@@ -117,6 +126,7 @@ class FrameTerms:
         evaluation of F_t, and late LM steps barely move most frames), all of them in one
         :meth:`BodyModel.attach_frames`. ``key``: a merit evaluation at these poses (:meth:`costs`): its
         attachment of every frame is taken as it is, when still kept."""
+        self._pose(global_poses, angles)
         rot, pos = self.body.bone_frames_many(global_poses, angles)
         self._counts = self._frame_of_attached = None
         known = self._merits.get(key) if key is not None else None
@@ -138,6 +148,7 @@ class FrameTerms:
 
     def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Σ_i r_i² over each frame's attached points (Eq. 4, unscaled) and n_t, both (T_b,)."""
+        self._pose(global_poses, angles)
         r = self.body.residuals_frames(global_poses, angles, self.frames, self.attachment)
         return self._per_frame(r * r), self.attached_counts()
 
@@ -147,6 +158,7 @@ class FrameTerms:
         moments (:meth:`BodyModel.normal_statistics_frames`, :func:`moment_normal`), with Σ r² and n_t as
         :meth:`sums`. Over (G_t, θ_t) (q = 6 + ndof, the refinement), or, given ``dtheta`` = ∂θ/∂(μ_t, α)
         (T_b, ndof, 1 + m), over (G_t, μ_t, α) by the chain rule of Eq. 9 (q = 7 + m, the batch fit)."""
+        self._pose(global_poses, angles)
         r, twists, moments, weighted = self.body.normal_statistics_frames(global_poses, angles, self.frames,
                                                                           self.attachment, self.dofs)
         if dtheta is not None:
