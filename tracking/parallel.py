@@ -239,7 +239,8 @@ class FramePool:
         """Forget a shared or resident object, here and in the workers (their stores do not grow with the
         problems built and released)."""
         value = self._shared.pop(handle.key, None)
-        if self._by_id.get(id(value)) == handle:
+        known = self._by_id.get(id(value))
+        if known is not None and known.key == handle.key:
             del self._by_id[id(value)]
         for connection in self._connections:
             try:

@@ -137,3 +137,12 @@ def test_blocks_from_the_shared_clouds_and_their_release(walk, pool):
 def test_a_handle_crosses_the_pipe_as_its_key():
     handle = Shared(7, np.zeros(100_000))
     assert len(pickle.dumps(handle)) < 200 and pickle.loads(pickle.dumps(handle)).key == 7
+
+
+def test_a_released_share_is_forgotten_here_and_in_the_workers(pool):
+    data = [np.arange(5.0), np.arange(3.0)]
+    before = pool.worker_keys()
+    handle = pool.share(data)
+    assert pool.is_shared(data) and [len(k) for k in pool.worker_keys()] == [len(k) + 1 for k in before]
+    pool.release(handle)
+    assert not pool.is_shared(data) and pool.worker_keys() == before
