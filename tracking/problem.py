@@ -163,12 +163,61 @@ class FramePoseProblem:
 
 class _HeldFrames:
     """What the sequence problems share about their data terms (``_terms``, a :class:`FrameBlocks`): the
-    state gathered for checks, and :meth:`close`."""
+    re-attachment, the merit and the residuals, the state gathered for checks, and :meth:`close`. A problem
+    gives ``frame_angles(x)`` (G (T, 6) first, the joint angles (T, J, 3) last), its prior rows
+    (``_prior_matrix`` @ x − ``_prior_offset``) and ``reduced_normal_equations``."""
 
+    body: BodyModel
     clouds: list[np.ndarray]
     n_frames: int
     frame_weights: np.ndarray | None
     _terms: FrameBlocks
+    _keys: MeritKeys
+    _prior_matrix: sp.csr_matrix
+    _prior_offset: np.ndarray
+
+    def _poses(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """G (T, 6) and the joint angles (T, J, 3) at x."""
+        values = self.frame_angles(x)
+        return values[0], values[-1]
+
+    def _prior_residuals(self, x: np.ndarray) -> np.ndarray:
+        return self._prior_matrix @ x - self._prior_offset
+
+    # -- attachment (Eq. 3) ----------------------------------------------------------------------------
+    def reattach(self, x: np.ndarray) -> None:
+        """Eq. 3 for every frame whose body moved by more than ``reattach_tolerance_m`` since its last
+        attachment (:meth:`tracking.frame_terms.FrameTerms.reattach`); at an x the merit was evaluated at,
+        that evaluation's attachment."""
+        g, angles = self._poses(x)
+        self._terms.reattach(g, angles, self._keys.get(x))
+
+    def merit(self, x: np.ndarray) -> float:
+        """½ (Σ_t w_t F_t/N_t re-attached at x with outliers charged C² (:meth:`BodyModel.attached_costs`)
+        + the prior rows' squares)."""
+        g, angles = self._poses(x)
+        return _merit(self._terms.costs(g, angles, self._keys.new(x)), self.frame_weights, self._prior_residuals(x))
+
+    # -- residuals -------------------------------------------------------------------------------------
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """Every attached point's residual √(w_t/n_t)·(f − C) (Eq. 4), frame after frame, then the prior rows
+        (the attachment gathered from the blocks: for checks; the solver takes :meth:`reduced_residuals`)."""
+        g, angles = self._poses(x)
+        return _point_residuals(self.body, g, angles, self._points, self._terms.attachment(), self.frame_weights,
+                                self._prior_residuals(x))
+
+    def reduced_residuals(self, x: np.ndarray) -> np.ndarray:
+        """A vector of the norm of :meth:`residuals`: per frame √(w_t/n_t · Σ_i r_i²) (T,), then the prior
+        rows; from the per-frame sums of the blocks (:meth:`FrameBlocks.sums`), no point residual crosses a
+        pipe. (:func:`tracking.solver.levenberg_marquardt` uses only ‖r‖².)"""
+        g, angles = self._poses(x)
+        squares, counts = self._terms.sums(g, angles)
+        return _reduced(squares, _frame_scales(counts, self.frame_weights), self._prior_residuals(x))
+
+    def normal_equations(self, x: np.ndarray):
+        """(r, JᵀJ, Jᵀr) of ``reduced_normal_equations`` with r every point's residual (:meth:`residuals`)."""
+        _, jtj, jtr = self.reduced_normal_equations(x)
+        return self.residuals(x), jtj, jtr
 
     _last_angles: tuple[bytes, tuple] | None = None
 
@@ -274,22 +323,6 @@ class SequenceProblem(_HeldFrames):
         angles = self.model.joint_angles(theta, self.body.skeleton)
         return self._keep_angles(x, (g.copy(), mu.copy(), alpha, angles))
 
-    # -- attachment (Eq. 3) ----------------------------------------------------------------------------
-    def reattach(self, x: np.ndarray) -> None:
-        """Eq. 3 for every frame whose body moved by more than ``reattach_tolerance_m`` since its last
-        attachment (:meth:`tracking.frame_terms.FrameTerms.reattach`); at an x the merit was evaluated at,
-        that evaluation's attachment."""
-        g, _, _, angles = self.frame_angles(x)
-        self._terms.reattach(g, angles, self._keys.get(x))
-
-    def merit(self, x: np.ndarray) -> float:
-        """½ (Σ_t w_t F_t/N_t re-attached at x with outliers charged C² (:meth:`BodyModel.attached_costs`)
-        + the priors)."""
-        g, _, _, angles = self.frame_angles(x)
-        costs = self._terms.costs(g, angles, self._keys.new(x))
-        prior_r = self._prior_matrix @ x - self._prior_offset
-        return _merit(costs, self.frame_weights, prior_r)
-
     # -- priors ----------------------------------------------------------------------------------------
     def _build_prior_matrix(self) -> sp.csr_matrix:
         """Linear prior rows P so that the prior residuals are P @ x (all priors are linear in x)."""
@@ -317,21 +350,6 @@ class SequenceProblem(_HeldFrames):
         return p
 
     # -- residuals and Jacobian ------------------------------------------------------------------------
-    def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Every attached point's residual √(w_t/n_t)·(f − C) (Eq. 4), frame after frame, then the prior rows
-        (the attachment gathered from the blocks: for checks; the solver takes :meth:`reduced_residuals`)."""
-        g, _, _, angles = self.frame_angles(x)
-        return _point_residuals(self.body, g, angles, self._points, self._terms.attachment(), self.frame_weights,
-                                self._prior_matrix @ x - self._prior_offset)
-
-    def reduced_residuals(self, x: np.ndarray) -> np.ndarray:
-        """A vector of the norm of :meth:`residuals`: per frame √(w_t/n_t · Σ_i r_i²) (T,), then the prior
-        rows; from the per-frame sums of the blocks (:meth:`FrameBlocks.sums`), no point residual crosses a
-        pipe. (:func:`tracking.solver.levenberg_marquardt` uses only ‖r‖².)"""
-        g, _, _, angles = self.frame_angles(x)
-        squares, counts = self._terms.sums(g, angles)
-        return _reduced(squares, _frame_scales(counts, self.frame_weights), self._prior_matrix @ x - self._prior_offset)
-
     def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
         g, mu, alpha, angles = self.frame_angles(x)
         t_count, m = self.n_frames, self.m
@@ -361,13 +379,8 @@ class SequenceProblem(_HeldFrames):
              (np.concatenate(rows) if rows else np.zeros(0, int), np.concatenate(cols) if cols else np.zeros(0, int))),
             shape=(offset, self.n_parameters),
         )
-        residual_parts.append(self._prior_matrix @ x - self._prior_offset)
+        residual_parts.append(self._prior_residuals(x))
         return np.concatenate(residual_parts), sp.vstack([data_j, self._prior_matrix]).tocsr()
-
-    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(r, JᵀJ, Jᵀr) of :meth:`reduced_normal_equations` with r every point's residual (:meth:`residuals`)."""
-        _, jtj, jtr = self.reduced_normal_equations(x)
-        return self.residuals(x), jtj, jtr
 
     def reduced_normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(r of :meth:`reduced_residuals`, JᵀJ (n, n) dense, Jᵀr (n,)) without forming J (n = 7T + W·m is a
@@ -380,7 +393,7 @@ class SequenceProblem(_HeldFrames):
         dtheta = np.concatenate([self.model.dtheta_dphase(mu, alpha)[:, :, None],
                                  self.model.dtheta_dcoefficients(mu)], axis=2)  # (T, ndof, 1 + m): ∂θ/∂(μ_t, α)
         n = self.n_parameters
-        prior_r = self._prior_matrix @ x - self._prior_offset
+        prior_r = self._prior_residuals(x)
         a, v, squares, counts = self._terms.normal(g, angles, dtheta)  # (T, 7 + m, 7 + m), (T, 7 + m), (T,), (T,)
         scales = _frame_scales(counts, self.frame_weights)
         s2 = scales ** 2
@@ -477,41 +490,13 @@ class SequenceRefineProblem(_HeldFrames):
         g, theta = self.unpack(x)
         return self._keep_angles(x, (g.copy(), theta.copy(), self.model.joint_angles(theta, self.body.skeleton)))
 
-    def reattach(self, x: np.ndarray) -> None:
-        """Eq. 3 for the frames whose body moved by more than the tolerance (see :class:`SequenceProblem`)."""
-        g, _, angles = self.frame_angles(x)
-        self._terms.reattach(g, angles, self._keys.get(x))
-
-    def merit(self, x: np.ndarray) -> float:
-        """½ (Σ_t w_t F_t/N_t re-attached at x with outliers charged C² + the prior rows' squares)."""
-        g, _, angles = self.frame_angles(x)
-        costs = self._terms.costs(g, angles, self._keys.new(x))
-        return _merit(costs, self.frame_weights, self._prior_matrix @ x - self._prior_offset)
-
-    def residuals(self, x: np.ndarray) -> np.ndarray:
-        """As :meth:`SequenceProblem.residuals`."""
-        g, _, angles = self.frame_angles(x)
-        return _point_residuals(self.body, g, angles, self._points, self._terms.attachment(), self.frame_weights,
-                                self._prior_matrix @ x - self._prior_offset)
-
-    def reduced_residuals(self, x: np.ndarray) -> np.ndarray:
-        """As :meth:`SequenceProblem.reduced_residuals`."""
-        g, _, angles = self.frame_angles(x)
-        squares, counts = self._terms.sums(g, angles)
-        return _reduced(squares, _frame_scales(counts, self.frame_weights), self._prior_matrix @ x - self._prior_offset)
-
-    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
-        """(r, JᵀJ, Jᵀr) of :meth:`reduced_normal_equations` with r every point's residual (:meth:`residuals`)."""
-        _, jtj, jtr = self.reduced_normal_equations(x)
-        return self.residuals(x), jtj, jtr
-
     def reduced_normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
         """(r of :meth:`reduced_residuals`, JᵀJ sparse (n, n), Jᵀr (n,)) from each frame's (6 + ndof)² block
         (from its part moments, where the frame's terms are kept: :meth:`tracking.frame_terms.FrameTerms.normal`)
         scaled by w_t/n_t, and the prior rows."""
         g, _, angles = self.frame_angles(x)
         t_count, k = self.n_frames, self.n_dofs
-        prior_r = self._prior_matrix @ x - self._prior_offset
+        prior_r = self._prior_residuals(x)
         jtr = self._prior_matrix.T @ prior_r
         a, v, squares, counts = self._terms.normal(g, angles)  # (T, 6 + K, 6 + K), (T, 6 + K), (T,), (T,)
         scales = _frame_scales(counts, self.frame_weights)
