@@ -14,7 +14,7 @@ from tracking.rotations import (
     quaternion_to_euler,
     unwrap_euler,
 )
-from tracking.skeleton import forward_kinematics
+from tracking.skeleton import forward_kinematics, generic_skeleton
 
 
 def visible_cloud(body, g, angles, rng, viewpoint, n=2500, noise_m=0.01):
@@ -28,6 +28,35 @@ def visible_cloud(body, g, angles, rng, viewpoint, n=2500, noise_m=0.01):
     facing = np.sum(normals * (np.asarray(viewpoint) - pts), axis=1) > 0
     pts = pts[facing][:n]
     return pts + rng.normal(scale=noise_m, size=pts.shape)
+
+
+def model_sequence(counts, *, height_m, seed, travel_m, root_z_m, heading, phase0, phase_step):
+    """Frames of the generic skeleton (scaled to ``height_m``) posed by the multi model's mean style of its
+    first two cycles at phases phase0 + phase_step·t, the root moving ``travel_m`` along x at ``root_z_m`` with
+    ``heading``; frame t's cloud ``counts[t]`` skin points with 1 cm noise, or for a count −n ≤ 0, n outliers
+    3–4 m from the root. Returns the model, the body, the clouds, G (T, 6), μ (T,), α (m,)."""
+    from tracking.motion_model import load_motion_model
+
+    model = load_motion_model("multi")
+    skeleton = generic_skeleton(height_m)
+    body = BodyModel(skeleton)
+    rng = np.random.default_rng(seed)
+    t_count = len(counts)
+    g = np.zeros((t_count, 6))
+    g[:, 0] = np.linspace(0, travel_m, t_count)
+    g[:, 2] = root_z_m
+    g[:, 5] = heading
+    mu = phase0 + phase_step * np.arange(t_count)
+    alpha = model.cycle_coefficients[:2].mean(axis=0)
+    angles = model.joint_angles(model.theta(mu, alpha), skeleton)
+    clouds = []
+    for t, n in enumerate(counts):
+        if n <= 0:
+            clouds.append(g[t, :3] + rng.uniform(3.0, 4.0, size=(-n, 3)))
+            continue
+        pts, _ = body.sample_skin(g[t], angles[t], n, rng)
+        clouds.append(pts + rng.normal(scale=0.01, size=pts.shape))
+    return model, body, clouds, g, mu, alpha
 
 
 def turned(motion, yaw):

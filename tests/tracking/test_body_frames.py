@@ -2,15 +2,14 @@
 (Eq. 3, exactly equal), attached costs, residuals (Eq. 4), normal statistics, and the sequence problems'
 normal equations (Eq. 7–10 with the chain rule of Eq. 9) against a reference assembled frame by frame."""
 
+import body_clouds
 import numpy as np
 import pytest
 
 from tracking.body import BodyModel, FramePoints
 from tracking.bvh import read_bvh
 from tracking.model_files import MOCAP_DIR
-from tracking.motion_model import load_motion_model
 from tracking.problem import SequenceProblem, SequenceRefineProblem, model_dofs
-from tracking.skeleton import generic_skeleton
 
 
 @pytest.fixture(scope="module")
@@ -128,26 +127,8 @@ def test_residuals_and_normal_statistics_of_frames_equal_one_frame_each(walk):
 @pytest.fixture(scope="module")
 def sequence():
     """Six frames on the generic body with the motion model: one empty, one whose points are all outliers."""
-    model = load_motion_model("multi")
-    skeleton = generic_skeleton(1.45)
-    body = BodyModel(skeleton)
-    rng = np.random.default_rng(48)
-    t_count = 6
-    g = np.zeros((t_count, 6))
-    g[:, 0] = np.linspace(0, 0.6, t_count)
-    g[:, 2] = 0.9
-    g[:, 5] = 0.3
-    mu = 0.1 + 0.05 * np.arange(t_count)
-    alpha = model.cycle_coefficients[:2].mean(axis=0)
-    angles = model.joint_angles(model.theta(mu, alpha), skeleton)
-    clouds = []
-    for t, n in enumerate([600, 250, 0, 800, -30, 300]):
-        if n <= 0:
-            clouds.append(g[t, :3] + rng.uniform(3.0, 4.0, size=(-n, 3)))
-            continue
-        pts, _ = body.sample_skin(g[t], angles[t], n, rng)
-        clouds.append(pts + rng.normal(scale=0.01, size=pts.shape))
-    return model, body, clouds, g, mu, alpha
+    return body_clouds.model_sequence([600, 250, 0, 800, -30, 300], height_m=1.45, seed=48, travel_m=0.6,
+                                      root_z_m=0.9, heading=0.3, phase0=0.1, phase_step=0.05)
 
 
 def _frame_by_frame_normal(body, g, angles, clouds, attachments, dofs, scales, blocks):

@@ -4,36 +4,19 @@ workers' stores."""
 
 import pickle
 
+import body_clouds
 import numpy as np
 import pytest
 
-from tracking.body import BodyModel
 from tracking.frame_terms import FrameBlocks, SequenceSlice
-from tracking.motion_model import load_motion_model
 from tracking.parallel import FramePool, Shared
 from tracking.problem import SequenceProblem, SequenceRefineProblem, model_dofs
-from tracking.skeleton import generic_skeleton
 
 
 @pytest.fixture(scope="module")
 def walk():
-    model = load_motion_model("multi")
-    skeleton = generic_skeleton(1.6)
-    body = BodyModel(skeleton)
-    rng = np.random.default_rng(5)
-    t_count = 7
-    g = np.zeros((t_count, 6))
-    g[:, 0] = np.linspace(0, 0.6, t_count)
-    g[:, 2] = 0.95
-    g[:, 5] = -0.2
-    mu = 0.05 + 0.07 * np.arange(t_count)
-    alpha = model.cycle_coefficients[:2].mean(axis=0)
-    angles = model.joint_angles(model.theta(mu, alpha), skeleton)
-    clouds = []
-    for t in range(t_count):
-        pts, _ = body.sample_skin(g[t], angles[t], 250 + 40 * t, rng)
-        clouds.append(pts + rng.normal(scale=0.01, size=pts.shape))
-    return model, body, clouds, g, mu, alpha
+    return body_clouds.model_sequence([250 + 40 * t for t in range(7)], height_m=1.6, seed=5, travel_m=0.6,
+                                      root_z_m=0.95, heading=-0.2, phase0=0.05, phase_step=0.07)
 
 
 @pytest.fixture(scope="module")

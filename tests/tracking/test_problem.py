@@ -1,10 +1,9 @@
 """Jacobians of the tracking problems against central finite differences (Eq. 4, 7–10 with Eq. 9)."""
 
+import body_clouds
 import numpy as np
 import pytest
 
-from tracking.body import BodyModel
-from tracking.motion_model import load_motion_model
 from tracking.problem import (
     FramePoseProblem,
     GlobalPoseProblem,
@@ -12,28 +11,12 @@ from tracking.problem import (
     SequenceProblem,
     SequenceRefineProblem,
 )
-from tracking.skeleton import generic_skeleton
 
 
 @pytest.fixture(scope="module")
 def setup():
-    model = load_motion_model("multi")
-    skeleton = generic_skeleton(1.45)
-    body = BodyModel(skeleton)
-    rng = np.random.default_rng(3)
-    t_count = 4
-    g = np.zeros((t_count, 6))
-    g[:, 0] = np.linspace(0, 0.4, t_count)
-    g[:, 2] = 0.9
-    g[:, 5] = 0.3
-    mu = 0.1 + 0.06 * np.arange(t_count)
-    alpha = model.cycle_coefficients[:2].mean(axis=0)
-    angles = model.joint_angles(model.theta(mu, alpha), skeleton)
-    clouds = []
-    for t in range(t_count):
-        pts, _ = body.sample_skin(g[t], angles[t], 300, rng)
-        clouds.append(pts + rng.normal(scale=0.01, size=pts.shape))
-    return model, body, clouds, g, mu, alpha
+    return body_clouds.model_sequence([300] * 4, height_m=1.45, seed=3, travel_m=0.4, root_z_m=0.9, heading=0.3,
+                                      phase0=0.1, phase_step=0.06)
 
 
 def _fd(fun, x, h=1e-6):
