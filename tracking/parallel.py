@@ -254,11 +254,6 @@ class FramePool:
             connection.send(("keys",))
         return [value for _, value in (self._receive(connection) for connection in self._connections)]
 
-    def map_frames(self, function: Callable[..., Any], weights: Sequence[float], *args: Any) -> list[Any]:
-        """``function(frames, *args)`` over contiguous blocks of the frames (one weight per frame, e.g. its
-        points; blocks of about equal weight, one per process): :meth:`run_blocks` of :func:`split_frames`."""
-        return self.run_blocks(function, split_frames(weights, self.parts), *args)
-
     def run_blocks(self, function: Callable[..., Any], blocks: Sequence[slice], *args: Any) -> list[Any]:
         """``function(block, *args)`` for every block, :class:`Shared` handles among ``args`` replaced by
         their values (:class:`LocalOnly` ones by theirs here, by None in the workers); the results in block

@@ -38,9 +38,10 @@ def test_workers_give_the_same_results_in_frame_order():
     with FramePool(workers=0) as serial, FramePool(workers=1) as pool:
         if pool.workers == 0:
             pytest.skip("no fork on this platform")
-        expected = join_blocks(serial.map_frames(_block_sums, [len(d) for d in data], data, 2.0))
+        sizes = [len(d) for d in data]
+        expected = join_blocks(serial.run_blocks(_block_sums, split_frames(sizes, serial.parts), data, 2.0))
         handle = pool.share(data)
-        got = join_blocks(pool.map_frames(_block_sums, [len(d) for d in data], handle, 2.0))
+        got = join_blocks(pool.run_blocks(_block_sums, split_frames(sizes, pool.parts), handle, 2.0))
         np.testing.assert_array_equal(got[0], expected[0])
         assert len(set(got[1])) == 2 and os.getpid() in got[1]  # one block ran in a worker
         # more blocks than processes: run in turns, still in order
@@ -54,10 +55,10 @@ def test_worker_errors_come_back_and_leave_the_pool_usable():
         if pool.workers == 0:
             pytest.skip("no fork on this platform")
         with pytest.raises(InputError, match="frame 9: bad"):  # raised in the worker's block
-            pool.map_frames(_fail_on, [1] * 10, 9)
+            pool.run_blocks(_fail_on, split_frames([1] * 10, pool.parts), 9)
         with pytest.raises(InputError, match="frame 0: bad"):  # raised here while the worker answered
-            pool.map_frames(_fail_on, [1] * 10, 0)
-        assert join_blocks(pool.map_frames(_fail_on, [1] * 10, -1)) == list(range(10))
+            pool.run_blocks(_fail_on, split_frames([1] * 10, pool.parts), 0)
+        assert join_blocks(pool.run_blocks(_fail_on, split_frames([1] * 10, pool.parts), -1)) == list(range(10))
 
 
 def _where(frames: slice, local) -> list[bool]:
@@ -91,7 +92,7 @@ def test_workers_exit_when_their_caller_is_killed():
               "from tracking.parallel import FramePool, join_blocks\n"
               "from tests.tracking.test_parallel import _fail_on\n"
               "pool = FramePool(workers=1)\n"
-              "join_blocks(pool.map_frames(_fail_on, [1, 1], -1))\n"
+              "join_blocks(pool.run_blocks(_fail_on, [slice(0, 1), slice(1, 2)], -1))\n"
               "print(' '.join(str(p.pid) for p in pool._processes), flush=True)\n"
               "time.sleep(60)\n")
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
