@@ -597,8 +597,7 @@ def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: T
     if pool is not None:
         pool.share(clouds)  # before the workers are forked: they inherit the clouds, nothing is copied
     init = initialise(clouds, fps, model, options, pool=pool)
-    shape = BodyShape()
-    shape = replace(shape, field_sharpness_per_m=field_sharpness_for(options.range_noise_m, shape))
+    shape = BodyShape(field_sharpness_per_m=field_sharpness_for(options.range_noise_m))
     return clouds, init, BodyModel(init.skeleton, shape), {"initialise": time.perf_counter() - clock}
 
 
