@@ -1,0 +1,177 @@
+"""Where the tracked body sits along the cameras' line of sight, against the truth: stereo and ray-cast clouds.
+
+    .venv/bin/python -P benchmarks/depth_bias.py [--sequences walk run] [--sigmas 0 0.02 0.04] [--no-readme]
+
+For each synthetic sequence (sample_data/ folders written by ``strider synth``, with their truth/):
+
+1. **The stereo clouds' range error**: each point of every third frame against the true skin along its ray
+   from camera 0 (``stereo_bias``: median and mean of the offset, positive = behind the skin, seen from the
+   camera; the spread as IQR/1.35; the correlation of two points' offsets 2 cm and 4 cm apart: stereo's
+   range errors come in patches, not point by point).
+2. **Tracking the stereo clouds** as ``strider track`` does (variable style, the findings of the stereo
+   applied): lower-body MPJPE, knee RMSE, and the mean offset along the line of sight of the hips, knees
+   and ankles (``ray_offset``: negative = the tracked joints are nearer the camera than the true ones).
+3. **Tracking clouds ray-cast onto the true skin** from camera 0 (every second pixel, at most 3 000 points
+   a frame, the visible surface only), first exact, then with independent Gaussian noise of σ metres along
+   each ray (the tracker told σ as ``range_noise_m``, as the stereo's estimate tells it): how much of the
+   error is the range noise itself, and whether the fit stays centred in it.
+
+Prints one line per (sequence, clouds) and writes the table into benchmarks/README.md between the markers
+``<!-- depth-bias-table -->``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from app.export import read_joints_csv  # noqa: E402
+from app.pipeline import compute_clouds, with_stereo_findings  # noqa: E402
+from app.synth_scene import camera_rays  # noqa: E402
+from app.synth_truth import load_truth  # noqa: E402
+from tracking.body_mesh import SkinMesh  # noqa: E402
+from tracking.metrics import evaluate  # noqa: E402
+from tracking.motion_model import load_motion_model  # noqa: E402
+from tracking.tracker import TrackerOptions, track_sequence  # noqa: E402
+
+LOWER = ("LeftUpLeg", "RightUpLeg", "LeftLeg", "RightLeg", "LeftFoot", "RightFoot")
+MARKER = "<!-- depth-bias-table -->"
+
+
+def _scene(mesh: SkinMesh) -> o3d.t.geometry.RaycastingScene:
+    tmesh = o3d.t.geometry.TriangleMesh()
+    tmesh.vertex.positions = o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32))
+    tmesh.triangle.indices = o3d.core.Tensor(np.asarray(mesh.triangles, dtype=np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(tmesh)
+    return scene
+
+
+def _hits(scene: o3d.t.geometry.RaycastingScene, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Distance (n,) along each unit ray from ``origin`` to the mesh (inf where it misses)."""
+    rays = np.concatenate([np.broadcast_to(origin, directions.shape), directions], axis=1).astype(np.float32)
+    return scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
+
+
+def stereo_bias(truth, clouds: list[np.ndarray], origin: np.ndarray) -> dict[str, float]:
+    """The range offset of the stereo points from the true skin along their rays (metres; frames 0, 3, 6 …;
+    points whose ray misses the skin or lies more than 0.15 m off are left out)."""
+    offsets, corr2, corr4 = [], [], []
+    for t in range(0, len(clouds), 3):
+        points = clouds[t]
+        if len(points) < 10:
+            continue
+        ray = points - origin
+        dist = np.linalg.norm(ray, axis=1)
+        hit = _hits(_scene(truth.skin(t)), origin, ray / dist[:, None])
+        ok = np.isfinite(hit) & (np.abs(dist - hit) < 0.15)
+        off, where = (dist - hit)[ok], points[ok]
+        offsets.append(off)
+        tree = cKDTree(where)
+        for radius, out in ((0.02, corr2), (0.04, corr4)):
+            pairs = tree.query_pairs(radius, output_type="ndarray")
+            if len(pairs) > 10:
+                out.append(np.corrcoef(off[pairs[:, 0]], off[pairs[:, 1]])[0, 1])
+    off = np.concatenate(offsets)
+    q75, q25 = np.percentile(off, [75, 25])
+    return {"median": float(np.median(off)), "mean": float(off.mean()), "spread": float((q75 - q25) / 1.35),
+            "corr_2cm": float(np.mean(corr2)), "corr_4cm": float(np.mean(corr4))}
+
+
+def ray_cast_clouds(truth, camera, sigma: float, seed: int = 0, step: int = 2,
+                    max_points: int = 3000) -> list[np.ndarray]:
+    """The true skin's visible surface seen from ``camera`` (every ``step``-th pixel), each point moved along
+    its ray by N(0, σ²)."""
+    origin = camera.center_world
+    directions = camera_rays(camera)[::step, ::step].reshape(-1, 3).astype(float)
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    rng = np.random.default_rng(seed)
+    out = []
+    for t in range(truth.motion.n_frames):
+        hit = _hits(_scene(truth.skin(t)), origin, directions)
+        ok = np.isfinite(hit)
+        dist = hit[ok] + (rng.normal(0.0, sigma, int(ok.sum())) if sigma > 0 else 0.0)
+        points = origin + directions[ok] * dist[:, None]
+        if len(points) > max_points:
+            points = points[rng.choice(len(points), max_points, replace=False)]
+        out.append(points)
+    return out
+
+
+def track_and_measure(clouds, fps, model, options, truth_names, truth_joints, origin) -> dict[str, float]:
+    """Track the clouds; lower-body MPJPE, knee RMSE and the lower joints' mean offset along the line of sight."""
+    track = track_sequence(clouds, fps, model, options)
+    ev = evaluate(track.joint_positions, track.skeleton.names, truth_joints, truth_names)
+    names = list(track.skeleton.names)
+    tracked = np.stack([track.joint_positions[:, names.index(j)] for j in LOWER], axis=1)
+    true = np.stack([truth_joints[:, list(truth_names).index(j)] for j in LOWER], axis=1)
+    sight = true - origin
+    sight /= np.linalg.norm(sight, axis=2, keepdims=True)
+    return {"mpjpe": ev.mpjpe_lower, "knee": float(np.rad2deg(ev.knee_rmse)),
+            "ray_offset": float(np.mean(np.sum((tracked - true) * sight, axis=2)))}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sequences", nargs="+", default=["walk", "run"], help="folders under sample_data/")
+    parser.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.02, 0.04],
+                        help="range noise σ (m) added to the ray-cast clouds")
+    parser.add_argument("--no-readme", action="store_true", help="do not rewrite benchmarks/README.md")
+    args = parser.parse_args()
+    model = load_motion_model("multi")
+    rows = []
+    for name in args.sequences:
+        folder = ROOT / "sample_data" / name
+        truth = load_truth(folder)
+        truth_names, _, truth_joints = read_joints_csv(folder / "truth/joints.csv")
+        clouds, rig, report = compute_clouds(folder, quiet=True)
+        camera = rig.cameras[0]
+        origin = camera.center_world
+        bias = stereo_bias(truth, clouds, origin)
+        print(f"{name}: stereo range offset median {bias['median'] * 1000:+.1f} mm, mean {bias['mean'] * 1000:+.1f}, "
+              f"spread {bias['spread'] * 1000:.1f} mm, correlation {bias['corr_2cm']:.2f} at 2 cm, "
+              f"{bias['corr_4cm']:.2f} at 4 cm", flush=True)
+        base = replace(TrackerOptions(style="variable"), viewpoint=tuple(origin))
+        inputs = [("stereo", clouds, with_stereo_findings(base, len(clouds), report))]
+        for sigma in args.sigmas:
+            label = "ray-cast, exact" if sigma == 0 else f"ray-cast, σ {sigma * 100:g} cm"
+            inputs.append((label, ray_cast_clouds(truth, camera, sigma),
+                           replace(base, range_noise_m=sigma if sigma > 0 else None)))
+        for label, used, options in inputs:
+            m = track_and_measure(used, rig.fps, model, options, truth_names, truth_joints, origin)
+            rows.append((name, label, m, bias if label == "stereo" else None))
+            print(f"{name:6s} {label:18s} MPJPE-lower {m['mpjpe'] * 1000:6.1f} mm  knee-RMSE {m['knee']:5.2f} deg  "
+                  f"offset along the sight {m['ray_offset'] * 1000:+6.1f} mm", flush=True)
+    table = ["| sequence | clouds | MPJPE-lower (mm) | knee RMSE (°) | lower joints along the sight (mm) | "
+             "clouds' range offset: median / spread (mm) |", "|---|---|---:|---:|---:|---|"]
+    for name, label, m, bias in rows:
+        cloud = f"{bias['median'] * 1000:+.1f} / {bias['spread'] * 1000:.0f}" if bias else ""
+        table.append(f"| {name} | {label} | {m['mpjpe'] * 1000:.1f} | {m['knee']:.2f} | "
+                     f"{m['ray_offset'] * 1000:+.0f} | {cloud} |")
+    text = "\n".join(table)
+    print(text)
+    if not args.no_readme:
+        readme = ROOT / "benchmarks/README.md"
+        body = readme.read_text()
+        block = f"{MARKER}\n{text}\n{MARKER}"
+        if body.count(MARKER) >= 2:
+            start = body.index(MARKER)
+            end = body.index(MARKER, start + len(MARKER)) + len(MARKER)
+            body = body[:start] + block + body[end:]
+        else:
+            body += f"\n## Depth bias (`benchmarks/depth_bias.py`)\n\n{block}\n"
+        readme.write_text(body)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
