@@ -60,7 +60,10 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     :data:`LOW_DISPARITY_PX` the depth noise swamps the limbs (robustness benchmark: 6 m, a 90° lens or
     320×240 images, 8–9 px, gave 46–58 mm against 15–23 mm at 16–47 px); ``person_range_noise_m`` the range
     noise σ expected at that distance (:func:`stereo.triangulate.person_range_noise`), which the tracker's
-    field follows (:func:`with_stereo_findings`).
+    field follows (:func:`with_stereo_findings`); ``outline_rays`` per frame the unit world directions
+    (K_t, 3) from camera 0's centre through the outline of the person's foreground
+    (:func:`stereo.segment.foreground_outline`), which the tracker's batch fits keep grazing the skin — the
+    one entry that is not JSON (:func:`json_summary` leaves it out).
     """
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
@@ -80,6 +83,8 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     at_border: list[int] = []
     rng = np.random.default_rng(seed)
     stage_ms: dict[str, list[float]] = {}
+    camera = folder.rig.cameras[0]
+    outline_rays: list[np.ndarray] = []
     with Progress("stereo", folder.n_frames, quiet=quiet) as progress:
         for index, images in iter_frames(folder):
             cloud = processor.process(images, frame=index)
@@ -92,6 +97,7 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
             if max_points is not None and len(points) > max_points:  # as tracking.tracker.subsample
                 points = points[np.sort(rng.choice(len(points), max_points, replace=False))]
             clouds.append(points)
+            outline_rays.append(camera.pixel_rays(cloud.outline_px))
             for k, v in cloud.timings_ms.items():
                 stage_ms.setdefault(k, []).append(v)
             if clouds_dir is not None:
@@ -102,9 +108,19 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
                "background_median_frames": median_frames,
                "person_disparity_px": focal_baseline / distance if distance else None,
                "person_range_noise_m": person_range_noise(distance, focal_baseline) if distance else None,
-               "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
+               "ms_per_frame": {k: float(np.mean(v)) for k, v in stage_ms.items()},
+               "outline_rays": outline_rays}
     processor.close()
     return clouds, folder.rig, summary
+
+
+def json_summary(summary: dict) -> dict:
+    """:func:`compute_clouds`' summary as written to track.json: the outline rays replaced by their count
+    per frame."""
+    out = {k: v for k, v in summary.items() if k != "outline_rays"}
+    if "outline_rays" in summary:
+        out["outline_rays_per_frame"] = [len(r) for r in summary["outline_rays"]]
+    return out
 
 
 LOW_DISPARITY_PX = 10.0  # below it `strider track` warns that the stereo depth is too coarse for the limbs
@@ -150,12 +166,16 @@ PARTIAL_VIEW_WEIGHT = 0.1   # the weight of a frame's points when the person is 
 
 def with_stereo_findings(options: TrackerOptions, t_count: int, summary: dict) -> TrackerOptions:
     """``options`` told what stereo found (:func:`compute_clouds`' summary): the frames partly out of view
-    weighed down (:func:`weigh_partial_views`) and the person's range noise (``range_noise_m``, unless set),
-    which softens the body's field for noisy clouds (:func:`tracking.tracker.field_sharpness_for`)."""
+    weighed down (:func:`weigh_partial_views`), the person's range noise (``range_noise_m``, unless set),
+    which softens the body's field for noisy clouds (:func:`tracking.tracker.field_sharpness_for`), and
+    camera 0's outline rays (``outline_rays``, unless set; only with ``viewpoint``, camera 0's centre)."""
     options = weigh_partial_views(options, t_count, summary.get("frames_at_image_border", []))
     noise = summary.get("person_range_noise_m")
     if options.range_noise_m is None and noise is not None:
         options = replace(options, range_noise_m=float(noise))
+    rays = summary.get("outline_rays")
+    if options.outline_rays is None and options.viewpoint is not None and rays is not None and len(rays) == t_count:
+        options = replace(options, outline_rays=tuple(np.asarray(r, dtype=float).reshape(-1, 3) for r in rays))
     return options
 
 
@@ -218,7 +238,7 @@ def run_track(job: TrackJob) -> Track:
         tracking_s = time.perf_counter() - clock
         extra = {"input": str(job.input_dir), "model": job.model, "fps": fps,
                  "timings_stage_s": {"stereo": stereo_s, "tracking": tracking_s},
-                 "stereo": stereo_summary}
+                 "stereo": json_summary(stereo_summary)}
         write_outputs(out.tmp, track, model, extra)
         if job.video:
             from app.render import RendererUnavailable, render_video

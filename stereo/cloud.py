@@ -24,7 +24,9 @@ class Cloud:
     per stage (``rectify``, ``mask``, ``sgbm_h``, ``sgbm_v``, ``sgbm`` (wall time of both), ``fuse``,
     ``filter``, ``total``). at_border: the person's foreground in camera 0 reaches the edge of the image, so
     they are probably partly out of view and the cloud lacks what lies outside
-    (:func:`stereo.segment.touches_border`).
+    (:func:`stereo.segment.touches_border`). outline_px: (K, 2) float32 camera-0 pixels (u, v, distorted
+    image coordinates) on the outline of the person's foreground (:func:`stereo.segment.foreground_outline`);
+    empty without a background to subtract.
     """
 
     frame: int
@@ -33,6 +35,7 @@ class Cloud:
     n_raw: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
     at_border: bool = False
+    outline_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.float32))
 
 
 def write_cloud_ply(path: str | os.PathLike[str], cloud: Cloud) -> None:

@@ -10,7 +10,8 @@ Per frame (``StereoProcessor.process``), each step a function of its own module:
 4. ranges from disparities, the second pair's resampled onto the first's grid, and the fusion rule
    (:mod:`stereo.triangulate`);
 5. depth gating of the foreground, back-projection to world points, and the Open3D clean-up — voxel
-   grid, statistical outliers, largest DBSCAN cluster (:mod:`stereo.segment`).
+   grid, statistical outliers, largest DBSCAN cluster (:mod:`stereo.segment`); the outline of camera 0's
+   foreground goes with the cloud (``Cloud.outline_px``).
 
 With two cameras the stage runs the one pair; with more than three it uses the first three.
 """
@@ -46,6 +47,7 @@ from stereo.segment import (
     clean_cloud,
     depth_gate,
     foreground_mask,
+    foreground_outline,
     mask_roi,
     median_background,
     sample_indices,
@@ -185,10 +187,12 @@ class StereoProcessor:
 
         ref_img = images[self.reference]
         at_border = False
+        outline = np.zeros((0, 2), dtype=np.float32)
         if self._background_blurred is not None:
             fg = foreground_mask(ref_img, self._background_blurred, cfg.foreground,
                                  background_blurred=True).astype(np.uint8)
             at_border = touches_border(fg.astype(bool))
+            outline = foreground_outline(fg.astype(bool))
             fg_rect = [remap(fg, p.maps_left, interpolation=cv2.INTER_NEAREST).astype(bool) for p in pairs]
         else:
             fg_rect = [np.ones((p.size[1], p.size[0]), dtype=bool) for p in pairs]
@@ -218,7 +222,7 @@ class StereoProcessor:
             t["total"] = (time.perf_counter() - t_start) * 1e3
             return Cloud(frame=frame, points=np.zeros((0, 3), np.float32),
                          colors=np.zeros((0, 3), np.float32) if cfg.colors else None, n_raw=0, timings_ms=t,
-                         at_border=at_border)
+                         at_border=at_border, outline_px=outline)
         fused, sigma, d_sigma = self._ranges(0, results[0][0], results[0][1], boxes[0])
         for k in range(1, len(pairs)):
             h_k, w_k = pairs[k].size[1], pairs[k].size[0]
@@ -241,7 +245,7 @@ class StereoProcessor:
         lap("filter")
         t["total"] = (time.perf_counter() - t_start) * 1e3
         return Cloud(frame=frame, points=cleaned, colors=cleaned_colours, n_raw=len(points), timings_ms=t,
-                     at_border=at_border)
+                     at_border=at_border, outline_px=outline)
 
 
 def _transfer(stack: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

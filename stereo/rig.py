@@ -56,6 +56,17 @@ class Camera:
         px, _ = cv2.projectPoints(pts, rvec, self.t.astype(np.float64), self.K, dist)
         return px.reshape(-1, 2)
 
+    def pixel_rays(self, pixels: np.ndarray) -> np.ndarray:
+        """(N, 2) pixel coordinates (u, v, distorted image) → (N, 3) unit world directions of their rays from
+        :attr:`center_world` (the inverse of :meth:`project` up to the range)."""
+        px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        if len(px) == 0:
+            return np.zeros((0, 3))
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+        norm = cv2.undistortPoints(px, self.K, self.dist, None, None, None, criteria).reshape(-1, 2)
+        rays = np.concatenate([norm, np.ones((len(norm), 1))], axis=1) @ self.R  # Rᵀ (x_n, y_n, 1)
+        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
 
 @dataclass(frozen=True)
 class Rig:

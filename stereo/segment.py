@@ -5,6 +5,8 @@ Image side (camera 0, before rectification): the person is where the frame diffe
 (:func:`median_background`; right while the person covers any pixel in fewer than half of the sampled
 frames, i.e. while they move). Cloud side (Open3D): voxel down-sampling to the target spacing, statistical
 outlier removal, and the largest DBSCAN cluster — the person, not stray blobs of wrong matches.
+The outline of camera 0's foreground (:func:`foreground_outline`) goes with the cloud: the rays through it
+graze the person, a lateral cue as sharp as a pixel where the range is not.
 """
 
 from __future__ import annotations
@@ -171,6 +173,40 @@ def mask_roi(mask: np.ndarray, margin_px: int = 8) -> tuple[int, int, int, int] 
     h, w = mask.shape
     return (max(0, int(x0) - margin_px), max(0, int(y0) - margin_px), min(w, int(x1) + margin_px),
             min(h, int(y1) + margin_px))
+
+
+OUTLINE_PIXELS = 400  # outline pixels kept a frame: about one in three of a 640×480 person's 3–4 m away
+
+
+def foreground_outline(mask: np.ndarray, *, max_pixels: int = OUTLINE_PIXELS, margin_px: int = 2) -> np.ndarray:
+    """Points (K, 2) float32 (u, v: column, row, pixels) on the outline of the largest 8-connected component of
+    a (H, W) bool foreground mask, thinned evenly (every k-th in raster order) to at most ``max_pixels``.
+
+    Each is an edge pixel of the component (one with a 4-neighbour outside it) moved half a pixel towards
+    those neighbours: the edge lies between the last pixel in and the first one out, so a ray through the
+    pixel's centre would pass inside the silhouette by half a pixel on average. Pixels within
+    ``margin_px`` of the image's edge are left out: there the mask ends because the picture does, not the
+    person. Empty (0, 2) for an empty mask.
+    """
+    empty = np.zeros((0, 2), dtype=np.float32)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n < 2:
+        return empty
+    inside = np.pad(labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])), 1)
+    core = inside[1:-1, 1:-1]
+    out_left, out_right = core & ~inside[1:-1, :-2], core & ~inside[1:-1, 2:]
+    out_up, out_down = core & ~inside[:-2, 1:-1], core & ~inside[2:, 1:-1]
+    edge = out_left | out_right | out_up | out_down
+    m = margin_px
+    edge[:m], edge[-m:], edge[:, :m], edge[:, -m:] = False, False, False, False
+    rows, cols = np.nonzero(edge)
+    if len(rows) == 0:
+        return empty
+    step = -(-len(rows) // max_pixels)  # ceil: at most max_pixels
+    rows, cols = rows[::step], cols[::step]
+    du = out_right[rows, cols].astype(np.float32) - out_left[rows, cols]
+    dv = out_down[rows, cols].astype(np.float32) - out_up[rows, cols]
+    return np.stack([cols + 0.5 * du, rows + 0.5 * dv], axis=1).astype(np.float32)
 
 
 def touches_border(mask: np.ndarray, *, margin_px: int = 2, min_pixels: int = 15) -> bool:

@@ -1091,6 +1091,44 @@ class BodyModel:
                                        gradient=True)
         return f, grad.T
 
+    def closest_on_rays(self, global_poses: np.ndarray, joint_angles: np.ndarray, origin: np.ndarray,
+                        directions: np.ndarray, frame: np.ndarray, *, min_range_m: float = 0.1) -> np.ndarray:
+        """For rays from ``origin`` (3,) along unit ``directions`` (n, 3), ray i posed by G, Θ of frame[i]
+        (G (T, 6), Θ (T, J, 3)): the point (n, 3) of each ray where it comes closest to the body, i.e. where
+        some primitive's field (Eq. 2) along it peaks, the primitive whose peak is highest (the smallest
+        algebraic distance |u_i|² − 1 along the ray).
+
+        Along the ray X(s) = o + s·d, primitive i's scaled coordinates are u_i(s) = u_i(0) + s·w_i, so
+        |u_i|² is least at s_i = −u_i(0)·w_i / |w_i|²: one closed form per ray and primitive, no search. The
+        range is kept ≥ ``min_range_m`` (in front of the camera).
+        """
+        g = np.asarray(global_poses, dtype=float).reshape(-1, 6)
+        a = np.asarray(joint_angles, dtype=float).reshape(len(g), self.skeleton.n_joints, 3)
+        d = np.asarray(directions, dtype=float).reshape(-1, 3)
+        frame = np.asarray(frame, dtype=np.intp)
+        o = np.asarray(origin, dtype=float).reshape(3)
+        out = np.empty_like(d)
+        if len(d) == 0:
+            return out
+        rot, pos, _, _ = self._kinematics_frames(g, a)
+        pj = self.primitives.joint
+        rj = rot[:, pj]                                                          # (T, P, 3, 3)
+        scaled = self._scaled_axes @ np.swapaxes(rj, -1, -2)                     # world → scaled, (T, P, 3, 3)
+        centre = pos[:, pj] + (rj @ self.primitives.centres[:, :, None])[..., 0]  # (T, P, 3)
+        u0 = (scaled @ (o - centre)[..., None])[..., 0]                          # the origin, scaled: (T, P, 3)
+        n_prim = len(pj)
+        a_prim = self._a[:-1]
+        for t in np.unique(frame):
+            rows = np.flatnonzero(frame == t)
+            w = (d[rows] @ scaled[t].reshape(-1, 3).T).reshape(len(rows), n_prim, 3)   # u_i(s) = u0_i + s·w_i
+            uw = np.einsum("npk,pk->np", w, u0[t])
+            ww = np.maximum(np.einsum("npk,npk->np", w, w), 1e-12)
+            reach = np.maximum(-uw / ww, min_range_m)
+            rho2 = np.einsum("pk,pk->p", u0[t], u0[t]) + reach * (2.0 * uw + reach * ww)   # |u_i(s_i)|²
+            best = reach[np.arange(len(rows)), np.argmax(-a_prim * (rho2 - 1.0), axis=1)]
+            out[rows] = o + best[:, None] * d[rows]
+        return out
+
     def bone_frames(self, global_pose: np.ndarray, joint_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World rotation (B, 3, 3) and position (B, 3) of each part's bone frame."""
         g, a, _ = self._check(global_pose, joint_angles, np.zeros((0, 3)))

@@ -16,6 +16,15 @@ Each frame's arithmetic is the same whatever frames are batched with it (the fra
 C-contiguous, the layout they have after a pipe, since numpy picks its matmul kernel by the layout), and
 every FrameTerms holds its own copy of the body with its own kinematics cache (every pose by the vectorised
 pass), so the per-frame arrays — and so the fits — are the same for any number of workers, bit for bit.
+
+Outline rays (beyond the paper, :class:`Outlines`): camera 0's rays through the outline of the person's
+foreground graze the skin, a lateral cue as sharp as a pixel where the stereo range is not (centimetres at
+4–7 m). Each ray adds one data point to its frame, the point where it comes closest to the body
+(:meth:`BodyModel.closest_on_rays`), moved there again at every re-attachment and attached by Eq. 3 like
+any other: F_t then also asks the body to touch its outline rays, no nearer and no farther. Over the nine
+sequences of ``benchmarks/tracking.py`` (seed 0), mean lower-body MPJPE 32.3 → 28.9 mm and knee RMSE
+5.6 → 4.9°, every sequence better (the sample run 42.8 → 32.0 mm, the capsule run 50.3 → 45.6). An outline
+point weighs as a cloud point: at half that weight 30.3 mm, at three times 31.5 (the treadmill 25 → 37).
 """
 
 from __future__ import annotations
@@ -31,13 +40,29 @@ MERIT_MEMORY = 3  # merit evaluations whose attachments are kept (the solver re-
 
 
 @dataclass(frozen=True)
+class Outlines:
+    """Camera 0's outline rays of T frames: ``origin`` (3,) world metres (the camera's centre) and ``rays``
+    T × (K_t, 3) unit world directions from it through the outline of the person's foreground
+    (:func:`stereo.segment.foreground_outline`); every one grazes the skin."""
+
+    origin: np.ndarray
+    rays: tuple[np.ndarray, ...]
+
+    def frames(self, frames: slice) -> Outlines:
+        """The outlines of ``frames`` only."""
+        return Outlines(self.origin, self.rays[frames])
+
+
+@dataclass(frozen=True)
 class SequenceSlice:
     """Where a problem's T clouds come from: frame t is ``clouds[start + t]`` of a sequence (shared in the
     pool before its workers were forked, :meth:`tracking.parallel.FramePool.share`), emptied where the
-    problem's own cloud is empty (the refinement drops lost frames)."""
+    problem's own cloud is empty (the refinement drops lost frames); its outline rays, if any, those of frame
+    ``start + t`` of ``outlines`` (shared there too)."""
 
     clouds: list[np.ndarray]
     start: int
+    outlines: Outlines | None = None
 
 
 def moment_normal(twists: np.ndarray, moments: np.ndarray, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,11 +91,25 @@ class FrameTerms:
     FrameTerms computes its kinematics itself, as any other would."""
 
     def __init__(self, body: BodyModel, clouds: list[np.ndarray], *, max_distance_m: float, tolerance_m: float,
-                 dofs: list[tuple[int, int]]) -> None:
+                 dofs: list[tuple[int, int]], outlines: Outlines | None = None) -> None:
         # its own kinematics cache, room for two sets of the block's poses (the solver comes back to the last
         # or the one before), every pose computed by the vectorised pass (_pose)
         self.body = body.with_empty_caches(poses=2 * len(clouds) + 2)
-        self.frames = FramePoints.of(clouds)
+        # a frame's points: its cloud, then one point per outline ray (none for a frame without points), placed
+        # on the rays by every re-attachment (_place_outline)
+        given = outlines.rays if outlines is not None else (None,) * len(clouds)
+        rays = [np.zeros((0, 3)) if r is None or not len(c) else np.asarray(r, dtype=float).reshape(-1, 3)
+                for c, r in zip(clouds, given, strict=True)]
+        self.frames = FramePoints.of([np.concatenate([c, np.zeros((len(r), 3))])
+                                      for c, r in zip(clouds, rays, strict=True)])
+        cloud_counts = np.array([len(c) for c in clouds], dtype=np.intp)
+        ray_counts = np.array([len(r) for r in rays], dtype=np.intp)
+        self._is_outline = np.repeat(np.tile([False, True], len(clouds)),
+                                     np.stack([cloud_counts, ray_counts], axis=1).reshape(-1))
+        self._outline_rows = np.flatnonzero(self._is_outline)
+        self._outline_origin = None if outlines is None else np.asarray(outlines.origin, dtype=float)
+        self._outline_rays = np.concatenate(rays) if rays else np.zeros((0, 3))
+        self._outline_counts = ray_counts
         self.max_distance_m = max_distance_m
         self.tolerance_m = tolerance_m
         self.dofs = list(dofs)
@@ -129,15 +168,19 @@ class FrameTerms:
         self._pose(global_poses, angles)
         rot, pos = self.body.bone_frames_many(global_poses, angles)
         self._counts = self._frame_of_attached = None
+        if len(self._outline_rows):
+            self._place_outline(global_poses, angles)
         known = self._merits.get(key) if key is not None else None
         if known is not None:
             self.attachment[:] = known
             self._last_rot[:], self._last_pos[:], self._attached[:] = rot, pos, True
+            self._attach_outline(global_poses, angles)
             return
         moved = np.max(np.linalg.norm(pos - self._last_pos, axis=2)
                        + 0.2 * np.linalg.norm(rot - self._last_rot, axis=(2, 3)), axis=1)
         todo = np.flatnonzero(~self._attached | (moved >= self.tolerance_m))
         if not len(todo):
+            self._attach_outline(global_poses, angles)
             return
         counts = self.frames.counts[todo]
         rows = np.arange(int(counts.sum())) + np.repeat(self.frames.starts[todo] - (np.cumsum(counts) - counts), counts)
@@ -145,6 +188,27 @@ class FrameTerms:
                                                         FramePoints(self.frames.points[rows], counts),
                                                         max_distance_m=self.max_distance_m)
         self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
+        self._attach_outline(global_poses, angles)
+
+    def _place_outline(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
+        """Each outline ray's point where it comes closest to the body at these poses (module docstring)."""
+        frame = np.repeat(np.arange(self.n_frames), self._outline_counts)
+        self.frames.points[self._outline_rows] = self.body.closest_on_rays(global_poses, angles, self._outline_origin,
+                                                                          self._outline_rays, frame)
+
+    def _attach_outline(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
+        """Eq. 3 for the outline points (just placed: the attachment of a merit evaluation, made before they
+        moved, does not hold for them), every frame's in one :meth:`BodyModel.attach_frames`."""
+        if len(self._outline_rows):
+            self.attachment[self._outline_rows] = self.body.attach_frames(
+                global_poses, angles, FramePoints(self.frames.points[self._outline_rows], self._outline_counts),
+                max_distance_m=self.max_distance_m)
+
+    @property
+    def cloud_attachment(self) -> np.ndarray:
+        """The attachment (N_clouds,) of the clouds' points alone, frame after frame (the outline points left
+        out): what a problem's own point list lines up with."""
+        return self.attachment[~self._is_outline] if len(self._outline_rows) else self.attachment
 
     def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Σ_i r_i² over each frame's attached points (Eq. 4, unscaled) and n_t, both (T_b,)."""
@@ -172,14 +236,17 @@ class FrameTerms:
 
 
 def _build(block: slice, body: BodyModel, clouds: list[np.ndarray], start: int, counts: np.ndarray,
-           max_distance_m: float, tolerance_m: float, dofs: list[tuple[int, int]]) -> FrameTerms:
+           max_distance_m: float, tolerance_m: float, dofs: list[tuple[int, int]],
+           outlines: Outlines | None = None) -> FrameTerms:
     """The FrameTerms of frames ``block`` of a problem, frame t's cloud ``clouds[start + t]`` (empty where
-    ``counts[t]`` is 0)."""
+    ``counts[t]`` is 0) and its outline rays those of frame ``start + t`` of ``outlines``."""
     frames = range(block.start, block.stop)
     own = [clouds[start + t] if counts[t] else np.zeros((0, 3)) for t in frames]
     if any(len(c) != counts[t] for c, t in zip(own, frames, strict=True)):
         raise ValueError("FrameTerms: the shared clouds are not the problem's")
-    return FrameTerms(body, own, max_distance_m=max_distance_m, tolerance_m=tolerance_m, dofs=dofs)
+    return FrameTerms(body, own, max_distance_m=max_distance_m, tolerance_m=tolerance_m, dofs=dofs,
+                      outlines=None if outlines is None else outlines.frames(slice(start + block.start,
+                                                                                   start + block.stop)))
 
 
 def _rows(values: np.ndarray, block: slice) -> np.ndarray:
@@ -206,7 +273,7 @@ def _normal(block: slice, terms: FrameTerms, g: np.ndarray, angles: np.ndarray, 
 
 
 def _attachment(block: slice, terms: FrameTerms) -> np.ndarray:
-    return terms.attachment
+    return terms.cloud_attachment
 
 
 def _nothing(block: slice, terms: FrameTerms) -> None:
@@ -229,19 +296,23 @@ class FrameBlocks:
     instead of receiving them; the problem's own ``clouds`` otherwise."""
 
     def __init__(self, body: BodyModel, clouds: list[np.ndarray], *, max_distance_m: float, tolerance_m: float,
-                 dofs: list[tuple[int, int]], pool: FramePool | None = None, source: SequenceSlice | None = None
-                 ) -> None:
+                 dofs: list[tuple[int, int]], pool: FramePool | None = None, source: SequenceSlice | None = None,
+                 outlines: Outlines | None = None) -> None:
         self.pool = pool if pool is not None else FramePool(workers=0)
         self.counts = np.array([len(c) for c in clouds], dtype=np.intp)
         self.blocks = split_frames(self.counts, self.pool.parts)
         self._open = True
         self._pending: tuple | None = None  # a re-attachment not yet sent (reattach)
-        if source is not None and self.pool.workers and len(self.blocks) > 1 and self.pool.is_shared(source.clouds):
-            sequence, start = source.clouds, source.start
+        if outlines is not None and len(outlines.rays) != len(clouds):
+            raise ValueError(f"FrameBlocks: {len(outlines.rays)} frames of outline rays for {len(clouds)} clouds")
+        if (source is not None and self.pool.workers and len(self.blocks) > 1 and self.pool.is_shared(source.clouds)
+                and (outlines is None) == (source.outlines is None)
+                and (source.outlines is None or self.pool.is_shared(source.outlines))):
+            sequence, start, rays = source.clouds, source.start, source.outlines
         else:
-            sequence, start = clouds, 0
+            sequence, start, rays = clouds, 0, outlines
         self._handle: Shared = self.pool.build(_build, self.blocks, body, sequence, start, self.counts,
-                                               max_distance_m, tolerance_m, dofs)
+                                               max_distance_m, tolerance_m, dofs, rays)
 
     @property
     def here(self) -> FrameTerms | None:
@@ -285,7 +356,7 @@ class FrameBlocks:
         if not self.blocks:
             return np.zeros(0, dtype=np.intp)
         attachments = self._run(_attachment)
-        return self.here.attachment if len(self.blocks) == 1 else join_blocks(attachments)
+        return self.here.cloud_attachment if len(self.blocks) == 1 else join_blocks(attachments)
 
     def close(self) -> None:
         """Free the blocks (here and in the workers)."""

@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from tracking.body import BodyModel, FramePoints
-from tracking.frame_terms import FrameBlocks, MeritKeys, SequenceSlice
+from tracking.frame_terms import FrameBlocks, MeritKeys, Outlines, SequenceSlice
 from tracking.frame_terms import moment_normal as _moment_normal
 from tracking.motion_model import MotionModel
 from tracking.parallel import FramePool
@@ -201,7 +201,8 @@ class _HeldFrames:
     # -- residuals -------------------------------------------------------------------------------------
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Every attached point's residual √(w_t/n_t)·(f − C) (Eq. 4), frame after frame, then the prior rows
-        (the attachment gathered from the blocks: for checks; the solver takes :meth:`reduced_residuals`)."""
+        (the attachment gathered from the blocks: for checks; the solver takes :meth:`reduced_residuals`; the
+        points of the clouds only, not those of outline rays)."""
         g, angles = self._poses(x)
         return _point_residuals(self.body, g, angles, self._points, self._terms.attachment(), self.frame_weights,
                                 self._prior_residuals(x))
@@ -259,14 +260,16 @@ class _HeldFrames:
 class SequenceProblem(_HeldFrames):
     """Eq. 7 over T frames. x = [G (T·6), μ (T), α (W·m)], ``window[t]`` the α block of frame t.
 
-    Steady style: W = 1 (Eq. 8). Variable style: W > 1 (Eq. 10).
+    Steady style: W = 1 (Eq. 8). Variable style: W > 1 (Eq. 10). ``outlines``: camera 0's outline rays of
+    the frames, each one more data point of its frame (:mod:`tracking.frame_terms`).
     """
 
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
                  *, priors: PriorWeights | None = None, max_distance_m: float = 0.1,
                  reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None,
                  style_breaks: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
-                 pool: FramePool | None = None, source: SequenceSlice | None = None) -> None:
+                 pool: FramePool | None = None, source: SequenceSlice | None = None,
+                 outlines: Outlines | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -282,7 +285,7 @@ class SequenceProblem(_HeldFrames):
         # the data terms, block by block where they are evaluated (pool: in its workers too; source: where
         # they take their clouds from, see FrameBlocks); close() frees them
         self._terms = FrameBlocks(body, self.clouds, max_distance_m=max_distance_m, tolerance_m=reattach_tolerance_m,
-                                  dofs=self.dofs, pool=pool, source=source)
+                                  dofs=self.dofs, pool=pool, source=source, outlines=outlines)
         self._keys = MeritKeys()
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
         # style_breaks (W − 1,) bool: no style smoothness between windows w and w + 1 (an activity change)
@@ -427,7 +430,7 @@ class SequenceRefineProblem(_HeldFrames):
                  *, stiffness: float, smoothness: float, priors: PriorWeights | None = None,
                  max_distance_m: float = 0.1, reattach_tolerance_m: float = 0.003,
                  frame_weights: np.ndarray | None = None, pool: FramePool | None = None,
-                 source: SequenceSlice | None = None) -> None:
+                 source: SequenceSlice | None = None, outlines: Outlines | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -439,7 +442,7 @@ class SequenceRefineProblem(_HeldFrames):
         self.max_distance_m = max_distance_m
         self.reattach_tolerance_m = reattach_tolerance_m
         self._terms = FrameBlocks(body, self.clouds, max_distance_m=max_distance_m, tolerance_m=reattach_tolerance_m,
-                                  dofs=self.dofs, pool=pool, source=source)  # as in SequenceProblem
+                                  dofs=self.dofs, pool=pool, source=source, outlines=outlines)  # as in SequenceProblem
         self._keys = MeritKeys()
         self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).tocsr()

@@ -30,7 +30,9 @@ Steps (:func:`track_sequence`):
    (:func:`refine_frames`).
 
 Steps 2–3 use a body whose field is softened when the clouds are noisy (``TrackerOptions.range_noise_m``,
-:func:`field_sharpness_for`); step 1's searches and step 4 the shape's own sharp field.
+:func:`field_sharpness_for`); step 1's searches and step 4 the shape's own sharp field. Given camera 0's
+outline rays (``TrackerOptions.outline_rays``), the batch fits of step 3 and the refinement keep the body
+grazing them (:mod:`tracking.frame_terms`, :class:`Outlines`): the lateral cue the range noise lacks.
 
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
@@ -48,7 +50,7 @@ from threadpoolctl import threadpool_limits
 
 from stereo.errors import InputError
 from tracking.body import BodyModel, BodyShape
-from tracking.frame_terms import SequenceSlice
+from tracking.frame_terms import Outlines, SequenceSlice
 from tracking.motion_model import MotionModel
 from tracking.parallel import FramePool, LocalOnly
 from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
@@ -119,6 +121,10 @@ class TrackerOptions:
     # the range noise σ (m) of the person's points, when known (the stereo's, from the rig and the distance):
     # the body's field is softened for noisy clouds (field_sharpness_for); None: the shape's own sharpness
     range_noise_m: float | None = None
+    # per frame, unit world directions (K_t, 3) from ``viewpoint`` (camera 0's centre) through the outline of the
+    # person's foreground in camera 0 (app.pipeline.compute_clouds): rays that graze the skin, held by the batch
+    # fits and the refinement (tracking.frame_terms, Outlines); None: the clouds alone
+    outline_rays: tuple[np.ndarray, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -512,13 +518,13 @@ def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
 def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
               phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions,
               prior_coefficients: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
-              pool: FramePool | None = None, source: SequenceSlice | None = None
+              pool: FramePool | None = None, source: SequenceSlice | None = None, outlines: Outlines | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start; prior_coefficients (T, m):
     the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters.
     ``pool``: the frames' data terms evaluated in its processes too, each block's kept there
     (:class:`tracking.frame_terms.FrameBlocks`; ``source``: where in the shared sequence the chunk's clouds
-    are); the result is the same without it."""
+    are); the result is the same without it. ``outlines``: the chunk's outline rays (:class:`Outlines`)."""
     t_count = len(clouds)
     window = _windows(t_count, style, options.window_frames)
     means, breaks = None, None
@@ -528,7 +534,8 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
         breaks = np.any(np.abs(np.diff(means, axis=0)) > 1e-9, axis=1)
     with SequenceProblem(body, model, clouds, window, priors=options.priors,
                          max_distance_m=options.max_distance_m, coefficient_means=means,
-                         style_breaks=breaks, frame_weights=frame_weights, pool=pool, source=source) as problem:
+                         style_breaks=breaks, frame_weights=frame_weights, pool=pool, source=source,
+                         outlines=outlines) as problem:
         coefficients = np.asarray(coefficients, dtype=float)
         if coefficients.ndim == 1:
             alpha_w = np.tile(coefficients, (problem.n_windows, 1))
@@ -586,6 +593,25 @@ def field_sharpness_for(range_noise_m: float | None, shape: BodyShape | None = N
     return float(min(sharpness, max(MIN_SHARPNESS_PER_M, NOISE_SHARPNESS / range_noise_m)))
 
 
+def outlines_of(options: TrackerOptions, t_count: int) -> Outlines | None:
+    """``options.outline_rays`` as :class:`Outlines` from ``options.viewpoint``; None without them.
+    InputError unless one (K_t, 3) array of finite directions per frame, and a viewpoint."""
+    if options.outline_rays is None:
+        return None
+    if options.viewpoint is None:
+        raise InputError("outline_rays: needs the viewpoint they start from (TrackerOptions.viewpoint)")
+    if len(options.outline_rays) != t_count:
+        raise InputError(f"outline_rays: expected {t_count} frames, found {len(options.outline_rays)}")
+    rays = []
+    for t, r in enumerate(options.outline_rays):
+        r = np.asarray(r, dtype=float)
+        if r.ndim != 2 or r.shape[1] != 3 or not np.all(np.isfinite(r)):
+            raise InputError(f"outline_rays: frame {t}: expected finite (K, 3) directions, found shape {r.shape}")
+        norm = np.linalg.norm(r, axis=1, keepdims=True)
+        rays.append(r[norm[:, 0] > 0] / norm[norm[:, 0] > 0])
+    return Outlines(np.asarray(options.viewpoint, dtype=float), tuple(rays))
+
+
 def prepare(clouds: list[np.ndarray], fps: float, model: MotionModel, options: TrackerOptions,
             pool: FramePool | None = None) -> tuple[list[np.ndarray], Initialisation, BodyModel, dict[str, float]]:
     """What every tracking method starts from: the seeded point subsets, the initialisation (step 1), the
@@ -622,7 +648,14 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
                       progress: ProgressCallback, pool: FramePool) -> Track:
     """Steps 1–4 of the module docstring, the per-frame work shared out in ``pool``."""
     progress("initialisation", 0, 1)
+    outlines = outlines_of(options, len(clouds))
     clouds, init, body, timings = prepare(clouds, fps, model, options, pool)
+    if outlines is not None:
+        # none where the person was not found (a stray blob's outline); the batch fits' and the refinement's
+        # blocks take their frames' rays from the shared copy
+        outlines = Outlines(outlines.origin, tuple(r[:0] if lost else r
+                                                   for r, lost in zip(outlines.rays, init.lost, strict=True)))
+        pool.share(outlines)
     progress("initialisation", 1, 1)
     clock = time.perf_counter()
     g, it_recursive = recursive_global_pose(body, model, clouds, init, options, progress, "global pose", pool)
@@ -646,7 +679,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     one_activity = len(set(model.classify(alpha))) == 1
     if one_activity:
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
-                                   prior_coefficients=prior_alpha, progress=progress, pool=pool)
+                                   prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines)
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
         progress("proportions", 0, 1)
@@ -663,10 +696,11 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         log.info("segment scales %s", np.round(np.exp(log_scales), 3))
         if one_activity and options.style == "steady":
             g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
-                                       prior_coefficients=prior_alpha, progress=progress, pool=pool)
+                                       prior_coefficients=prior_alpha, progress=progress, pool=pool,
+                                       outlines=outlines)
     if options.style == "variable":
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
-                                   prior_coefficients=prior_alpha, progress=progress, pool=pool)
+                                   prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
     if options.refine_stiffness > 0:
@@ -677,7 +711,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         # 6 m away 56.4 → 53.9, 320×240 60.8 → 57.1, the capsule run 52.0 → 50.7, walk → run 45.7 → 43.6)
         body = body.resized(body.skeleton, replace(body.shape, field_sharpness_per_m=BodyShape().field_sharpness_per_m))
         g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress,
-                                                       pool)
+                                                       pool, outlines)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
     activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
@@ -712,17 +746,21 @@ def _frame_weights(options: TrackerOptions, t_count: int, frames: slice) -> np.n
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
                 alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
                 prior_coefficients: np.ndarray | None = None, progress: ProgressCallback = _no_progress,
-                pool: FramePool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                pool: FramePool | None = None, outlines: Outlines | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m).
     prior_coefficients (T, m): see :func:`batch_fit`; ``pool``: each chunk's data terms shared out in it,
-    its workers taking their frames from ``clouds`` (shared in it by :func:`prepare`)."""
+    its workers taking their frames from ``clouds`` (shared in it by :func:`prepare`); ``outlines``: the
+    sequence's outline rays (shared there too), or None."""
     progress(f"batch {style}", 0, len(clouds))
     g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
         sl = slice(start, stop)
         g_c, mu_c, a_c, its = batch_fit(body, model, clouds[sl], g[sl], mu[sl], alpha[sl], style, options,
                                         None if prior_coefficients is None else prior_coefficients[sl],
-                                        _frame_weights(options, len(clouds), sl), pool, SequenceSlice(clouds, start))
+                                        _frame_weights(options, len(clouds), sl), pool,
+                                        SequenceSlice(clouds, start, outlines),
+                                        None if outlines is None else outlines.frames(sl))
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
         # keep phases continuous across chunks: shift the chunk by whole cycles to match
@@ -735,7 +773,8 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
 
 def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
                   lost: np.ndarray, options: TrackerOptions, progress: ProgressCallback = _no_progress,
-                  pool: FramePool | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+                  pool: FramePool | None = None, outlines: Outlines | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, int]:
     """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
     Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
@@ -743,7 +782,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     (:class:`SequenceRefineProblem`), started from the batch solution, so the PCA space no longer caps the
     accuracy (e.g. ankle flexion, style details) while the motion model still holds the legs where the data
     is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
-    the largest iteration count. ``pool``: as in :func:`_batch_pass` (the same result without it).
+    the largest iteration count. ``pool``, ``outlines``: as in :func:`_batch_pass` (the same result without
+    the pool).
     """
     progress("refinement", 0, len(clouds))
     g, theta = g.copy(), theta.copy()
@@ -756,7 +796,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
                                    smoothness=options.refine_smoothness, priors=options.priors,
                                    max_distance_m=options.max_distance_m,
                                    frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
-                                   source=SequenceSlice(sequence, start)) as problem:
+                                   source=SequenceSlice(sequence, start, outlines),
+                                   outlines=None if outlines is None else outlines.frames(sl)) as problem:
             x = problem.pack(g[sl], theta[sl])
             problem.reattach(x)
             result = levenberg_marquardt(problem.reduced_residuals, None, x,
@@ -829,7 +870,10 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
             if not (rms[t] <= options.divergence_m) or attached[t] < options.min_inlier_ratio * len(clouds[t]):
                 f.append("diverged")
         flags.append(tuple(f))
-    settings = {k: v for k, v in options.__dict__.items() if k not in ("priors", "skeleton")}
+    settings = {k: v for k, v in options.__dict__.items() if k not in ("priors", "skeleton", "outline_rays")}
+    # the outline rays by their count per frame (the batch fits' and the refinement's; None: none given)
+    settings["outline_rays_per_frame"] = (None if options.outline_rays is None
+                                          else [len(r) for r in options.outline_rays])
     settings["skeleton"] = "given" if options.skeleton is not None else "generic, scaled to the stature"
     settings["priors"] = dict(options.priors.__dict__)
     settings["field_sharpness_per_m"] = round(field_sharpness_for(options.range_noise_m), 3)  # the batch fit's

@@ -14,6 +14,7 @@ from app.pipeline import (
     PARTIAL_VIEW_WEIGHT,
     compute_clouds,
     flag_partial_views,
+    json_summary,
     run_summary,
     weigh_partial_views,
     with_stereo_findings,
@@ -106,3 +107,32 @@ def test_nobody_in_any_frame_is_one_clear_error(tmp_path: Path, capfd) -> None:
     assert lines[0].startswith("strider: error: ") and "no person found in any of the 3 frames" in lines[0]
     assert str(folder) in lines[0]
     assert [p.name for p in tmp_path.iterdir()] == ["empty"]  # neither OUT nor a hidden partial
+
+
+def test_outline_rays_graze_the_person_and_reach_the_tracker(tmp_path: Path) -> None:
+    import json
+
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from stereo.rig import read_rig_yaml
+    from tracking.tracker import TrackerOptions
+
+    folder = cut_sample(tmp_path / "walk3", 3)
+    clouds, rig, summary = compute_clouds(folder, quiet=True)
+    centre = read_rig_yaml(folder / "rig.yaml").cameras[0].center_world
+    assert len(summary["outline_rays"]) == 3
+    for cloud, rays in zip(clouds, summary["outline_rays"], strict=True):
+        assert 150 < len(rays) <= 400
+        np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0, atol=1e-9)
+        # each ray passes the person's cloud: the nearest point to its closest approach lies within a few cm
+        along = (cloud - centre) @ rays.T                                          # (N, K)
+        tree = cKDTree(cloud)
+        reach = np.median(along, axis=0)
+        gap, _ = tree.query(centre + reach[:, None] * rays)
+        assert np.median(gap) < 0.05, np.median(gap)
+    text = json.dumps(json_summary(summary))  # track.json keeps their counts only
+    assert "outline_rays_per_frame" in text and '"outline_rays"' not in text
+    told = with_stereo_findings(TrackerOptions(viewpoint=tuple(centre)), 3, summary)
+    assert [len(r) for r in told.outline_rays] == [len(r) for r in summary["outline_rays"]]
+    assert with_stereo_findings(TrackerOptions(), 3, summary).outline_rays is None   # no viewpoint, no rays

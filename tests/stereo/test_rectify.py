@@ -117,3 +117,18 @@ def test_a_skewed_pair_keeps_camera0s_whole_view() -> None:
     ui, vi, ri = uu.astype(int), vv.astype(int), (uu - d).astype(int)
     np.testing.assert_allclose(np.stack([lx[vi, ui], ly[vi, ui]], 1), a.project(x_world), atol=0.05)
     np.testing.assert_allclose(np.stack([rx[vi, ri], ry[vi, ri]], 1), b.project(x_world), atol=0.05)
+
+
+def test_pixel_rays_invert_the_projection(rig) -> None:
+    # with lens distortion: the ray through a point's pixel points at the point
+    cam = rig.cameras[1]
+    rng = np.random.default_rng(4)
+    points = cam.center_world + rng.normal(size=(200, 3)) * [0.6, 0.6, 0.6] + 3.0 * cam.R[2]
+    px = cam.project(points)
+    inside = (px[:, 0] > 0) & (px[:, 0] < cam.width) & (px[:, 1] > 0) & (px[:, 1] < cam.height)
+    rays = cam.pixel_rays(px[inside])
+    towards = points[inside] - cam.center_world
+    towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0, atol=1e-12)
+    assert np.max(np.linalg.norm(rays - towards, axis=1)) < 1e-6
+    assert cam.pixel_rays(np.zeros((0, 2))).shape == (0, 3)

@@ -14,6 +14,7 @@ from stereo.segment import (
     effective_threshold,
     exposure_gain,
     foreground_mask,
+    foreground_outline,
     mask_roi,
     median_background,
     sample_indices,
@@ -204,3 +205,28 @@ def test_touches_border() -> None:
     m[:] = False
     m[99, 10:60] = True  # the bottom row (feet cut off)
     assert touches_border(m)
+
+
+def test_the_outline_is_the_largest_blobs_edge_thinned_and_off_the_border() -> None:
+    mask = np.zeros((120, 160), dtype=bool)
+    v, u = np.mgrid[:120, :160]
+    mask[(u - 60) ** 2 + (v - 60) ** 2 <= 30 ** 2] = True   # the person
+    mask[5:9, 140:144] = True                                 # a stray blob
+    mask[100:, 120:] = True                                   # a blob cut by the image's edge, smaller
+    px = foreground_outline(mask, max_pixels=10_000)
+    radius = np.hypot(px[:, 0] - 60, px[:, 1] - 60)
+    # the disk's rim only, half a pixel out from its edge pixels: between the last pixel in and the first out
+    assert np.all((radius > 29.0) & (radius < 31.0)), (radius.min(), radius.max())
+    assert abs(np.mean(radius) - 30.3) < 0.3, np.mean(radius)
+    near = [mask[np.floor(px[:, 1] + dv).astype(int), np.floor(px[:, 0] + du).astype(int)]
+            for du in (0.0, 0.5) for dv in (0.0, 0.5)]
+    assert np.logical_or.reduce(near).all()                          # each half a pixel from one of the mask
+    assert 150 < len(px) < 260                                                      # ≈ 2π·30 on a grid
+    thinned = foreground_outline(mask, max_pixels=40)
+    assert 30 <= len(thinned) <= 40 and set(map(tuple, thinned)) <= set(map(tuple, px))
+    # a blob reaching the edge keeps only its outline inside the picture
+    edge = np.zeros((50, 50), dtype=bool)
+    edge[20:, 10:30] = True
+    out = foreground_outline(edge)
+    assert len(out) and out[:, 1].max() < 48
+    assert foreground_outline(np.zeros((20, 20), dtype=bool)).shape == (0, 2)

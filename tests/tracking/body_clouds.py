@@ -30,6 +30,39 @@ def visible_cloud(body, g, angles, rng, viewpoint, n=2500, noise_m=0.01):
     return pts + rng.normal(scale=noise_m, size=pts.shape)
 
 
+def outline_rays(body, g, angles, viewpoint, step_rad=0.003, max_rays=400):
+    """Unit directions (≤ max_rays, 3) from ``viewpoint`` through the outline of the body's silhouette, as
+    camera 0's foreground outline gives them: rays on a grid of ``step_rad`` about the line of sight to the
+    root cast onto the skin mesh (Open3D), the hitting rays with a missing 4-neighbour, evenly thinned."""
+    import open3d as o3d
+
+    mesh = body.skin_mesh(g, angles, voxel_m=0.01)
+    tmesh = o3d.t.geometry.TriangleMesh()
+    tmesh.vertex.positions = o3d.core.Tensor(mesh.vertices.astype(np.float32))
+    tmesh.triangle.indices = o3d.core.Tensor(mesh.triangles.astype(np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(tmesh)
+    viewpoint = np.asarray(viewpoint, dtype=float)
+    ahead = np.array([g[0], g[1], 0.9]) - viewpoint
+    ahead /= np.linalg.norm(ahead)
+    right = np.cross(ahead, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, ahead)
+    span = np.arange(-0.35, 0.35, step_rad)
+    x, y = np.meshgrid(span, span)
+    rays = ahead + x[..., None] * right + y[..., None] * up
+    rays /= np.linalg.norm(rays, axis=2, keepdims=True)
+    cast = np.concatenate([np.broadcast_to(viewpoint, rays.shape), rays], axis=2).reshape(-1, 6)
+    hit = np.isfinite(scene.cast_rays(o3d.core.Tensor(cast.astype(np.float32)))["t_hit"].numpy()).reshape(x.shape)
+    # between each hitting ray and a missing 4-neighbour: where the silhouette's edge lies
+    pairs = [(hit[:, :-1] & ~hit[:, 1:], rays[:, :-1], rays[:, 1:]),
+             (~hit[:, :-1] & hit[:, 1:], rays[:, 1:], rays[:, :-1]),
+             (hit[:-1] & ~hit[1:], rays[:-1], rays[1:]), (~hit[:-1] & hit[1:], rays[1:], rays[:-1])]
+    edge = np.concatenate([0.5 * (a[m] + b[m]) for m, a, b in pairs])
+    edge /= np.linalg.norm(edge, axis=1, keepdims=True)
+    return edge[::-(-len(edge) // max_rays)] if len(edge) else edge
+
+
 def model_sequence(counts, *, height_m, seed, travel_m, root_z_m, heading, phase0, phase_step):
     """Frames of the generic skeleton (scaled to ``height_m``) posed by the multi model's mean style of its
     first two cycles at phases phase0 + phase_step·t, the root moving ``travel_m`` along x at ``root_z_m`` with
@@ -69,15 +102,19 @@ def turned(motion, yaw):
     return replace(motion, root_positions=motion.root_positions @ axis_rotation(2, yaw).T, rotations=rotations)
 
 
-def _dressed_and_seen(motion, viewpoint, n, seed):
+def _dressed_and_seen(motion, viewpoint, n, seed, outlines=False):
     """``motion`` moved 1.5 m along +Y, dressed in the soft-object body on its own skeleton and seen from
-    ``viewpoint`` (:func:`visible_cloud`, ≤ n points a frame): clouds, true joints (T, J, 3), joint names."""
+    ``viewpoint`` (:func:`visible_cloud`, ≤ n points a frame): clouds, true joints (T, J, 3), joint names;
+    with ``outlines``, then the outline rays of every frame (:func:`outline_rays`)."""
     g, angles = motion.global_poses(), motion.rotations
     g[:, :2] += [0.0, 1.5]
     body = BodyModel(motion.skeleton)
     rng = np.random.default_rng(seed)
     clouds = [visible_cloud(body, g[t], angles[t], rng, viewpoint, n=n) for t in range(motion.n_frames)]
     _, truth = forward_kinematics(motion.skeleton, g, angles)
+    if outlines:
+        rays = tuple(outline_rays(body, g[t], angles[t], viewpoint) for t in range(motion.n_frames))
+        return clouds, truth, motion.skeleton.names, rays
     return clouds, truth, motion.skeleton.names
 
 
@@ -88,6 +125,12 @@ def sampled_transition(first, second, frames, blend_at, viewpoint, n, fps=14.0, 
     seq = synth_motion(load_clip(MOCAP_DIR / first), fps=fps, frames=frames, other=load_clip(MOCAP_DIR / second),
                        blend_at=blend_at, blend_frames=blend_frames)
     return (*_dressed_and_seen(seq.motion, viewpoint, n, seed=12), seq.activity)
+
+
+def sampled_walk_outlines(frames, viewpoint, fps=14.0):
+    """The outline rays (T × (K_t, 3)) of :func:`sampled_walk`'s frames seen from ``viewpoint``."""
+    seq = synth_motion(load_clip(MOCAP_DIR / "07" / "07_03.bvh"), fps=fps, frames=frames, start_s=0.4)
+    return _dressed_and_seen(shape_path(seq.motion), viewpoint, 1, seed=11, outlines=True)[3]
 
 
 def sampled_walk(frames, viewpoint, n, fps=14.0, treadmill=False, yaw=0.0, turn_deg=0.0):

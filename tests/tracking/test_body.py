@@ -234,3 +234,21 @@ def test_blocked_products_and_empty_inputs():
     far = np.full((4, 3), 10.0, dtype=np.float32)
     att = body.attach(g, angles, far)
     assert np.all(att == -1) and body.objective(g, angles, far, att) == 0.0
+
+
+def test_closest_on_rays_finds_where_the_field_peaks_along_each_ray(walk):
+    # brute force: the largest primitive exponent −a_i(|u_i|² − 1) sampled every millimetre along the ray
+    body, g, a, mesh, points, _ = walk
+    rng = np.random.default_rng(5)
+    origin = np.array([3.0, -2.0, 1.2])
+    aim = points[rng.choice(len(points), 30)] + rng.normal(scale=0.05, size=(30, 3))
+    rays = (aim - origin) / np.linalg.norm(aim - origin, axis=1, keepdims=True)
+    found = body.closest_on_rays(g[None], a[None], origin, rays, np.zeros(30, dtype=int))
+    np.testing.assert_allclose(np.cross(found - origin, rays), 0.0, atol=1e-9)   # on its ray
+    rot, pos, _, _ = body._kinematics(g, a)
+    s, so = body._prim_transforms(rot, pos)
+    reach = np.arange(0.1, 8.0, 0.001)
+    for ray, point in zip(rays, found, strict=True):
+        u = np.einsum("pij,nj->npi", s[:-1], origin + reach[:, None] * ray) - so[:-1]
+        exponent = (-body._a[:-1] * (np.einsum("npi,npi->np", u, u) - 1.0)).max(axis=1)
+        assert abs(reach[np.argmax(exponent)] - np.linalg.norm(point - origin)) < 0.002

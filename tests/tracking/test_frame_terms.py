@@ -8,7 +8,7 @@ import body_clouds
 import numpy as np
 import pytest
 
-from tracking.frame_terms import FrameBlocks, SequenceSlice
+from tracking.frame_terms import FrameBlocks, Outlines, SequenceSlice
 from tracking.parallel import FramePool, Shared
 from tracking.problem import SequenceProblem, SequenceRefineProblem, model_dofs
 
@@ -129,3 +129,64 @@ def test_a_released_share_is_forgotten_here_and_in_the_workers(pool):
     assert pool.is_shared(data) and [len(k) for k in pool.worker_keys()] == [len(k) + 1 for k in before]
     pool.release(handle)
     assert not pool.is_shared(data) and pool.worker_keys() == before
+
+
+ORIGIN = np.array([3.0, -2.0, 1.2])
+
+
+def _outlines(clouds, seed=9):
+    """Rays from ORIGIN past some of each frame's points (a few centimetres aside): T × (K_t, 3)."""
+    rng = np.random.default_rng(seed)
+    rays = []
+    for c in clouds:
+        aim = c[rng.choice(len(c), 40)] + rng.normal(scale=0.03, size=(40, 3))
+        rays.append((aim - ORIGIN) / np.linalg.norm(aim - ORIGIN, axis=1, keepdims=True))
+    return Outlines(ORIGIN, tuple(rays))
+
+
+def test_outline_rays_in_two_processes_are_the_one_process_problem(walk, pool):
+    # a chunk from frame 2 on, its blocks built from the shared sequence and its shared outlines in the worker
+    model, body, clouds, g, mu, alpha = walk
+    outlines = _outlines(clouds)
+    pool.share(clouds)
+    pool.share(outlines)
+    chunk = slice(2, 7)
+    results = []
+    for p in (None, pool):
+        with SequenceProblem(body, model, clouds[chunk], np.array([0, 0, 1, 1, 1]), pool=p,
+                             source=SequenceSlice(clouds, 2, outlines), outlines=outlines.frames(chunk)) as problem:
+            x = problem.pack(g[chunk], mu[chunk], np.stack([alpha, alpha + 0.1]))
+            problem.reattach(x)
+            results.append(_evaluations(problem, [x, x + 1e-3, x - 2e-3]))
+            # the attachments gathered line up with the clouds (the outline points are the blocks' own)
+            assert [len(a) for a in problem.attachments] == [len(c) for c in clouds[chunk]]
+    _assert_same(*results)
+    with SequenceProblem(body, model, clouds, np.zeros(7, dtype=int)) as plain:
+        x = plain.pack(g, mu, alpha[None])
+        plain.reattach(x)
+        without = plain.reduced_residuals(x)
+    with SequenceProblem(body, model, clouds, np.zeros(7, dtype=int), outlines=outlines) as held:
+        held.reattach(x)
+        assert not np.allclose(held.reduced_residuals(x)[:7], without[:7])  # the rays count
+
+
+def test_outline_points_ride_their_rays_to_where_they_pass_the_body(walk):
+    model, body, clouds, g, mu, alpha = walk
+    outlines = _outlines(clouds[:3])
+    dofs = model_dofs(model, body.skeleton)
+    angles = model.joint_angles(model.theta(mu[:3], alpha), body.skeleton)
+    with FrameBlocks(body, clouds[:3], max_distance_m=0.1, tolerance_m=0.003, dofs=dofs, outlines=outlines) as blocks:
+        for shift in (0.0, 0.05):  # placed again at every re-attachment, wherever the body went
+            moved = g[:3] + [shift, 0, 0, 0, 0, 0]
+            blocks.reattach(moved, angles)
+            blocks.sums(moved, angles)  # the pending re-attachment done
+            terms = blocks.here
+            held = terms.frames.points[terms._outline_rows]
+            rays = np.concatenate(outlines.rays)
+            np.testing.assert_allclose(np.cross(held - ORIGIN, rays), 0.0, atol=1e-9)
+            frame = np.repeat(np.arange(3), [len(r) for r in outlines.rays])
+            np.testing.assert_allclose(held, body.closest_on_rays(moved, angles, ORIGIN, rays, frame))
+            expected = np.concatenate([body.attach(moved[t], angles[t], held[frame == t]) for t in range(3)])
+            np.testing.assert_array_equal(terms.attachment[terms._outline_rows], expected)
+    with pytest.raises(ValueError, match="outline rays"):
+        FrameBlocks(body, clouds[:3], max_distance_m=0.1, tolerance_m=0.003, dofs=dofs, outlines=_outlines(clouds))

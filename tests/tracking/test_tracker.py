@@ -157,3 +157,42 @@ def test_noisy_clouds_track_better_with_the_field_softened(walk):
     # when written (session 5): 30.6 mm / 6.45° with the shape's field, 28.6 mm / 2.93° softened
     assert told.mpjpe_lower < min(0.031, untold.mpjpe_lower - 0.001), (told.summary_line(), untold.summary_line())
     assert np.rad2deg(told.knee_rmse) < min(4.0, np.rad2deg(untold.knee_rmse) - 2.0), told.summary_line()
+
+
+def test_outline_rays_hold_the_noisy_walk(walk):
+    # the noisy walk above (6 cm along the rays, the field softened), now with the rays through the outline of
+    # its silhouette seen from the sensor (tracking.frame_terms): sharp sideways where the range is not
+    clouds, truth, names, _ = walk
+    rng = np.random.default_rng(3)
+    noisy = []
+    for c in clouds:  # and 2 cm sideways, as stereo's windows blur the range across the silhouette
+        ray = (c - VIEWPOINT) / np.linalg.norm(c - VIEWPOINT, axis=1, keepdims=True)
+        noisy.append(c + ray * rng.normal(scale=0.06, size=(len(c), 1)) + rng.normal(scale=0.02, size=c.shape))
+    rays = body_clouds.sampled_walk_outlines(len(clouds), VIEWPOINT)
+    assert all(100 < len(r) <= 400 for r in rays)
+    results = {}
+    for outlined in (False, True):
+        options = TrackerOptions(viewpoint=tuple(VIEWPOINT), range_noise_m=0.06,
+                                 outline_rays=rays if outlined else None)
+        track = track_sequence(noisy, 14.0, load_motion_model("multi"), options)
+        results[outlined] = evaluate(track.joint_positions, track.skeleton.names, truth, names)
+        assert track.settings["outline_rays_per_frame"] == ([len(r) for r in rays] if outlined else None)
+    # when written (session 6): 27.6 mm / 2.33° with the outline rays, 31.8 mm / 2.99° without
+    assert results[True].mpjpe_lower < results[False].mpjpe_lower - 0.002, (results[True].summary_line(),
+                                                                             results[False].summary_line())
+
+
+def test_outline_rays_need_a_viewpoint_and_one_set_per_frame():
+    from stereo.errors import InputError
+    from tracking.tracker import outlines_of
+
+    rays = (np.array([[0.0, 1.0, 0.0]]), np.array([[0.0, 2.0, 0.0], [1.0, 0.0, 0.0]]))
+    held = outlines_of(TrackerOptions(viewpoint=(0.0, 0.0, 1.0), outline_rays=rays), 2)
+    np.testing.assert_allclose(held.rays[1], [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])   # unit directions
+    assert outlines_of(TrackerOptions(), 2) is None
+    with pytest.raises(InputError, match="viewpoint"):
+        outlines_of(TrackerOptions(outline_rays=rays), 2)
+    with pytest.raises(InputError, match="expected 3 frames"):
+        outlines_of(TrackerOptions(viewpoint=(0.0, 0.0, 1.0), outline_rays=rays), 3)
+    with pytest.raises(InputError, match="frame 1"):
+        outlines_of(TrackerOptions(viewpoint=(0.0, 0.0, 1.0), outline_rays=(rays[0], np.array([np.nan] * 3))), 2)
