@@ -38,6 +38,7 @@ from app.export import read_joints_csv  # noqa: E402
 from app.pipeline import compute_clouds, with_stereo_findings  # noqa: E402
 from app.synth_scene import camera_rays  # noqa: E402
 from app.synth_truth import load_truth  # noqa: E402
+from benchmarks.readme_table import write_table  # noqa: E402
 from tracking.body_mesh import SkinMesh  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.motion_model import load_motion_model  # noqa: E402
@@ -160,16 +161,7 @@ def main() -> int:
     text = "\n".join(table)
     print(text)
     if not args.no_readme:
-        readme = ROOT / "benchmarks/README.md"
-        body = readme.read_text()
-        block = f"{MARKER}\n{text}\n{MARKER}"
-        if body.count(MARKER) >= 2:
-            start = body.index(MARKER)
-            end = body.index(MARKER, start + len(MARKER)) + len(MARKER)
-            body = body[:start] + block + body[end:]
-        else:
-            body += f"\n## Depth bias (`benchmarks/depth_bias.py`)\n\n{block}\n"
-        readme.write_text(body)
+        write_table(MARKER, text, "## Depth bias\n\n`.venv/bin/python -P benchmarks/depth_bias.py`")
     return 0
 
 

@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
 from app.pipeline import compute_clouds, with_stereo_findings  # noqa: E402
+from benchmarks.readme_table import write_table  # noqa: E402
 from tracking.cycles import all_cycles, cycles_from_clips  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.model_files import shipped_clips  # noqa: E402
@@ -156,17 +157,7 @@ def main() -> int:
     text = "\n".join(table)
     print(text)
     if not args.no_readme and not args.quick:
-        readme = ROOT / "benchmarks/README.md"
-        body = readme.read_text() if readme.exists() else ""
-        marker = "<!-- tracking-table -->"
-        block = f"{marker}\n{text}\n{marker}"
-        if body.count(marker) >= 2:
-            start = body.index(marker)
-            end = body.index(marker, start + len(marker)) + len(marker)
-            body = body[:start] + block + body[end:]
-        else:
-            body += f"\n## Tracking\n\n`.venv/bin/python benchmarks/tracking.py`\n\n{block}\n"
-        readme.write_text(body)
+        write_table("<!-- tracking-table -->", text, "## Tracking\n\n`.venv/bin/python -P benchmarks/tracking.py`")
     return 0
 
 
