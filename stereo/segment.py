@@ -175,7 +175,7 @@ def mask_roi(mask: np.ndarray, margin_px: int = 8) -> tuple[int, int, int, int] 
             min(h, int(y1) + margin_px))
 
 
-OUTLINE_PIXELS = 400  # outline pixels kept a frame: about one in three of a 640×480 person's 3–4 m away
+OUTLINE_PIXELS = 400  # outline pixels kept a frame: one in two or three of a person 3–4 m from a 640×480 camera
 
 
 def foreground_outline(mask: np.ndarray, *, max_pixels: int = OUTLINE_PIXELS, margin_px: int = 2) -> np.ndarray:
