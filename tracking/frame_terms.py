@@ -23,8 +23,11 @@ foreground graze the skin, a lateral cue as sharp as a pixel where the stereo ra
 (:meth:`BodyModel.closest_on_rays`), moved there again at every re-attachment and attached by Eq. 3 like
 any other: F_t then also asks the body to touch its outline rays, no nearer and no farther. Over the nine
 sequences of ``benchmarks/tracking.py`` (seed 0), mean lower-body MPJPE 32.3 → 28.9 mm and knee RMSE
-5.6 → 4.9°, every sequence better (the sample run 42.8 → 32.0 mm, the capsule run 50.3 → 45.6). An outline
-point weighs as a cloud point: at half that weight 30.3 mm, at three times 31.5 (the treadmill 25 → 37).
+5.6 → 4.9°, every sequence better (the sample run 42.8 → 32.0 mm, the capsule run 50.3 → 45.6); seeds 1
+and 2: 33.9 → 30.0 mm, 18 of 18 better. An outline point weighs as a cloud point: at half that weight
+30.3 mm, at three times 31.5 (the treadmill 25 → 37). The proportions fit holds them too
+(:class:`tracking.proportions.ProportionTerms`): the widths of the limbs and the trunk show in the
+silhouette (seed 0: 28.9 → 28.1 mm, the capsule bodies 1.9 mm each; seeds 1 and 2: 30.0 → 29.4).
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tracking.body import BodyModel, BodyShape, FramePoints
+from tracking.frame_terms import Outlines
 from tracking.parallel import FramePool, split_frames
 from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
@@ -105,10 +106,21 @@ class ProportionTerms:
     columns of the Jacobian (one body built and one evaluation per column: most of the fit's time)."""
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape, clouds: list[np.ndarray], global_poses: np.ndarray,
-                 joint_angles: np.ndarray, max_distance_m: float, rows: _Rows) -> None:
+                 joint_angles: np.ndarray, max_distance_m: float, rows: _Rows, outlines: Outlines | None = None
+                 ) -> None:
         self.skeleton, self.shape, self.rows = skeleton, shape, rows
         self.base = BodyModel(skeleton, shape)
-        self.points = FramePoints.of(clouds)  # the picked frames' points, evaluated at once
+        # the picked frames' points, evaluated at once: each frame's cloud, then one point per outline ray
+        # (tracking.frame_terms), placed where the ray passes closest to the body at every re-attachment
+        rays = [np.zeros((0, 3)) if outlines is None else np.asarray(r, dtype=float).reshape(-1, 3)
+                for r in (outlines.rays if outlines is not None else clouds)]
+        self.points = FramePoints.of([np.concatenate([np.asarray(c, dtype=float), np.zeros((len(r), 3))])
+                                      for c, r in zip(clouds, rays, strict=True)])
+        counts = np.stack([[len(c) for c in clouds], [len(r) for r in rays]], axis=1).reshape(-1)
+        self._outline_rows = np.flatnonzero(np.repeat(np.tile([False, True], len(clouds)), counts))
+        self._outline_rays = np.concatenate(rays) if rays else np.zeros((0, 3))
+        self._outline_frame = np.repeat(np.arange(len(clouds)), [len(r) for r in rays])
+        self._outline_origin = None if outlines is None else np.asarray(outlines.origin, dtype=float)
         self.attachment = np.full(len(self.points.points), -1)
         self.global_poses, self.angles = global_poses, joint_angles
         self.max_distance_m = max_distance_m
@@ -130,6 +142,9 @@ class ProportionTerms:
 
     def reattach(self, x: np.ndarray) -> None:
         body, g = self._posed(x)
+        if len(self._outline_rows):
+            self.points.points[self._outline_rows] = body.closest_on_rays(g, self.angles, self._outline_origin,
+                                                                         self._outline_rays, self._outline_frame)
         self.attachment[:] = body.attach_frames(g, self.angles, self.points, max_distance_m=self.max_distance_m)
         self._last.clear()  # the residuals depend on the attachment
 
@@ -182,7 +197,8 @@ def _columns(unknowns: slice, terms: ProportionTerms, x: np.ndarray, step: float
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
                     max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0, ratio_sigma: float = 0.03,
-                    pool: FramePool | None = None) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
+                    pool: FramePool | None = None, outlines: Outlines | None = None
+                    ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
     """Fit segment log-scales, trunk and limb girths and a root height offset with the poses held.
 
     clouds: T × (N_t, 3); global_poses (T, 6); joint_angles (T, J, 3).
@@ -211,8 +227,9 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     n_unknowns = n_groups + 1
     # the Jacobian's columns shared out between the processes, each holding every picked frame
     shares = split_frames([1.0] * n_unknowns, pool.parts)
+    picked_outlines = None if outlines is None else Outlines(outlines.origin, tuple(outlines.rays[t] for t in pick))
     handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],
-                        max_distance_m, rows)
+                        max_distance_m, rows, picked_outlines)
     try:
         here: ProportionTerms = handle.value
 

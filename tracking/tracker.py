@@ -31,8 +31,9 @@ Steps (:func:`track_sequence`):
 
 Steps 2–3 use a body whose field is softened when the clouds are noisy (``TrackerOptions.range_noise_m``,
 :func:`field_sharpness_for`); step 1's searches and step 4 the shape's own sharp field. Given camera 0's
-outline rays (``TrackerOptions.outline_rays``), the batch fits of step 3 and the refinement keep the body
-grazing them (:mod:`tracking.frame_terms`, :class:`Outlines`): the lateral cue the range noise lacks.
+outline rays (``TrackerOptions.outline_rays``), the batch fits and the proportions fit of step 3 and the
+refinement keep the body grazing them (:mod:`tracking.frame_terms`, :class:`Outlines`): the lateral cue
+the range noise lacks.
 
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
@@ -123,7 +124,7 @@ class TrackerOptions:
     range_noise_m: float | None = None
     # per frame, unit world directions (K_t, 3) from ``viewpoint`` (camera 0's centre) through the outline of the
     # person's foreground in camera 0 (app.pipeline.compute_clouds): rays that graze the skin, held by the batch
-    # fits and the refinement (tracking.frame_terms, Outlines); None: the clouds alone
+    # fits, the proportions fit and the refinement (tracking.frame_terms, Outlines); None: the clouds alone
     outline_rays: tuple[np.ndarray, ...] | None = None
 
 
@@ -687,7 +688,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape,
                                                           subsample(clouds, PROPORTION_POINTS, options.seed + 5),
                                                           g, angles, max_distance_m=options.max_distance_m,
-                                                          pool=pool)
+                                                          pool=pool, outlines=outlines)
         body = BodyModel(skeleton, shape)
         g = g.copy()
         g[:, 2] += dz[0]

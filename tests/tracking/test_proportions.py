@@ -34,3 +34,44 @@ def test_recovers_a_longer_thigh_and_thicker_limbs():
     _, p_fit = forward_kinematics(skeleton, g + [0, 0, dz[0], 0, 0, 0], angles)
     _, p_true = forward_kinematics(true_skeleton, g, angles)
     assert np.abs(p_fit - p_true).max() < 0.02
+
+
+def test_outline_rays_join_the_proportions_fit():
+    # the visible side only, with 3 cm of noise, and the outline rays (the silhouette seen from the sensor,
+    # tracking.frame_terms): each ray's point rides its ray to where it passes the body being fitted, and the
+    # fit still finds the limbs' girth
+    import body_clouds
+
+    from tracking.frame_terms import Outlines
+    from tracking.proportions import ProportionTerms, _Rows
+
+    rng = np.random.default_rng(6)
+    generic = generic_skeleton(1.5)
+    true_shape = regirth(BodyShape.default(), 0.0, np.log(1.15))
+    body = BodyModel(generic, true_shape)
+    viewpoint = np.array([0.5, -3.5, 1.2])
+    t_count = 6
+    g = np.zeros((t_count, 6))
+    g[:, 0] = np.linspace(0, 1, t_count)
+    angles = np.zeros((t_count, generic.n_joints, 3))
+    knee = generic.index("LeftLeg")
+    angles[:, knee, generic.orders[knee].index("X")] = np.linspace(0.1, 0.9, t_count)
+    g[:, 2] = -sole_heights(body, g, angles).min()
+    clouds = [body_clouds.visible_cloud(body, g[t], angles[t], rng, viewpoint, n=1500, noise_m=0.03)
+              for t in range(t_count)]
+    rays = Outlines(viewpoint, tuple(body_clouds.outline_rays(body, g[t], angles[t], viewpoint)
+                                     for t in range(t_count)))
+    _, shape, _, _ = fit_proportions(generic, BodyShape.default(), clouds, g, angles, frames=t_count,
+                                     max_iterations=10, outlines=rays)
+    assert abs(shape.thigh_radius / BodyShape.default().thigh_radius - 1.15) < 0.05   # 1.131 when written
+    terms = ProportionTerms(generic, BodyShape.default(), clouds, g, angles, 0.1, _Rows(0.08, 0.03, 30.0, 2), rays)
+    x = np.zeros(terms.n_groups + 1)
+    x[terms.n_groups - 1] = np.log(1.1)   # thicker limbs: the body the points are placed against
+    terms.reattach(x)
+    held = terms.points.points[terms._outline_rows]
+    every = np.concatenate(rays.rays)
+    frame = np.repeat(np.arange(t_count), [len(r) for r in rays.rays])
+    np.testing.assert_allclose(np.cross(held - viewpoint, every), 0.0, atol=1e-9)
+    fitted, posed = terms._posed(x)
+    np.testing.assert_allclose(held, fitted.closest_on_rays(posed, angles, viewpoint, every, frame))
+    assert len(terms.residuals(x)) > sum(len(c) for c in clouds) * 0.9
