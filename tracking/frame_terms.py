@@ -56,6 +56,33 @@ class Outlines:
         return Outlines(self.origin, self.rays[frames])
 
 
+class OutlinePoints:
+    """Frames' points as the data terms hold them: each frame's cloud, then one point per outline ray of the
+    frame (none for a frame without points), in one :class:`FramePoints` (``frames``); :meth:`place` moves
+    each ray's point to where the ray passes closest to the body."""
+
+    def __init__(self, clouds: list[np.ndarray], outlines: Outlines | None) -> None:
+        given = outlines.rays if outlines is not None else (None,) * len(clouds)
+        rays = [np.zeros((0, 3)) if r is None or not len(c) else np.asarray(r, dtype=float).reshape(-1, 3)
+                for c, r in zip(clouds, given, strict=True)]
+        self.frames = FramePoints.of([np.concatenate([np.asarray(c, dtype=float).reshape(-1, 3), np.zeros((len(r), 3))])
+                                      for c, r in zip(clouds, rays, strict=True)])
+        self.counts = np.array([len(r) for r in rays], dtype=np.intp)  # outline points per frame
+        layout = np.stack([[len(c) for c in clouds], self.counts], axis=1).reshape(-1)
+        self.is_outline = np.repeat(np.tile([False, True], len(clouds)), layout)  # (N,) over frames.points
+        self.rows = np.flatnonzero(self.is_outline)
+        self.rays = np.concatenate(rays) if rays else np.zeros((0, 3))
+        self.frame = np.repeat(np.arange(len(clouds)), self.counts)
+        self.origin = None if outlines is None else np.asarray(outlines.origin, dtype=float)
+
+    def place(self, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray) -> None:
+        """Each outline ray's point where the ray comes closest to ``body`` at these poses
+        (:meth:`BodyModel.closest_on_rays`)."""
+        if len(self.rows):
+            self.frames.points[self.rows] = body.closest_on_rays(global_poses, angles, self.origin, self.rays,
+                                                                 self.frame)
+
+
 @dataclass(frozen=True)
 class SequenceSlice:
     """Where a problem's T clouds come from: frame t is ``clouds[start + t]`` of a sequence (shared in the
@@ -98,21 +125,10 @@ class FrameTerms:
         # its own kinematics cache, room for two sets of the block's poses (the solver comes back to the last
         # or the one before), every pose computed by the vectorised pass (_pose)
         self.body = body.with_empty_caches(poses=2 * len(clouds) + 2)
-        # a frame's points: its cloud, then one point per outline ray (none for a frame without points), placed
-        # on the rays by every re-attachment (_place_outline)
-        given = outlines.rays if outlines is not None else (None,) * len(clouds)
-        rays = [np.zeros((0, 3)) if r is None or not len(c) else np.asarray(r, dtype=float).reshape(-1, 3)
-                for c, r in zip(clouds, given, strict=True)]
-        self.frames = FramePoints.of([np.concatenate([c, np.zeros((len(r), 3))])
-                                      for c, r in zip(clouds, rays, strict=True)])
-        cloud_counts = np.array([len(c) for c in clouds], dtype=np.intp)
-        ray_counts = np.array([len(r) for r in rays], dtype=np.intp)
-        self._is_outline = np.repeat(np.tile([False, True], len(clouds)),
-                                     np.stack([cloud_counts, ray_counts], axis=1).reshape(-1))
-        self._outline_rows = np.flatnonzero(self._is_outline)
-        self._outline_origin = None if outlines is None else np.asarray(outlines.origin, dtype=float)
-        self._outline_rays = np.concatenate(rays) if rays else np.zeros((0, 3))
-        self._outline_counts = ray_counts
+        # a frame's points: its cloud, then one point per outline ray, placed on the rays by every re-attachment
+        self._outline = OutlinePoints(clouds, outlines)
+        self.frames = self._outline.frames
+        self._outline_rows = self._outline.rows
         self.max_distance_m = max_distance_m
         self.tolerance_m = tolerance_m
         self.dofs = list(dofs)
@@ -171,8 +187,7 @@ class FrameTerms:
         self._pose(global_poses, angles)
         rot, pos = self.body.bone_frames_many(global_poses, angles)
         self._counts = self._frame_of_attached = None
-        if len(self._outline_rows):
-            self._place_outline(global_poses, angles)
+        self._outline.place(self.body, global_poses, angles)
         known = self._merits.get(key) if key is not None else None
         if known is not None:
             self.attachment[:] = known
@@ -193,25 +208,19 @@ class FrameTerms:
         self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
         self._attach_outline(global_poses, angles)
 
-    def _place_outline(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
-        """Each outline ray's point where it comes closest to the body at these poses (module docstring)."""
-        frame = np.repeat(np.arange(self.n_frames), self._outline_counts)
-        self.frames.points[self._outline_rows] = self.body.closest_on_rays(global_poses, angles, self._outline_origin,
-                                                                          self._outline_rays, frame)
-
     def _attach_outline(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
         """Eq. 3 for the outline points (just placed: the attachment of a merit evaluation, made before they
         moved, does not hold for them), every frame's in one :meth:`BodyModel.attach_frames`."""
         if len(self._outline_rows):
             self.attachment[self._outline_rows] = self.body.attach_frames(
-                global_poses, angles, FramePoints(self.frames.points[self._outline_rows], self._outline_counts),
+                global_poses, angles, FramePoints(self.frames.points[self._outline_rows], self._outline.counts),
                 max_distance_m=self.max_distance_m)
 
     @property
     def cloud_attachment(self) -> np.ndarray:
         """The attachment (N_clouds,) of the clouds' points alone, frame after frame (the outline points left
         out): what a problem's own point list lines up with."""
-        return self.attachment[~self._is_outline] if len(self._outline_rows) else self.attachment
+        return self.attachment[~self._outline.is_outline] if len(self._outline_rows) else self.attachment
 
     def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Σ_i r_i² over each frame's attached points (Eq. 4, unscaled) and n_t, both (T_b,)."""

@@ -21,8 +21,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracking.body import BodyModel, BodyShape, FramePoints
-from tracking.frame_terms import Outlines
+from tracking.body import BodyModel, BodyShape
+from tracking.frame_terms import OutlinePoints, Outlines
 from tracking.parallel import FramePool, split_frames
 from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
@@ -112,15 +112,9 @@ class ProportionTerms:
         self.base = BodyModel(skeleton, shape)
         # the picked frames' points, evaluated at once: each frame's cloud, then one point per outline ray
         # (tracking.frame_terms), placed where the ray passes closest to the body at every re-attachment
-        rays = [np.zeros((0, 3)) if outlines is None else np.asarray(r, dtype=float).reshape(-1, 3)
-                for r in (outlines.rays if outlines is not None else clouds)]
-        self.points = FramePoints.of([np.concatenate([np.asarray(c, dtype=float), np.zeros((len(r), 3))])
-                                      for c, r in zip(clouds, rays, strict=True)])
-        counts = np.stack([[len(c) for c in clouds], [len(r) for r in rays]], axis=1).reshape(-1)
-        self._outline_rows = np.flatnonzero(np.repeat(np.tile([False, True], len(clouds)), counts))
-        self._outline_rays = np.concatenate(rays) if rays else np.zeros((0, 3))
-        self._outline_frame = np.repeat(np.arange(len(clouds)), [len(r) for r in rays])
-        self._outline_origin = None if outlines is None else np.asarray(outlines.origin, dtype=float)
+        self._outline = OutlinePoints(clouds, outlines)
+        self.points = self._outline.frames
+        self._outline_rows = self._outline.rows
         self.attachment = np.full(len(self.points.points), -1)
         self.global_poses, self.angles = global_poses, joint_angles
         self.max_distance_m = max_distance_m
@@ -142,9 +136,7 @@ class ProportionTerms:
 
     def reattach(self, x: np.ndarray) -> None:
         body, g = self._posed(x)
-        if len(self._outline_rows):
-            self.points.points[self._outline_rows] = body.closest_on_rays(g, self.angles, self._outline_origin,
-                                                                         self._outline_rays, self._outline_frame)
+        self._outline.place(body, g, self.angles)
         self.attachment[:] = body.attach_frames(g, self.angles, self.points, max_distance_m=self.max_distance_m)
         self._last.clear()  # the residuals depend on the attachment
 
