@@ -7,6 +7,18 @@ from tracking.proportions import SEGMENT_GROUPS, fit_proportions, regirth, resca
 from tracking.skeleton import forward_kinematics, generic_skeleton
 
 
+def _knee_bends(body, generic, t_count):
+    """G (T, 6), Θ (T, J, 3): the body walking 1 m along x bending its left knee 0.1 → 0.9 rad, its lowest
+    sole on the floor."""
+    g = np.zeros((t_count, 6))
+    g[:, 0] = np.linspace(0, 1, t_count)
+    angles = np.zeros((t_count, generic.n_joints, 3))
+    knee = generic.index("LeftLeg")
+    angles[:, knee, generic.orders[knee].index("X")] = np.linspace(0.1, 0.9, t_count)
+    g[:, 2] = -sole_heights(body, g, angles).min()
+    return g, angles
+
+
 def test_recovers_a_longer_thigh_and_thicker_limbs():
     rng = np.random.default_rng(4)
     generic = generic_skeleton(1.4)
@@ -17,13 +29,7 @@ def test_recovers_a_longer_thigh_and_thicker_limbs():
     true_shape = regirth(BodyShape.default(), 0.0, np.log(1.15))
     body = BodyModel(true_skeleton, true_shape)
     t_count = 6
-    g = np.zeros((t_count, 6))
-    g[:, 0] = np.linspace(0, 1, t_count)
-    angles = np.zeros((t_count, generic.n_joints, 3))
-    knee = generic.index("LeftLeg")
-    angles[:, knee, generic.orders[knee].index("X")] = np.linspace(0.1, 0.9, t_count)
-    # stand on the floor
-    g[:, 2] = -sole_heights(body, g, angles).min()
+    g, angles = _knee_bends(body, generic, t_count)
     clouds = [body.sample_skin(g[t], angles[t], 1500, rng)[0] for t in range(t_count)]
     skeleton, shape, log_scales, dz = fit_proportions(generic, BodyShape.default(), clouds, g, angles,
                                                       frames=t_count, max_iterations=10)
@@ -51,12 +57,7 @@ def test_outline_rays_join_the_proportions_fit():
     body = BodyModel(generic, true_shape)
     viewpoint = np.array([0.5, -3.5, 1.2])
     t_count = 6
-    g = np.zeros((t_count, 6))
-    g[:, 0] = np.linspace(0, 1, t_count)
-    angles = np.zeros((t_count, generic.n_joints, 3))
-    knee = generic.index("LeftLeg")
-    angles[:, knee, generic.orders[knee].index("X")] = np.linspace(0.1, 0.9, t_count)
-    g[:, 2] = -sole_heights(body, g, angles).min()
+    g, angles = _knee_bends(body, generic, t_count)
     clouds = [body_clouds.visible_cloud(body, g[t], angles[t], rng, viewpoint, n=1500, noise_m=0.03)
               for t in range(t_count)]
     rays = Outlines(viewpoint, tuple(body_clouds.outline_rays(body, g[t], angles[t], viewpoint)
