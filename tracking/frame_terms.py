@@ -183,7 +183,8 @@ class FrameTerms:
         attachment (bone origins, plus bone rotations at a 0.2 m lever arm; attaching costs several times an
         evaluation of F_t, and late LM steps barely move most frames), all of them in one
         :meth:`BodyModel.attach_frames`. ``key``: a merit evaluation at these poses (:meth:`costs`): its
-        attachment of every frame is taken as it is, when still kept."""
+        attachment of every frame is taken as it is, when still kept. The outline points are first placed
+        on their rays again (:class:`OutlinePoints`), then always attached."""
         self._pose(global_poses, angles)
         rot, pos = self.body.bone_frames_many(global_poses, angles)
         self._counts = self._frame_of_attached = None
