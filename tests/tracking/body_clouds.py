@@ -30,9 +30,10 @@ def visible_cloud(body, g, angles, rng, viewpoint, n=2500, noise_m=0.01):
     return pts + rng.normal(scale=noise_m, size=pts.shape)
 
 
-def outline_rays(body, g, angles, viewpoint, step_rad=0.003, max_rays=400):
+def outline_rays(body, g, angles, viewpoint, step_rad=0.0018, max_rays=400):
     """Unit directions (≤ max_rays, 3) from ``viewpoint`` through the outline of the body's silhouette, as
-    camera 0's foreground outline gives them: rays on a grid of ``step_rad`` about the line of sight to the
+    camera 0's foreground outline gives them: rays on a grid of ``step_rad`` (a pixel of the sample rig's
+    camera) about the line of sight to the
     root cast onto the skin mesh (Open3D), the hitting rays with a missing 4-neighbour, evenly thinned."""
     import open3d as o3d
 
