@@ -175,7 +175,10 @@ def mask_roi(mask: np.ndarray, margin_px: int = 8) -> tuple[int, int, int, int] 
             min(h, int(y1) + margin_px))
 
 
-OUTLINE_PIXELS = 400  # outline pixels kept a frame: one in two or three of a person 3–4 m from a 640×480 camera
+# outline pixels kept a frame: most of a person's 3–4 m from a 640×480 camera. 800 rather than 400: over
+# the nine sequences of benchmarks/tracking.py, mean lower-body MPJPE 28.1 → 27.2 mm (seed 0) and
+# 29.4 → 27.7 mm (seeds 1, 2), knee 4.9 → 4.6°
+OUTLINE_PIXELS = 800
 
 
 def foreground_outline(mask: np.ndarray, *, max_pixels: int = OUTLINE_PIXELS, margin_px: int = 2) -> np.ndarray:

@@ -123,7 +123,7 @@ def test_outline_rays_graze_the_person_and_reach_the_tracker(tmp_path: Path) -> 
     centre = read_rig_yaml(folder / "rig.yaml").cameras[0].center_world
     assert len(summary["outline_rays"]) == 3
     for cloud, rays in zip(clouds, summary["outline_rays"], strict=True):
-        assert 150 < len(rays) <= 400
+        assert 150 < len(rays) <= 800
         np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0, atol=1e-9)
         # each ray passes the person's cloud: the nearest point to its closest approach lies within a few cm
         along = (cloud - centre) @ rays.T                                          # (N, K)
