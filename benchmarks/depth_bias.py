@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
 from app.pipeline import compute_clouds, with_stereo_findings  # noqa: E402
-from app.synth_scene import camera_rays  # noqa: E402
+from app.synth_scene import body_scene, camera_rays  # noqa: E402
 from app.synth_truth import load_truth  # noqa: E402
 from benchmarks.readme_table import write_table  # noqa: E402
 from tracking.body_mesh import SkinMesh  # noqa: E402
@@ -49,12 +49,7 @@ MARKER = "<!-- depth-bias-table -->"
 
 
 def _scene(mesh: SkinMesh) -> o3d.t.geometry.RaycastingScene:
-    tmesh = o3d.t.geometry.TriangleMesh()
-    tmesh.vertex.positions = o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32))
-    tmesh.triangle.indices = o3d.core.Tensor(np.asarray(mesh.triangles, dtype=np.int32))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(tmesh)
-    return scene
+    return body_scene(mesh.vertices, mesh.triangles)
 
 
 def _hits(scene: o3d.t.geometry.RaycastingScene, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:

@@ -37,12 +37,10 @@ def outline_rays(body, g, angles, viewpoint, step_rad=0.0018, max_rays=400):
     root cast onto the skin mesh (Open3D), the hitting rays with a missing 4-neighbour, evenly thinned."""
     import open3d as o3d
 
+    from app.synth_scene import body_scene
+
     mesh = body.skin_mesh(g, angles, voxel_m=0.01)
-    tmesh = o3d.t.geometry.TriangleMesh()
-    tmesh.vertex.positions = o3d.core.Tensor(mesh.vertices.astype(np.float32))
-    tmesh.triangle.indices = o3d.core.Tensor(mesh.triangles.astype(np.int32))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(tmesh)
+    scene = body_scene(mesh.vertices, mesh.triangles)
     viewpoint = np.asarray(viewpoint, dtype=float)
     ahead = np.array([g[0], g[1], 0.9]) - viewpoint
     ahead /= np.linalg.norm(ahead)
