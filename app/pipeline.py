@@ -175,7 +175,7 @@ def with_stereo_findings(options: TrackerOptions, t_count: int, summary: dict) -
         options = replace(options, range_noise_m=float(noise))
     rays = summary.get("outline_rays")
     if options.outline_rays is None and options.viewpoint is not None and rays is not None and len(rays) == t_count:
-        options = replace(options, outline_rays=tuple(np.asarray(r, dtype=float).reshape(-1, 3) for r in rays))
+        options = replace(options, outline_rays=tuple(rays))  # checked by tracking.tracker.outlines_of
     return options
 
 

@@ -68,7 +68,8 @@ class OutlinePoints:
         self.frames = FramePoints.of([np.concatenate([np.asarray(c, dtype=float).reshape(-1, 3), np.zeros((len(r), 3))])
                                       for c, r in zip(clouds, rays, strict=True)])
         self.counts = np.array([len(r) for r in rays], dtype=np.intp)  # outline points per frame
-        layout = np.stack([[len(c) for c in clouds], self.counts], axis=1).reshape(-1)
+        self.cloud_counts = np.array([len(c) for c in clouds], dtype=np.intp)  # cloud points per frame
+        layout = np.stack([self.cloud_counts, self.counts], axis=1).reshape(-1)
         self.is_outline = np.repeat(np.tile([False, True], len(clouds)), layout)  # (N,) over frames.points
         self.rows = np.flatnonzero(self.is_outline)
         self.rays = np.concatenate(rays) if rays else np.zeros((0, 3))
@@ -128,7 +129,6 @@ class FrameTerms:
         # a frame's points: its cloud, then one point per outline ray, placed on the rays by every re-attachment
         self._outline = OutlinePoints(clouds, outlines)
         self.frames = self._outline.frames
-        self._outline_rows = self._outline.rows
         self.max_distance_m = max_distance_m
         self.tolerance_m = tolerance_m
         self.dofs = list(dofs)
@@ -186,42 +186,46 @@ class FrameTerms:
         attachment of every frame is taken as it is, when still kept. The outline points are first placed
         on their rays again (:class:`OutlinePoints`), then always attached."""
         self._pose(global_poses, angles)
-        rot, pos = self.body.bone_frames_many(global_poses, angles)
         self._counts = self._frame_of_attached = None
         self._outline.place(self.body, global_poses, angles)
+        self._attach_clouds(global_poses, angles, key)
+        self._attach_outline(global_poses, angles)
+
+    def _attach_clouds(self, global_poses: np.ndarray, angles: np.ndarray, key: int | None) -> None:
+        """:meth:`reattach` for the clouds' points: the merit's attachment under ``key``, or Eq. 3 for the
+        frames that moved."""
+        rot, pos = self.body.bone_frames_many(global_poses, angles)
         known = self._merits.get(key) if key is not None else None
         if known is not None:
             self.attachment[:] = known
             self._last_rot[:], self._last_pos[:], self._attached[:] = rot, pos, True
-            self._attach_outline(global_poses, angles)
             return
         moved = np.max(np.linalg.norm(pos - self._last_pos, axis=2)
                        + 0.2 * np.linalg.norm(rot - self._last_rot, axis=(2, 3)), axis=1)
         todo = np.flatnonzero(~self._attached | (moved >= self.tolerance_m))
         if not len(todo):
-            self._attach_outline(global_poses, angles)
             return
-        counts = self.frames.counts[todo]
+        counts = self._outline.cloud_counts[todo]  # a frame's cloud comes first, its outline points after
         rows = np.arange(int(counts.sum())) + np.repeat(self.frames.starts[todo] - (np.cumsum(counts) - counts), counts)
         self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo],
                                                         FramePoints(self.frames.points[rows], counts),
                                                         max_distance_m=self.max_distance_m)
         self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
-        self._attach_outline(global_poses, angles)
 
     def _attach_outline(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
         """Eq. 3 for the outline points (just placed: the attachment of a merit evaluation, made before they
         moved, does not hold for them), every frame's in one :meth:`BodyModel.attach_frames`."""
-        if len(self._outline_rows):
-            self.attachment[self._outline_rows] = self.body.attach_frames(
-                global_poses, angles, FramePoints(self.frames.points[self._outline_rows], self._outline.counts),
+        rows = self._outline.rows
+        if len(rows):
+            self.attachment[rows] = self.body.attach_frames(
+                global_poses, angles, FramePoints(self.frames.points[rows], self._outline.counts),
                 max_distance_m=self.max_distance_m)
 
     @property
     def cloud_attachment(self) -> np.ndarray:
         """The attachment (N_clouds,) of the clouds' points alone, frame after frame (the outline points left
         out): what a problem's own point list lines up with."""
-        return self.attachment[~self._outline.is_outline] if len(self._outline_rows) else self.attachment
+        return self.attachment[~self._outline.is_outline] if len(self._outline.rows) else self.attachment
 
     def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Σ_i r_i² over each frame's attached points (Eq. 4, unscaled) and n_t, both (T_b,)."""

@@ -114,7 +114,6 @@ class ProportionTerms:
         # (tracking.frame_terms), placed where the ray passes closest to the body at every re-attachment
         self._outline = OutlinePoints(clouds, outlines)
         self.points = self._outline.frames
-        self._outline_rows = self._outline.rows
         self.attachment = np.full(len(self.points.points), -1)
         self.global_poses, self.angles = global_poses, joint_angles
         self.max_distance_m = max_distance_m

@@ -181,12 +181,12 @@ def test_outline_points_ride_their_rays_to_where_they_pass_the_body(walk):
             blocks.reattach(moved, angles)
             blocks.sums(moved, angles)  # the pending re-attachment done
             terms = blocks.here
-            held = terms.frames.points[terms._outline_rows]
+            held = terms.frames.points[terms._outline.rows]
             rays = np.concatenate(outlines.rays)
             np.testing.assert_allclose(np.cross(held - ORIGIN, rays), 0.0, atol=1e-9)
             frame = np.repeat(np.arange(3), [len(r) for r in outlines.rays])
             np.testing.assert_allclose(held, body.closest_on_rays(moved, angles, ORIGIN, rays, frame))
             expected = np.concatenate([body.attach(moved[t], angles[t], held[frame == t]) for t in range(3)])
-            np.testing.assert_array_equal(terms.attachment[terms._outline_rows], expected)
+            np.testing.assert_array_equal(terms.attachment[terms._outline.rows], expected)
     with pytest.raises(ValueError, match="outline rays"):
         FrameBlocks(body, clouds[:3], max_distance_m=0.1, tolerance_m=0.003, dofs=dofs, outlines=_outlines(clouds))

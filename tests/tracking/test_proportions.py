@@ -69,7 +69,7 @@ def test_outline_rays_join_the_proportions_fit():
     x = np.zeros(terms.n_groups + 1)
     x[terms.n_groups - 1] = np.log(1.1)   # thicker limbs: the body the points are placed against
     terms.reattach(x)
-    held = terms.points.points[terms._outline_rows]
+    held = terms.points.points[terms._outline.rows]
     every = np.concatenate(rays.rays)
     frame = np.repeat(np.arange(t_count), [len(r) for r in rays.rays])
     np.testing.assert_allclose(np.cross(held - viewpoint, every), 0.0, atol=1e-9)
