@@ -41,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.export import read_joints_csv  # noqa: E402
 from app.pipeline import compute_clouds, tracker_input, with_stereo_findings  # noqa: E402
+from benchmarks.readme_table import write_table  # noqa: E402
 from stereo.rig import Camera, Rig, look_at, write_rig_yaml  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.motion_model import load_motion_model  # noqa: E402
@@ -353,17 +354,7 @@ def write_readme(rows: list[Row], command: str) -> None:
              "ms/frame | activity right | cloud median (mm) | cloud coverage | disparity (px) | note |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     table += [r.markdown() for r in rows]
-    marker = "<!-- robustness-table -->"
-    block = f"{marker}\n`{command}`\n\n" + "\n".join(table) + f"\n{marker}"
-    readme = ROOT / "benchmarks/README.md"
-    body = readme.read_text()
-    if body.count(marker) >= 2:
-        start = body.index(marker)
-        end = body.index(marker, start + len(marker)) + len(marker)
-        body = body[:start] + block + body[end:]
-    else:
-        body = body.rstrip("\n") + "\n\n" + SECTION + "\n" + block + "\n"
-    readme.write_text(body)
+    write_table("<!-- robustness-table -->", f"`{command}`\n\n" + "\n".join(table), SECTION.rstrip("\n"))
 
 
 SECTION = """## Robustness (the pipeline on captures unlike sample_data/)
