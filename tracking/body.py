@@ -23,6 +23,22 @@ principal axes, an overestimate elsewhere; negative inside), so points inside th
 point (one small matrix product per block of points), and needs the radial distance only for the points
 that are not provably within ``max_distance_m`` of some ellipsoid (see ``BodyModel._attach_form``).
 
+Residual along the line of sight (beyond the paper)
+---------------------------------------------------
+Stereo measures a point's range along its ray from the camera; its noise lies along that ray (σ of several
+centimetres at 4–7 m). Fitting f − C, a function of the distance to the skin, to such points is biased: on a
+convex part a point pushed outwards along its ray lies farther from the skin than one pushed inwards as far,
+and Eq. 3 hands points more than ln 2/sharpness inside a part to another part's near-zero field, while points
+as far outside stay and pull. Both draw the body towards the camera (a 6 cm cylinder under 4 cm of ray noise:
+31 mm; the tracked legs: 19–22 mm). Given the point the ranges were measured from,
+:meth:`BodyModel._ray_terms` measures each cloud point along its own ray instead: Δ = ρ − t*, ρ its range and
+t* where the ray enters the skin of its part (Eq. 2's level set, by one quadratic per ray and a few Newton
+steps), with the residual C·k·σ_r·tanh(Δ/σ_r) (k the sharpness, σ_r = 1/k): f − C near the skin, odd in Δ,
+bounded both ways. Such points are attached to the part they lie inside when they lie inside one (the
+highest field, ``prefer_inside`` of :meth:`BodyModel.attach_frames`; outside, that is the part nearest C, as
+Eq. 3), and their residual stays bounded however deep. A point whose ray misses its part or grazes it (cos
+< :data:`RAY_MIN_COSINE` against the skin's normal) keeps f − C, bounded alike (:meth:`BodyModel._bounded`).
+
 Jacobian
 --------
 Moving DOF k moves every descendant bone by the screw ``dP/dθ_k = ω_k × (P − c_k)`` (world axis ω_k,
@@ -75,6 +91,9 @@ _SINGLE_THREAD_MNK = 2**18
 _FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
 _FIELD_CHUNK = 8192  # BodyModel._attached_field: points per pass (8192–16384 are fastest here)
 _FRAMES_PASS_POINTS = 1 << 15  # frame-batched kernels: whole segments up to about this many points per pass
+RAY_SATURATION = 1.0  # the residual along the ray saturates at this many 1/sharpness (BodyModel._ray_terms)
+RAY_MIN_COSINE = 0.3  # rays more grazing than this keep f − C
+RAY_NEWTON_STEPS = 4  # from the dominant ellipsoid's crossing onto the part's skin
 
 
 def _thin_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -489,7 +508,7 @@ class BodyModel:
                                      max_distance_m, chunk)
 
     def _attach_segments(self, x: np.ndarray, counts: np.ndarray, form: tuple, max_distance_m: float,
-                         chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+                         chunk: int = 2048, prefer_inside: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 3 for S segments of points at once: x (N, 3) holds segment s's counts[s] points after those of
         the segments before, each attached with its own pose's form (:meth:`_attach_form` for S poses: coef
         (S, P, 10), weights (P, B), p_root (S, 3), d (S, P, 3)). Returns the part (N,) (−1 for outliers) and
@@ -519,31 +538,33 @@ class BodyModel:
             return np.zeros(0, dtype=np.intp), np.zeros(0)
         if len(counts) == 1:
             return self._attach_group(x, counts, form, max_distance_m,
-                                      np.float32 if len(x) >= _FLOAT32_POINTS else np.float64, chunk)
+                                      np.float32 if len(x) >= _FLOAT32_POINTS else np.float64, chunk, prefer_inside)
         coef, weights, root, centres = form
         counts = np.asarray(counts, dtype=np.intp)
         groups = _segment_groups(counts, _FRAMES_PASS_POINTS)
         if len(groups) > 1:  # bounded temporaries: a few passes over whole segments
             ends = np.cumsum(counts)
             out = [self._attach_segments(x[ends[s0] - counts[s0]:ends[s1 - 1]], counts[s0:s1],
-                                         (coef[s0:s1], weights, root[s0:s1], centres[s0:s1]), max_distance_m, chunk)
+                                         (coef[s0:s1], weights, root[s0:s1], centres[s0:s1]), max_distance_m, chunk,
+                                         prefer_inside)
                    for s0, s1 in groups]
             return np.concatenate([p for p, _ in out]), np.concatenate([f for _, f in out])
         small = (counts > 0) & (counts < _FLOAT32_POINTS)
         large = counts >= _FLOAT32_POINTS
         if not small.any() or not large.any():
             return self._attach_group(x, counts, form, max_distance_m, np.float32 if large.any() else np.float64,
-                                      chunk)
+                                      chunk, prefer_inside)
         part, f_part = np.empty(len(x), dtype=np.intp), np.empty(len(x))
         for real, sel in ((np.float64, small), (np.float32, large)):
             segs = np.flatnonzero(sel)
             rows = _segment_rows(counts, segs)
             part[rows], f_part[rows] = self._attach_group(
-                x[rows], counts[segs], (coef[segs], weights, root[segs], centres[segs]), max_distance_m, real, chunk)
+                x[rows], counts[segs], (coef[segs], weights, root[segs], centres[segs]), max_distance_m, real, chunk,
+                prefer_inside)
         return part, f_part
 
     def _attach_group(self, x: np.ndarray, counts: np.ndarray, form: tuple, max_distance_m: float, real,
-                      chunk: int) -> tuple[np.ndarray, np.ndarray]:
+                      chunk: int, prefer_inside: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_attach_segments` for segments that all use the precision ``real``."""
         coef, weights, root, centres = form
         n_seg, n_parts, n_prim = len(counts), weights.shape[1], self._n_prim
@@ -569,13 +590,16 @@ class BodyModel:
             np.exp(e, out=e)  # float32's underflows to 0 without slowing
             if real is np.float64:  # few points: argmin over the (m, B) fields, the fewest calls
                 f = e.T @ weights  # (m, B): f^b
-                p = np.argmin(np.abs(f - self.level), axis=1)
+                p = np.argmax(f, axis=1) if prefer_inside else np.argmin(np.abs(f - self.level), axis=1)
                 part[i:i + m] = p
                 f_part[i:i + m] = f[column[:m], p]
                 continue
             f = weights_r @ e  # (B, m): f^b
             d = np.subtract(f, self.level, out=dev[:, :m])
             np.abs(d, out=d)
+            if prefer_inside:  # inside a part: the highest field first (keys 10⁻⁶ C/f, below any outside one)
+                inside = f > self.level
+                d[inside] = (1e-6 * self.level) / f[inside]
             key = d.view(whole)
             key &= ~low
             key |= code
@@ -615,7 +639,8 @@ class BodyModel:
                                         max(1, chunk // sub.block)):
                 np.maximum(e, -600.0, out=e)
                 f = np.exp(e, out=e).T @ weights  # (m, B)
-                fp[i:i + m] = p = np.argmin(np.abs(f - self.level), axis=1)
+                fp[i:i + m] = p = (np.argmax(f, axis=1) if prefer_inside
+                                   else np.argmin(np.abs(f - self.level), axis=1))
                 ff[i:i + m] = f[np.arange(m), p]
             part[faint_idx] = sub.gather(fp)
             f_part[faint_idx] = sub.gather(ff)
@@ -692,20 +717,34 @@ class BodyModel:
         return (float(r @ r) + (len(points) - len(r)) * float(self.level) ** 2) / len(points), attachment
 
     def attach_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints, *,
-                      max_distance_m: float = 0.1) -> np.ndarray:
+                      max_distance_m: float = 0.1, prefer_inside: bool | np.ndarray = False) -> np.ndarray:
         """:meth:`attach` (Eq. 3) of T frames at once, G (T, 6), Θ (T, J, 3), frame t's points those of
         ``frames``: the parts (N,) (−1 for outliers) in the order of ``frames.points``, each frame's equal to
-        its own :meth:`attach`."""
+        its own :meth:`attach`. ``prefer_inside`` (for every point, or a mask (N,) of points): a point inside
+        some part goes to the part whose field is highest there, not to the one nearest C (module docstring,
+        "Residual along the line of sight"); outside the body the two rules agree."""
         g, a = self._check_frames(global_poses, joint_angles, frames, max_distance_m)
-        return self._attach_frames(g, a, frames, max_distance_m)[0]
+        if not isinstance(prefer_inside, bool):
+            prefer_inside = np.asarray(prefer_inside, dtype=bool).reshape(len(frames.points))
+        return self._attach_frames(g, a, frames, max_distance_m, prefer_inside)[0]
 
-    def _attach_frames(self, g: np.ndarray, a: np.ndarray, frames: FramePoints,
-                       max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+    def _attach_frames(self, g: np.ndarray, a: np.ndarray, frames: FramePoints, max_distance_m: float,
+                       prefer_inside: bool | np.ndarray = False) -> tuple[np.ndarray, np.ndarray]:
         """Parts (N,) and f^b (N,) of :meth:`_attach_segments`, each frame with its own pose's form (the
-        kinematics and forms of all poses in one vectorised pass)."""
+        kinematics and forms of all poses in one vectorised pass); ``prefer_inside`` for all points, or for
+        those of a mask (N,) (the others by Eq. 3 as it stands, in a second pass)."""
         rot, pos, _, _ = self._kinematics_frames(g, a)
-        return self._attach_segments(frames.points, frames.counts, self._attach_form(rot, pos, max_distance_m),
-                                     max_distance_m)
+        form = self._attach_form(rot, pos, max_distance_m)
+        if isinstance(prefer_inside, bool):
+            return self._attach_segments(frames.points, frames.counts, form, max_distance_m,
+                                         prefer_inside=prefer_inside)
+        part, f_part = np.empty(len(frames.points), dtype=np.intp), np.empty(len(frames.points))
+        for chosen, inside in ((prefer_inside, True), (~prefer_inside, False)):
+            if chosen.any():
+                part[chosen], f_part[chosen] = self._attach_segments(
+                    frames.points[chosen], np.bincount(frames.frame[chosen], minlength=len(g)), form, max_distance_m,
+                    prefer_inside=inside)
+        return part, f_part
 
     def _check_frames(self, global_poses, joint_angles, frames: FramePoints, max_distance_m: float | None = None):
         g = np.asarray(global_poses, dtype=float)
@@ -729,15 +768,24 @@ class BodyModel:
         return out
 
     def attached_costs(self, global_poses: np.ndarray, joint_angles: np.ndarray,
-                       clouds: list[np.ndarray] | FramePoints, max_distance_m: float
-                       ) -> tuple[np.ndarray, list[np.ndarray]]:
+                       clouds: list[np.ndarray] | FramePoints, max_distance_m: float,
+                       sight: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         """:meth:`attached_cost` of T poses, G (T, 6) and Θ (T, J, 3), each with its cloud (T × (N_t, 3), or
         the T frames' points as :class:`FramePoints`): the costs (T,) and attachments (T × (N_t,)), all frames
-        attached at once (:meth:`_attach_segments`: a sequence's merit evaluates every frame)."""
+        attached at once (:meth:`_attach_segments`: a sequence's merit evaluates every frame). ``sight``:
+        (origin (3,), mask (N,)), the points of the mask measured along their lines of sight from the origin
+        (module docstring, "Residual along the line of sight"; attached with ``prefer_inside``)."""
         frames = clouds if isinstance(clouds, FramePoints) else FramePoints.of(clouds)
         g, a = self._check_frames(global_poses, joint_angles, frames, max_distance_m)
-        part, f_part = self._attach_frames(g, a, frames, max_distance_m)
-        return self._segment_costs(part, f_part, frames.counts), frames.split(part)
+        part, f_part = self._attach_frames(g, a, frames, max_distance_m, False if sight is None else sight[1])
+        r = np.where(part >= 0, f_part - self.level, self.level)
+        if sight is not None:
+            sel = np.flatnonzero(sight[1] & (part >= 0))
+            if len(sel):
+                rot, pos, _, _ = self._kinematics_frames(g, a)
+                r[sel] = self._along_sight(frames.points[sel], self._prim_columns(part[sel], frames.frame[sel]),
+                                           self._field_table(rot, pos), sight[0], r[sel])
+        return self._segment_costs(part, r + self.level, frames.counts), frames.split(part)
 
     def rigidly_attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                               max_distance_m: float) -> tuple[float, np.ndarray]:
@@ -916,23 +964,30 @@ class BodyModel:
         return r if w is None else r * w
 
     def residuals_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
-                         attachment: np.ndarray) -> np.ndarray:
+                         attachment: np.ndarray, sight: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """:meth:`residuals` of T frames at once (G (T, 6), Θ (T, J, 3), the points of ``frames`` with their
-        attachment (N,)): f^b(X) − C over the attached points, frame after frame, in their order (Eq. 4)."""
+        attachment (N,)): f^b(X) − C over the attached points, frame after frame, in their order (Eq. 4);
+        ``sight`` as in :meth:`attached_costs`."""
         g, a = self._check_frames(global_poses, joint_angles, frames)
         att = self._check_attachment(attachment, len(frames.points))
-        return self._residuals_frames(g, a, frames.points, frames.frame if len(g) > 1 else None, att)[0]
+        return self._residuals_frames(g, a, frames.points, frames.frame if len(g) > 1 else None, att, sight)[0]
 
     def _residuals_frames(self, g: np.ndarray, a: np.ndarray, x: np.ndarray, frame: np.ndarray | None,
-                          att: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                          att: np.ndarray, sight: tuple[np.ndarray, np.ndarray] | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """f^b − C (n,) of the attached points (att ≥ 0) of points x (N, 3), point i posed by G, Θ of
         frame[i] (g (T, 6), a (T, J, 3); frame None: T = 1), and the mask att ≥ 0 (N,)."""
         x, att, mask = self._select_attached(x, att)
         if frame is not None and not mask.all():
             frame = frame[mask]
         rot, pos, _, _ = self._kinematics_frames(g, a)
-        f, _ = self._attached_field(x, self._prim_columns(att, frame), self._field_table(rot, pos), gradient=False)
-        return f - self.level, mask
+        idx, table = self._prim_columns(att, frame), self._field_table(rot, pos)
+        f, _ = self._attached_field(x, idx, table, gradient=False)
+        r = f - self.level
+        if sight is not None and sight[1][mask].any():
+            sel = np.flatnonzero(sight[1][mask])
+            r[sel] = self._along_sight(x[sel], idx[:, sel], table, sight[0], r[sel])
+        return r, mask
 
     def _check_attachment(self, attachment: np.ndarray, n: int) -> np.ndarray:
         att = np.asarray(attachment)
@@ -973,14 +1028,91 @@ class BodyModel:
                              f"found {dofs!r}")
         return d
 
-    def _screws(self, kinematics: tuple, x: np.ndarray, idx: np.ndarray, d: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def _ray_terms(self, x: np.ndarray, idx: np.ndarray, table: np.ndarray, origin: np.ndarray,
+                   gradient: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Eq. 4's residual measured along each point's line of sight (beyond the paper; module docstring,
+        "Residual along the line of sight"), for the attached points x (n, 3) seen from ``origin`` (3,) (their primitive
+        columns idx (Pmax, n) of ``table``, :meth:`_field_table`).
+
+        Along the ray X(t) = o + t·d through the point (range ρ), every primitive's √a_i u_i(t) = v_i + t·w_i
+        is affine, so ln f_i(t) = e_i − (A_i t² + 2 B_i t + C_i) is a quadratic in t. The ray is crossed with
+        the ellipsoid of the primitive whose field is highest at the point (the front root of one quadratic),
+        then moved onto the part's own skin f^b = C (the sum of its primitives' fields, Eq. 2) by
+        :data:`RAY_NEWTON_STEPS` Newton steps along t. With Δ = ρ − t* (m, > 0 behind the skin),
+        r = C·k·σ_r·tanh(Δ/σ_r), k the field's sharpness and σ_r = :data:`RAY_SATURATION`/k: near the skin r
+        is f − C of a point as deep, and it is odd in Δ, so range noise along the ray pulls neither way.
+
+        Returns hit (n,) (the ray reaches the skin in front of the camera, at least :data:`RAY_MIN_COSINE`
+        from grazing), r (n,) (meaningful where hit), and, if ``gradient``, the screws (6, n) [g̃; X* × g̃]
+        with g̃ = ∂r/∂Δ · ∇f^b(X*) / (∇f^b(X*) · d), so that ∂r/∂θ_k = screw · twist_k as for f − C (the
+        crossing moves by −∂f/∂θ / (∂f/∂t))."""
+        n = len(x)
+        tg = np.take(table, idx, axis=1)  # (13, Pmax, n)
+        m = tg[:9].reshape(3, 3, *idx.shape)  # m[j, k] = √a_i S_i[k, j]
+        ray = x.T - origin[:, None]
+        rho = np.sqrt(np.einsum("kn,kn->n", ray, ray))
+        d = ray / rho
+        w = m[0] * d[0] + m[1] * d[1] + m[2] * d[2]  # (3, Pmax, n)
+        v = m[0] * origin[0] + m[1] * origin[1] + m[2] * origin[2] - tg[9:12]
+        qa = np.einsum("kpn,kpn->pn", w, w)
+        qb = np.einsum("kpn,kpn->pn", v, w)
+        qc = np.einsum("kpn,kpn->pn", v, v)
+        e0 = tg[12]
+        dom = np.argmax(e0 - rho * (rho * qa + 2.0 * qb) - qc, axis=0)[None]  # the highest field at the point
+        a1, b1 = np.take_along_axis(qa, dom, 0)[0], np.take_along_axis(qb, dom, 0)[0]
+        c1 = np.take_along_axis(qc, dom, 0)[0] - (np.take_along_axis(e0, dom, 0)[0] - math.log(self.level))
+        disc = b1 * b1 - a1 * c1
+        t_star = (-b1 - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a1, 1e-300)
+        for step in range(RAY_NEWTON_STEPS + 1):
+            f_i = np.exp(e0 - t_star * (t_star * qa + 2.0 * qb) - qc)  # (Pmax, n)
+            f = f_i.sum(axis=0)
+            slope = -2.0 * ((t_star * qa + qb) * f_i).sum(axis=0)  # ∂f/∂t, > 0 entering
+            if step < RAY_NEWTON_STEPS:
+                t_star = t_star - (f - self.level) / np.where(slope > 1e-9, slope, 1.0)
+        vs = v + t_star * w  # √a_i u_i at the crossing
+        grad = np.einsum("jkpn,kpn->jn", m, -2.0 * f_i * vs)  # ∇f^b(X*)
+        cosine = slope / np.maximum(np.sqrt(np.einsum("jn,jn->n", grad, grad)), 1e-12)
+        hit = ((disc > 0.0) & (t_star > 0.0) & (cosine >= RAY_MIN_COSINE)
+               & (np.abs(f - self.level) < 1e-3 * self.level))
+        k = self.shape.field_sharpness_per_m
+        sat = RAY_SATURATION / k
+        th = np.tanh((rho - t_star) / sat)
+        r = self.level * k * sat * th
+        if not gradient:
+            return hit, r, None
+        grad *= np.where(hit, self.level * k * (1.0 - th * th) / np.where(hit, slope, 1.0), 0.0)
+        xs = origin[:, None] + t_star * d
+        screw = np.empty((6, n))
+        screw[:3] = grad
+        screw[3] = xs[1] * grad[2] - xs[2] * grad[1]
+        screw[4] = xs[2] * grad[0] - xs[0] * grad[2]
+        screw[5] = xs[0] * grad[1] - xs[1] * grad[0]
+        return hit, r, screw
+
+    def _along_sight(self, x: np.ndarray, idx: np.ndarray, table: np.ndarray, origin: np.ndarray,
+                     r: np.ndarray) -> np.ndarray:
+        """The residuals (n,) of attached points x (n, 3) seen from ``origin``, their f − C given as r (n,):
+        :meth:`_ray_terms`'s where the ray crosses the part cleanly, r bounded (:meth:`_bounded`) elsewhere."""
+        hit, along, _ = self._ray_terms(x, idx, table, origin, gradient=False)
+        return np.where(hit, along, self._bounded(r)[0])
+
+    def _bounded(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f − C of a point seen along a ray whose ray does not cross its part cleanly, bounded as the ray
+        residual is (C·k·σ_r·tanh(r / (C·k·σ_r))), and the factor (n,) of its derivative."""
+        scale = self.level * RAY_SATURATION
+        th = np.tanh(r / scale)
+        return scale * th, 1.0 - th * th
+
+    def _screws(self, kinematics: tuple, x: np.ndarray, idx: np.ndarray, d: np.ndarray,
+                sight: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """For the attached points x (n, 3) (primitive columns idx of :meth:`_prim_columns`) of T poses
         (kinematics of :meth:`_kinematics_frames`): their screws and residuals [g; X × g; f^b − C] (7, n)
         (g = ∇_X f^b), and each pose's DOF twists (T, 6, 3 + K) of :meth:`_dof_twists` (module docstring,
-        "Jacobian")."""
+        "Jacobian"). ``sight`` (origin, mask (n,)): the masked points' screws and residuals along their lines
+        of sight instead (:meth:`_ray_terms`; f − C bounded where the ray does not cross cleanly)."""
         rot, pos, factors, partial = kinematics
-        f, grad = self._attached_field(x, idx, self._field_table(rot, pos), gradient=True)
+        table = self._field_table(rot, pos)
+        f, grad = self._attached_field(x, idx, table, gradient=True)
         twists = self._dof_twists(rot, pos, factors, partial, d)
         xt = np.ascontiguousarray(x.T)
         screw = np.empty((7, len(x)))  # [g; X × g; r], component-major
@@ -989,6 +1121,15 @@ class BodyModel:
         screw[4] = xt[2] * grad[0] - xt[0] * grad[2]
         screw[5] = xt[0] * grad[1] - xt[1] * grad[0]
         np.subtract(f, self.level, out=screw[6])
+        if sight is not None and sight[1].any():
+            sel = np.flatnonzero(sight[1])
+            hit, r, s = self._ray_terms(x[sel], idx[:, sel], table, sight[0], True)
+            rows = sel[hit]
+            screw[:6, rows] = s[:, hit]
+            screw[6, rows] = r[hit]
+            miss = sel[~hit]
+            screw[6, miss], factor = self._bounded(screw[6, miss])
+            screw[:6, miss] *= factor
         return screw, twists
 
     def normal_statistics(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
@@ -1010,28 +1151,30 @@ class BodyModel:
         return r, twists[0], moments[0], weighted[0]
 
     def normal_statistics_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
-                                 attachment: np.ndarray, dofs: list[tuple[int, int]]
+                                 attachment: np.ndarray, dofs: list[tuple[int, int]],
+                                 sight: tuple[np.ndarray, np.ndarray] | None = None
                                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`normal_statistics` of T frames at once (G (T, 6), Θ (T, J, 3), the points of ``frames``
         with their attachment (N,), the same DOFs): the residuals (n,) of the attached points frame after
         frame, in their order, and per frame E (T, B, 6, 6 + K), H (T, B, 6, 6), S (T, B, 6) (zero moments for
-        a frame without attached points)."""
+        a frame without attached points); ``sight`` as in :meth:`attached_costs`."""
         g, a = self._check_frames(global_poses, joint_angles, frames)
         att = self._check_attachment(attachment, len(frames.points))
         d = self._check_dofs(dofs)
         kinematics = self._kinematics_frames(g, a)
         if len(g) == 1:
-            return self._normal_statistics_frames(kinematics, frames.points, None, att, d)
+            return self._normal_statistics_frames(kinematics, frames.points, None, att, d, sight)
         out = []  # a few passes over whole frames: temporaries bounded whatever T
         for t0, t1 in _segment_groups(frames.counts, _FRAMES_PASS_POINTS):
             rows = slice(frames.starts[t0], frames.starts[t1 - 1] + frames.counts[t1 - 1])
             rot, pos, (rz, rzy), (e0, e01) = kinematics
             part = (rot[t0:t1], pos[t0:t1], (rz[t0:t1], rzy[t0:t1]), (e0[t0:t1], e01[t0:t1]))
-            out.append(self._normal_statistics_frames(part, frames.points[rows], frames.frame[rows] - t0, att[rows], d))
+            out.append(self._normal_statistics_frames(part, frames.points[rows], frames.frame[rows] - t0, att[rows], d,
+                                                      None if sight is None else (sight[0], sight[1][rows])))
         return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
 
     def _normal_statistics_frames(self, kinematics: tuple, x: np.ndarray, frame: np.ndarray | None,
-                                  att: np.ndarray, d: np.ndarray
+                                  att: np.ndarray, d: np.ndarray, sight: tuple[np.ndarray, np.ndarray] | None = None
                                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`normal_statistics_frames` on checked arrays: the T poses' stacked kinematics
         (:meth:`_kinematics_frames`), frame (N,) each point's pose (None: one pose).
@@ -1049,8 +1192,10 @@ class BodyModel:
         order = np.argsort(key.astype(np.int8 if n_runs < 128 else np.int16 if n_runs < 32768 else np.int32),
                            kind="stable")  # radix sort
         x, att, key = np.take(x, order, axis=0), att[order], key[order]
+        if sight is not None:
+            sight = (sight[0], sight[1][mask][order])
         screw, twists = self._screws(kinematics, x, self._prim_columns(att, None if frame is None else key // n_parts),
-                                     d)
+                                     d, sight)
         runs = np.bincount(key, minlength=n_runs)
         ends = np.cumsum(runs)
         moments = np.zeros((n_runs, 6, 6))

@@ -28,6 +28,12 @@ and 2: 33.9 → 30.0 mm, 18 of 18 better. An outline point weighs as a cloud poi
 30.3 mm, at three times 31.5 (the treadmill 25 → 37). The proportions fit holds them too
 (:class:`tracking.proportions.ProportionTerms`): the widths of the limbs and the trunk show in the
 silhouette (seed 0: 28.9 → 28.1 mm, the capsule bodies 1.9 mm each; seeds 1 and 2: 30.0 → 29.4).
+
+Lines of sight (beyond the paper, ``sight_origin``): given where the clouds' ranges were measured from,
+each cloud point's residual is measured along its own ray from there and it is attached to the part it
+lies inside (:mod:`tracking.body`, "Residual along the line of sight"); the outline points keep f − C.
+Over the nine sequences (mean lower-body MPJPE / knee RMSE), seed 0: 27.3 mm / 4.64° → 24.2 mm / 4.26°;
+seeds 1 and 2: 27.7 / 4.62 → 23.6 / 4.19, 25 of the 27 runs better or the same.
 """
 
 from __future__ import annotations
@@ -122,7 +128,8 @@ class FrameTerms:
     FrameTerms computes its kinematics itself, as any other would."""
 
     def __init__(self, body: BodyModel, clouds: list[np.ndarray], *, max_distance_m: float, tolerance_m: float,
-                 dofs: list[tuple[int, int]], outlines: Outlines | None = None) -> None:
+                 dofs: list[tuple[int, int]], outlines: Outlines | None = None,
+                 sight_origin: np.ndarray | None = None) -> None:
         # its own kinematics cache, room for two sets of the block's poses (the solver comes back to the last
         # or the one before), every pose computed by the vectorised pass (_pose)
         self.body = body.with_empty_caches(poses=2 * len(clouds) + 2)
@@ -140,6 +147,9 @@ class FrameTerms:
         self._counts: np.ndarray | None = None
         self._frame_of_attached: np.ndarray | None = None
         self._merits: dict[int, np.ndarray] = {}
+        # the clouds' points measured along their lines of sight from sight_origin (BodyModel._ray_terms)
+        self._sight = None if sight_origin is None else (np.asarray(sight_origin, dtype=float).reshape(3),
+                                                         ~self._outline.is_outline)
 
     def _pose(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
         """The block's kinematics at these poses, every pose by the one vectorised pass
@@ -172,7 +182,8 @@ class FrameTerms:
         """F_t/N_t (T_b,) of every frame re-attached at the poses, outliers charged C²
         (:meth:`BodyModel.attached_costs`); the attachment kept under ``key`` for :meth:`reattach`."""
         self._pose(global_poses, angles)
-        costs, attachments = self.body.attached_costs(global_poses, angles, self.frames, self.max_distance_m)
+        costs, attachments = self.body.attached_costs(global_poses, angles, self.frames, self.max_distance_m,
+                                                          self._sight)
         while len(self._merits) >= MERIT_MEMORY:
             self._merits.pop(next(iter(self._merits)))
         self._merits[key] = (np.concatenate(attachments) if attachments else np.zeros(0, dtype=int)).astype(np.int8)
@@ -209,7 +220,8 @@ class FrameTerms:
         rows = np.arange(int(counts.sum())) + np.repeat(self.frames.starts[todo] - (np.cumsum(counts) - counts), counts)
         self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo],
                                                         FramePoints(self.frames.points[rows], counts),
-                                                        max_distance_m=self.max_distance_m)
+                                                        max_distance_m=self.max_distance_m,
+                                                        prefer_inside=self._sight is not None)
         self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
 
     def _attach_outline(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
@@ -230,7 +242,7 @@ class FrameTerms:
     def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Σ_i r_i² over each frame's attached points (Eq. 4, unscaled) and n_t, both (T_b,)."""
         self._pose(global_poses, angles)
-        r = self.body.residuals_frames(global_poses, angles, self.frames, self.attachment)
+        r = self.body.residuals_frames(global_poses, angles, self.frames, self.attachment, self._sight)
         return self._per_frame(r * r), self.attached_counts()
 
     def normal(self, global_poses: np.ndarray, angles: np.ndarray, dtheta: np.ndarray | None = None
@@ -241,7 +253,7 @@ class FrameTerms:
         (T_b, ndof, 1 + m), over (G_t, μ_t, α) by the chain rule of Eq. 9 (q = 7 + m, the batch fit)."""
         self._pose(global_poses, angles)
         r, twists, moments, weighted = self.body.normal_statistics_frames(global_poses, angles, self.frames,
-                                                                          self.attachment, self.dofs)
+                                                                          self.attachment, self.dofs, self._sight)
         if dtheta is not None:
             dtheta = np.ascontiguousarray(dtheta)  # the same kernel (and rounding) whoever calls
             chain = np.empty(twists.shape[:3] + (6 + dtheta.shape[2],))  # E_b ∂(G, θ)/∂(G_t, μ_t, α)
@@ -254,7 +266,7 @@ class FrameTerms:
 
 def _build(block: slice, body: BodyModel, clouds: list[np.ndarray], start: int, counts: np.ndarray,
            max_distance_m: float, tolerance_m: float, dofs: list[tuple[int, int]],
-           outlines: Outlines | None = None) -> FrameTerms:
+           outlines: Outlines | None = None, sight_origin: np.ndarray | None = None) -> FrameTerms:
     """The FrameTerms of frames ``block`` of a problem, frame t's cloud ``clouds[start + t]`` (empty where
     ``counts[t]`` is 0) and its outline rays those of frame ``start + t`` of ``outlines``."""
     frames = range(block.start, block.stop)
@@ -263,7 +275,8 @@ def _build(block: slice, body: BodyModel, clouds: list[np.ndarray], start: int, 
         raise ValueError("FrameTerms: the shared clouds are not the problem's")
     return FrameTerms(body, own, max_distance_m=max_distance_m, tolerance_m=tolerance_m, dofs=dofs,
                       outlines=None if outlines is None else outlines.frames(slice(start + block.start,
-                                                                                   start + block.stop)))
+                                                                                   start + block.stop)),
+                      sight_origin=sight_origin)
 
 
 def _rows(values: np.ndarray, block: slice) -> np.ndarray:
@@ -310,11 +323,12 @@ class FrameBlocks:
     over all T frames in frame order. :meth:`close` (or ``with``) frees the workers' blocks.
 
     ``source``: where the workers take their clouds from (a sequence shared in ``pool`` before the fork),
-    instead of receiving them; the problem's own ``clouds`` otherwise."""
+    instead of receiving them; the problem's own ``clouds`` otherwise. ``sight_origin`` (3,): the clouds'
+    points are measured along their lines of sight from there (:meth:`BodyModel._ray_terms`); None: f − C."""
 
     def __init__(self, body: BodyModel, clouds: list[np.ndarray], *, max_distance_m: float, tolerance_m: float,
                  dofs: list[tuple[int, int]], pool: FramePool | None = None, source: SequenceSlice | None = None,
-                 outlines: Outlines | None = None) -> None:
+                 outlines: Outlines | None = None, sight_origin: np.ndarray | None = None) -> None:
         self.pool = pool if pool is not None else FramePool(workers=0)
         self.counts = np.array([len(c) for c in clouds], dtype=np.intp)
         self.blocks = split_frames(self.counts, self.pool.parts)
@@ -329,7 +343,7 @@ class FrameBlocks:
         else:
             sequence, start, rays = clouds, 0, outlines
         self._handle: Shared = self.pool.build(_build, self.blocks, body, sequence, start, self.counts,
-                                               max_distance_m, tolerance_m, dofs, rays)
+                                               max_distance_m, tolerance_m, dofs, rays, sight_origin)
 
     @property
     def here(self) -> FrameTerms | None:

@@ -261,7 +261,9 @@ class SequenceProblem(_HeldFrames):
     """Eq. 7 over T frames. x = [G (T·6), μ (T), α (W·m)], ``window[t]`` the α block of frame t.
 
     Steady style: W = 1 (Eq. 8). Variable style: W > 1 (Eq. 10). ``outlines``: camera 0's outline rays of
-    the frames, each one more data point of its frame (:mod:`tracking.frame_terms`).
+    the frames, each one more data point of its frame (:mod:`tracking.frame_terms`). ``sight_origin`` (3,):
+    where the clouds' ranges were measured from; each cloud point's residual is then measured along its line
+    of sight (:meth:`tracking.body.BodyModel._ray_terms`).
     """
 
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], window: np.ndarray,
@@ -269,7 +271,7 @@ class SequenceProblem(_HeldFrames):
                  reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None,
                  style_breaks: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
                  pool: FramePool | None = None, source: SequenceSlice | None = None,
-                 outlines: Outlines | None = None) -> None:
+                 outlines: Outlines | None = None, sight_origin: np.ndarray | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -285,7 +287,8 @@ class SequenceProblem(_HeldFrames):
         # the data terms, block by block where they are evaluated (pool: in its workers too; source: where
         # they take their clouds from, see FrameBlocks); close() frees them
         self._terms = FrameBlocks(body, self.clouds, max_distance_m=max_distance_m, tolerance_m=reattach_tolerance_m,
-                                  dofs=self.dofs, pool=pool, source=source, outlines=outlines)
+                                  dofs=self.dofs, pool=pool, source=source, outlines=outlines,
+                                  sight_origin=sight_origin)
         self._keys = MeritKeys()
         self.inv_sqrt_eig = 1.0 / np.sqrt(np.maximum(model.eigenvalues[: self.m], 1e-12))
         # style_breaks (W − 1,) bool: no style smoothness between windows w and w + 1 (an activity change)
@@ -430,7 +433,8 @@ class SequenceRefineProblem(_HeldFrames):
                  *, stiffness: float, smoothness: float, priors: PriorWeights | None = None,
                  max_distance_m: float = 0.1, reattach_tolerance_m: float = 0.003,
                  frame_weights: np.ndarray | None = None, pool: FramePool | None = None,
-                 source: SequenceSlice | None = None, outlines: Outlines | None = None) -> None:
+                 source: SequenceSlice | None = None, outlines: Outlines | None = None,
+                 sight_origin: np.ndarray | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -442,7 +446,8 @@ class SequenceRefineProblem(_HeldFrames):
         self.max_distance_m = max_distance_m
         self.reattach_tolerance_m = reattach_tolerance_m
         self._terms = FrameBlocks(body, self.clouds, max_distance_m=max_distance_m, tolerance_m=reattach_tolerance_m,
-                                  dofs=self.dofs, pool=pool, source=source, outlines=outlines)  # as in SequenceProblem
+                                  dofs=self.dofs, pool=pool, source=source, outlines=outlines,
+                                  sight_origin=sight_origin)  # as in SequenceProblem
         self._keys = MeritKeys()
         self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).tocsr()

@@ -106,8 +106,8 @@ class ProportionTerms:
     columns of the Jacobian (one body built and one evaluation per column: most of the fit's time)."""
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape, clouds: list[np.ndarray], global_poses: np.ndarray,
-                 joint_angles: np.ndarray, max_distance_m: float, rows: _Rows, outlines: Outlines | None = None
-                 ) -> None:
+                 joint_angles: np.ndarray, max_distance_m: float, rows: _Rows, outlines: Outlines | None = None,
+                 sight_origin: np.ndarray | None = None) -> None:
         self.skeleton, self.shape, self.rows = skeleton, shape, rows
         self.base = BodyModel(skeleton, shape)
         # the picked frames' points, evaluated at once: each frame's cloud, then one point per outline ray
@@ -115,6 +115,9 @@ class ProportionTerms:
         self._outline = OutlinePoints(clouds, outlines)
         self.points = self._outline.frames
         self.attachment = np.full(len(self.points.points), -1)
+        # the clouds' points measured along their lines of sight (as in the batch fits, tracking.frame_terms)
+        self._sight = None if sight_origin is None else (np.asarray(sight_origin, dtype=float).reshape(3),
+                                                         ~self._outline.is_outline)
         self.global_poses, self.angles = global_poses, joint_angles
         self.max_distance_m = max_distance_m
         self.n_groups = len(SEGMENT_GROUPS) + 2  # segment groups, then trunk and limb girth
@@ -136,7 +139,8 @@ class ProportionTerms:
     def reattach(self, x: np.ndarray) -> None:
         body, g = self._posed(x)
         self._outline.place(body, g, self.angles)
-        self.attachment[:] = body.attach_frames(g, self.angles, self.points, max_distance_m=self.max_distance_m)
+        self.attachment[:] = body.attach_frames(g, self.angles, self.points, max_distance_m=self.max_distance_m,
+                                                prefer_inside=False if self._sight is None else self._sight[1])
         self._last.clear()  # the residuals depend on the attachment
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
@@ -148,8 +152,8 @@ class ProportionTerms:
         body, g = self._posed(x)
         points, attachment, rows = self.points, self.attachment, self.rows
         attached = np.bincount(points.frame[attachment >= 0], minlength=len(g))  # n_k per frame
-        parts = [body.residuals_frames(g, self.angles, points, attachment) / np.repeat(np.sqrt(np.maximum(attached, 1)),
-                                                                                       attached)]
+        r = body.residuals_frames(g, self.angles, points, attachment, self._sight)
+        parts = [r / np.repeat(np.sqrt(np.maximum(attached, 1)), attached)]
         parts.append(x[:self.n_groups] / rows.prior_sigma * 0.1)
         # thigh against shank: the surface barely says where the knee sits along the leg, so their ratio
         # keeps near the generic one (log-ratio σ = ratio_sigma)
@@ -188,8 +192,8 @@ def _columns(unknowns: slice, terms: ProportionTerms, x: np.ndarray, step: float
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
                     max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0, ratio_sigma: float = 0.03,
-                    pool: FramePool | None = None, outlines: Outlines | None = None
-                    ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
+                    pool: FramePool | None = None, outlines: Outlines | None = None,
+                    sight_origin: np.ndarray | None = None) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
     """Fit segment log-scales, trunk and limb girths and a root height offset with the poses held.
 
     clouds: T × (N_t, 3); global_poses (T, 6); joint_angles (T, J, 3).
@@ -205,7 +209,7 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
 
     ``pool``: the Jacobian's finite-difference columns shared out between its processes, each holding the
     picked frames (:class:`ProportionTerms`; the columns, ~100 kB, cross the pipe); the result is the same
-    without it.
+    without it. ``outlines``, ``sight_origin``: as in :class:`tracking.problem.SequenceProblem`.
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
     if not usable:
@@ -220,7 +224,7 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     shares = split_frames([1.0] * n_unknowns, pool.parts)
     picked_outlines = None if outlines is None else Outlines(outlines.origin, tuple(outlines.rays[t] for t in pick))
     handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],
-                        max_distance_m, rows, picked_outlines)
+                        max_distance_m, rows, picked_outlines, sight_origin)
     try:
         here: ProportionTerms = handle.value
 

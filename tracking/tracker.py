@@ -33,7 +33,10 @@ Steps 2–3 use a body whose field is softened when the clouds are noisy (``Trac
 :func:`field_sharpness_for`); step 1's searches and step 4 the shape's own sharp field. Given camera 0's
 outline rays (``TrackerOptions.outline_rays``), the batch fits and the proportions fit of step 3 and the
 refinement keep the body grazing them (:mod:`tracking.frame_terms`, :class:`Outlines`): the lateral cue
-the range noise lacks.
+the range noise lacks. Given the viewpoint, the same fits measure each cloud point along its line of sight
+from it (``TrackerOptions.residual_along_sight``, :func:`sight_origin_of`; :mod:`tracking.body`, "Residual
+along the line of sight"), where the stereo's range noise lies, so that the noise does not draw the body
+towards the camera; step 1 and the recursive pose keep f − C.
 
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
@@ -126,6 +129,10 @@ class TrackerOptions:
     # person's foreground in camera 0 (app.pipeline.compute_clouds): rays that graze the skin, held by the batch
     # fits, the proportions fit and the refinement (tracking.frame_terms, Outlines); None: the clouds alone
     outline_rays: tuple[np.ndarray, ...] | None = None
+    # the clouds' residuals in the batch fits, the proportions fit and the refinement measured along each point's
+    # line of sight from ``viewpoint`` (where the stereo measured its range, and its noise lies): unbiased where
+    # the distance to the skin is not (tracking.body, "Residual along the line of sight"); needs the viewpoint
+    residual_along_sight: bool = True
 
 
 @dataclass(frozen=True)
@@ -519,13 +526,14 @@ def _windows(t_count: int, style: str, window_frames: int) -> np.ndarray:
 def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], global_poses: np.ndarray,
               phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions,
               prior_coefficients: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
-              pool: FramePool | None = None, source: SequenceSlice | None = None, outlines: Outlines | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+              pool: FramePool | None = None, source: SequenceSlice | None = None, outlines: Outlines | None = None,
+              sight_origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start; prior_coefficients (T, m):
     the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters.
     ``pool``: the frames' data terms evaluated in its processes too, each block's kept there
     (:class:`tracking.frame_terms.FrameBlocks`; ``source``: where in the shared sequence the chunk's clouds
-    are); the result is the same without it. ``outlines``: the chunk's outline rays (:class:`Outlines`)."""
+    are); the result is the same without it. ``outlines``: the chunk's outline rays (:class:`Outlines`);
+    ``sight_origin``: the clouds' residuals along the lines of sight from there (:func:`sight_origin_of`)."""
     t_count = len(clouds)
     window = _windows(t_count, style, options.window_frames)
     means, breaks = None, None
@@ -536,7 +544,7 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
     with SequenceProblem(body, model, clouds, window, priors=options.priors,
                          max_distance_m=options.max_distance_m, coefficient_means=means,
                          style_breaks=breaks, frame_weights=frame_weights, pool=pool, source=source,
-                         outlines=outlines) as problem:
+                         outlines=outlines, sight_origin=sight_origin) as problem:
         coefficients = np.asarray(coefficients, dtype=float)
         if coefficients.ndim == 1:
             alpha_w = np.tile(coefficients, (problem.n_windows, 1))
@@ -592,6 +600,14 @@ def field_sharpness_for(range_noise_m: float | None, shape: BodyShape | None = N
     if range_noise_m is None or not range_noise_m > 0:
         return sharpness
     return float(min(sharpness, max(MIN_SHARPNESS_PER_M, NOISE_SHARPNESS / range_noise_m)))
+
+
+def sight_origin_of(options: TrackerOptions) -> np.ndarray | None:
+    """Where the clouds' ranges were measured from, for residuals along the lines of sight: the viewpoint,
+    when it is known and ``residual_along_sight`` is on; None otherwise."""
+    if not options.residual_along_sight or options.viewpoint is None:
+        return None
+    return np.asarray(options.viewpoint, dtype=float).reshape(3)
 
 
 def outlines_of(options: TrackerOptions, t_count: int) -> Outlines | None:
@@ -650,6 +666,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     """Steps 1–4 of the module docstring, the per-frame work shared out in ``pool``."""
     progress("initialisation", 0, 1)
     outlines = outlines_of(options, len(clouds))
+    sight = sight_origin_of(options)
     clouds, init, body, timings = prepare(clouds, fps, model, options, pool)
     if outlines is not None:
         # none where the person was not found (a stray blob's outline); the batch fits' and the refinement's
@@ -680,7 +697,8 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     one_activity = len(set(model.classify(alpha))) == 1
     if one_activity:
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
-                                   prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines)
+                                   prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
+                                   sight_origin=sight)
     if options.fit_proportions and options.skeleton is None:
         clock_p = time.perf_counter()
         progress("proportions", 0, 1)
@@ -688,7 +706,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape,
                                                           subsample(clouds, PROPORTION_POINTS, options.seed + 5),
                                                           g, angles, max_distance_m=options.max_distance_m,
-                                                          pool=pool, outlines=outlines)
+                                                          pool=pool, outlines=outlines, sight_origin=sight)
         body = BodyModel(skeleton, shape)
         g = g.copy()
         g[:, 2] += dz[0]
@@ -698,10 +716,11 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         if one_activity and options.style == "steady":
             g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
                                        prior_coefficients=prior_alpha, progress=progress, pool=pool,
-                                       outlines=outlines)
+                                       outlines=outlines, sight_origin=sight)
     if options.style == "variable":
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
-                                   prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines)
+                                   prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
+                                   sight_origin=sight)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
     if options.refine_stiffness > 0:
@@ -712,7 +731,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         # 6 m away 56.4 → 53.9, 320×240 60.8 → 57.1, the capsule run 52.0 → 50.7, walk → run 45.7 → 43.6)
         body = body.resized(body.skeleton, replace(body.shape, field_sharpness_per_m=BodyShape().field_sharpness_per_m))
         g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress,
-                                                       pool, outlines)
+                                                       pool, outlines, sight)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
     activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
@@ -747,12 +766,12 @@ def _frame_weights(options: TrackerOptions, t_count: int, frames: slice) -> np.n
 def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, mu: np.ndarray,
                 alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
                 prior_coefficients: np.ndarray | None = None, progress: ProgressCallback = _no_progress,
-                pool: FramePool | None = None, outlines: Outlines | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                pool: FramePool | None = None, outlines: Outlines | None = None,
+                sight_origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m).
     prior_coefficients (T, m): see :func:`batch_fit`; ``pool``: each chunk's data terms shared out in it,
     its workers taking their frames from ``clouds`` (shared in it by :func:`prepare`); ``outlines``: the
-    sequence's outline rays (shared there too), or None."""
+    sequence's outline rays (shared there too), or None; ``sight_origin``: see :func:`batch_fit`."""
     progress(f"batch {style}", 0, len(clouds))
     g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
@@ -761,7 +780,7 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
                                         None if prior_coefficients is None else prior_coefficients[sl],
                                         _frame_weights(options, len(clouds), sl), pool,
                                         SequenceSlice(clouds, start, outlines),
-                                        None if outlines is None else outlines.frames(sl))
+                                        None if outlines is None else outlines.frames(sl), sight_origin)
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
         # keep phases continuous across chunks: shift the chunk by whole cycles to match
@@ -774,8 +793,8 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
 
 def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
                   lost: np.ndarray, options: TrackerOptions, progress: ProgressCallback = _no_progress,
-                  pool: FramePool | None = None, outlines: Outlines | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, int]:
+                  pool: FramePool | None = None, outlines: Outlines | None = None,
+                  sight_origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
     Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
@@ -783,8 +802,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     (:class:`SequenceRefineProblem`), started from the batch solution, so the PCA space no longer caps the
     accuracy (e.g. ankle flexion, style details) while the motion model still holds the legs where the data
     is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
-    the largest iteration count. ``pool``, ``outlines``: as in :func:`_batch_pass` (the same result without
-    the pool).
+    the largest iteration count. ``pool``, ``outlines``, ``sight_origin``: as in :func:`_batch_pass` (the same
+    result without the pool).
     """
     progress("refinement", 0, len(clouds))
     g, theta = g.copy(), theta.copy()
@@ -798,7 +817,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
                                    max_distance_m=options.max_distance_m,
                                    frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
                                    source=SequenceSlice(sequence, start, outlines),
-                                   outlines=None if outlines is None else outlines.frames(sl)) as problem:
+                                   outlines=None if outlines is None else outlines.frames(sl),
+                                   sight_origin=sight_origin) as problem:
             x = problem.pack(g[sl], theta[sl])
             problem.reattach(x)
             result = levenberg_marquardt(problem.reduced_residuals, None, x,

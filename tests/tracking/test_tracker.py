@@ -140,7 +140,8 @@ def test_field_sharpness_follows_the_range_noise():
 def test_noisy_clouds_track_better_with_the_field_softened(walk):
     # 6 cm of range noise along the sensor's rays (a 10 cm baseline at about 6 m): told the noise, the tracker
     # softens the field (tracking.tracker.field_sharpness_for) and is centred in the noise, not pulled by the
-    # few points inside the skin
+    # few points inside the skin. The residual f − C, whose fall-off the softening sets (the residual along the
+    # line of sight has its own test below; here it gives 20.5 mm / 4.45° told and 24.0 mm / 8.90° untold)
     clouds, truth, names, _ = walk
     rng = np.random.default_rng(3)
     noisy = []
@@ -150,7 +151,8 @@ def test_noisy_clouds_track_better_with_the_field_softened(walk):
     results = {}
     for noise in (None, 0.06):
         track = track_sequence(noisy, 14.0, load_motion_model("multi"),
-                               TrackerOptions(viewpoint=tuple(VIEWPOINT), range_noise_m=noise))
+                               TrackerOptions(viewpoint=tuple(VIEWPOINT), range_noise_m=noise,
+                                              residual_along_sight=False))
         results[noise] = evaluate(track.joint_positions, track.skeleton.names, truth, names)
         assert track.settings["field_sharpness_per_m"] == pytest.approx(60.0 if noise is None else 25.0)
     told, untold = results[0.06], results[None]
@@ -177,10 +179,44 @@ def test_outline_rays_hold_the_noisy_walk(walk):
         track = track_sequence(noisy, 14.0, load_motion_model("multi"), options)
         results[outlined] = evaluate(track.joint_positions, track.skeleton.names, truth, names)
         assert track.settings["outline_rays_per_frame"] == ([len(r) for r in rays] if outlined else None)
-    # when written (session 6): 29.7 mm / 2.03° with the outline rays, 31.8 mm / 2.99° without
+    # when written (session 6): 29.7 mm / 2.03° with the outline rays, 31.8 mm / 2.99° without; with the
+    # residual along the line of sight (session 7): 20.9 mm / 2.54° with, 28.1 mm / 4.49° without
     assert results[True].mpjpe_lower < results[False].mpjpe_lower - 0.001, (results[True].summary_line(),
                                                                              results[False].summary_line())
     assert np.rad2deg(results[True].knee_rmse) < np.rad2deg(results[False].knee_rmse) - 0.5
+
+
+def _offset_along_sight(track, truth, names):
+    """The lower joints' mean offset (m) from the truth along the line of sight from VIEWPOINT (< 0: nearer)."""
+    lower = ["LeftUpLeg", "RightUpLeg", "LeftLeg", "RightLeg", "LeftFoot", "RightFoot"]
+    got = track.joint_positions[:, [list(track.skeleton.names).index(j) for j in lower]]
+    true = truth[:, [list(names).index(j) for j in lower]]
+    sight = (true - VIEWPOINT) / np.linalg.norm(true - VIEWPOINT, axis=2, keepdims=True)
+    return float(np.mean(np.sum((got - true) * sight, axis=2)))
+
+
+def test_residual_along_sight_is_not_pulled_towards_the_sensor(walk):
+    # 4 cm of independent range noise along the sensor's rays: with f − C the fitted legs sit nearer the sensor
+    # (tracking.body, "Residual along the line of sight"); measured along each point's ray they do not
+    clouds, truth, names, _ = walk
+    rng = np.random.default_rng(4)
+    noisy = []
+    for c in clouds:
+        ray = (c - VIEWPOINT) / np.linalg.norm(c - VIEWPOINT, axis=1, keepdims=True)
+        noisy.append(c + ray * rng.normal(scale=0.04, size=(len(c), 1)))
+    results, offsets = {}, {}
+    for along in (False, True):
+        options = TrackerOptions(viewpoint=tuple(VIEWPOINT), range_noise_m=0.04, residual_along_sight=along)
+        track = track_sequence(noisy, 14.0, load_motion_model("multi"), options)
+        results[along] = evaluate(track.joint_positions, track.skeleton.names, truth, names)
+        offsets[along] = _offset_along_sight(track, truth, names)
+        assert track.settings["residual_along_sight"] is along
+    # when written (session 7): f − C 21.9 mm / 2.40°, the legs 19.4 mm nearer the sensor; along the line of
+    # sight 15.2 mm / 2.86°, 0.7 mm nearer (the knee, under 3° both ways, is not what this test holds)
+    summary = {k: (v.summary_line(), round(offsets[k] * 1000, 1)) for k, v in results.items()}
+    assert offsets[False] < -0.008, summary
+    assert abs(offsets[True]) < abs(offsets[False]) - 0.005, summary
+    assert results[True].mpjpe_lower < results[False].mpjpe_lower, summary
 
 
 def test_outline_rays_need_a_viewpoint_and_one_set_per_frame():

@@ -1,0 +1,153 @@
+"""The residual along the line of sight (tracking.body, "Residual along the line of sight"): its value against
+a crossing found by bisection, its analytic derivatives against finite differences, and the attachment of
+points inside a part (``prefer_inside``)."""
+
+import numpy as np
+import pytest
+
+from tracking.body import RAY_MIN_COSINE, RAY_SATURATION, BodyModel, FramePoints
+from tracking.bvh import read_bvh
+from tracking.frame_terms import moment_normal
+from tracking.model_files import MOCAP_DIR
+
+
+@pytest.fixture(scope="module")
+def posed():
+    motion = read_bvh(MOCAP_DIR / "07" / "07_01.bvh")
+    body = BodyModel(motion.skeleton)
+    g = motion.global_poses()[[10, 40]].copy()
+    a = motion.rotations[[10, 40]].copy()
+    origin = g[0, :3] + np.array([0.3, -4.0, 0.2])   # a camera 4 m in front of the walker
+    return body, g, a, origin
+
+
+def _facing_skin(body, g, a, origin, n, rng):
+    """Skin samples of one pose (n, 3), their parts, and their unit rays from ``origin``, kept where the skin's
+    normal faces the origin within 60° (well clear of grazing)."""
+    pts, part = body.sample_skin(g, a, 4 * n, rng)
+    _, grad = body.field_and_gradient(g, a, pts, part)
+    ray = pts - origin
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    cosine = np.sum(grad * ray, axis=1) / np.linalg.norm(grad, axis=1)   # ∇f points inwards
+    keep = np.flatnonzero(cosine > 0.5)[:n]
+    return pts[keep], part[keep], ray[keep]
+
+
+def _crossing(body, g, a, origin, ray, part, rho):
+    """Where each ray enters its part's skin f^b = C near range rho, by bisection (n,)."""
+    lo, hi = rho - 0.03, rho + 0.015
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        f, _ = body.field_and_gradient(g, a, origin + mid[:, None] * ray, part)
+        inside = f > body.level
+        hi, lo = np.where(inside, mid, hi), np.where(inside, lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_residual_is_the_range_behind_the_skin(posed):
+    body, g, a, origin = posed
+    rng = np.random.default_rng(5)
+    pts, part, ray = _facing_skin(body, g[0], a[0], origin, 300, rng)
+    rho = np.linalg.norm(pts - origin, axis=1)
+    t_skin = _crossing(body, g[0], a[0], origin, ray, part, rho)
+    rot, pos, _, _ = body._kinematics_frames(g[:1], a[:1])
+    table = body._field_table(rot, pos)
+    k = body.shape.field_sharpness_per_m
+    sat = RAY_SATURATION / k
+    for depth in (-0.04, -0.01, 0.0, 0.005, 0.03):   # metres behind the skin along the ray
+        x = origin + (t_skin + depth)[:, None] * ray
+        hit, r, _ = body._ray_terms(x, body._prim_columns(part), table, origin, gradient=False)
+        assert hit.mean() > 0.95
+        expected = body.level * k * sat * np.tanh(depth / sat)
+        # all but a few rays (which enter the skin elsewhere first, where the bisection's bracket does not look)
+        assert np.mean(np.abs(r[hit] - expected) < 1e-3 * body.level * k * sat) > 0.98
+
+
+def test_residual_is_odd_and_bounded(posed):
+    # noise along the ray pulls neither way: a point δ in front weighs as one δ behind
+    body, g, a, origin = posed
+    rng = np.random.default_rng(6)
+    pts, part, ray = _facing_skin(body, g[0], a[0], origin, 200, rng)
+    rho = np.linalg.norm(pts - origin, axis=1)
+    t_skin = _crossing(body, g[0], a[0], origin, ray, part, rho)
+    rot, pos, _, _ = body._kinematics_frames(g[:1], a[:1])
+    table, idx = body._field_table(rot, pos), body._prim_columns(part)
+    front = body._ray_terms(origin + (t_skin - 0.02)[:, None] * ray, idx, table, origin, gradient=False)
+    behind = body._ray_terms(origin + (t_skin + 0.02)[:, None] * ray, idx, table, origin, gradient=False)
+    both = front[0] & behind[0]
+    assert both.mean() > 0.9
+    np.testing.assert_allclose(front[1][both], -behind[1][both], atol=1e-3)
+    deep = body._ray_terms(origin + (t_skin + 1.0)[:, None] * ray, idx, table, origin, gradient=False)[1]
+    assert np.all(np.abs(deep) <= body.level * RAY_SATURATION * (1 + 1e-12))
+
+
+def test_normal_equations_match_finite_differences(posed):
+    body, g, a, origin = posed
+    rng = np.random.default_rng(3)
+    clouds = []
+    for t in range(2):
+        skin, _ = body.sample_skin(g[t], a[t], 800, rng)
+        ray = skin - origin
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        clouds.append(skin + ray * rng.normal(scale=0.03, size=(len(skin), 1)))
+    frames = FramePoints.of(clouds)
+    along = np.ones(len(frames.points), dtype=bool)
+    along[::5] = False   # some points keep f − C (outline points do)
+    rays = (origin, along)
+    costs, attachments = body.attached_costs(g, a, frames, 0.1, rays)   # as a merit evaluation attaches
+    att = np.concatenate(attachments)
+    dofs = body.relevant_dofs()
+    r, twists, moments, weighted = body.normal_statistics_frames(g, a, frames, att, dofs, rays)
+    np.testing.assert_array_equal(r, body.residuals_frames(g, a, frames, att, rays))
+    _, jtr = moment_normal(twists, moments, weighted)
+
+    def half_cost(gg, aa):
+        rr = body.residuals_frames(gg, aa, frames, att, rays)
+        return 0.5 * rr @ rr
+
+    eps = 1e-6
+    for k in range(6):
+        step = np.zeros_like(g)
+        step[0, k] = eps
+        fd = (half_cost(g + step, a) - half_cost(g - step, a)) / (2 * eps)
+        assert fd == pytest.approx(jtr[0, k], rel=2e-3, abs=1e-3)
+    for j, (joint, axis) in enumerate(dofs[:10]):
+        step = np.zeros_like(a)
+        step[1, joint, axis] = eps
+        fd = (half_cost(g, a + step) - half_cost(g, a - step)) / (2 * eps)
+        assert fd == pytest.approx(jtr[1, 6 + j], rel=2e-3, abs=1e-3)
+    # the merit's costs are the same residuals (outliers charged C²)
+    per_frame = np.bincount(frames.frame[att >= 0], weights=r * r, minlength=2)
+    outliers = np.bincount(frames.frame[att < 0], minlength=2) * body.level ** 2
+    np.testing.assert_allclose(costs, (per_frame + outliers) / frames.counts, rtol=1e-5)
+
+
+def test_points_inside_a_part_stay_on_it(posed):
+    # Eq. 3 hands a point deep inside a thigh to some part whose field is near zero (|0 − C| < |f − C|);
+    # prefer_inside keeps it on the thigh, and outside the body both rules agree
+    body, g, a, _ = posed
+    rng = np.random.default_rng(8)
+    pts, part = body.sample_skin(g[0], a[0], 3000, rng)
+    thigh = body.part_names.index("left_thigh")
+    f, grad = body.field_and_gradient(g[0], a[0], pts, part)
+    normal = grad / np.linalg.norm(grad, axis=1, keepdims=True)   # inwards
+    on_thigh = part == thigh
+    deep = pts[on_thigh] + 0.03 * normal[on_thigh]
+    frames = FramePoints.of([deep])
+    inside = body.attach_frames(g[:1], a[:1], frames, prefer_inside=True)
+    nearest = body.attach_frames(g[:1], a[:1], frames)
+    assert np.mean(inside == thigh) > 0.95
+    assert np.mean(nearest == thigh) < 0.5
+    outside = FramePoints.of([pts - 0.02 * normal])
+    np.testing.assert_array_equal(body.attach_frames(g[:1], a[:1], outside, prefer_inside=True),
+                                  body.attach_frames(g[:1], a[:1], outside))
+
+
+def test_grazing_rays_keep_the_bounded_field_residual(posed):
+    body, g, a, origin = posed
+    assert 0.0 < RAY_MIN_COSINE < 1.0
+    bounded, factor = body._bounded(np.array([-0.5, 0.0, 3.0, 50.0]))
+    assert bounded[1] == 0.0 and np.all(np.abs(bounded) <= body.level * RAY_SATURATION)
+    scale = body.level * RAY_SATURATION
+    np.testing.assert_allclose(bounded, scale * np.tanh(np.array([-0.5, 0.0, 3.0, 50.0]) / scale))
+    assert factor[1] == 1.0 and factor[3] < 1e-6
