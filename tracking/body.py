@@ -1028,65 +1028,90 @@ class BodyModel:
                              f"found {dofs!r}")
         return d
 
+    def _sight_table(self, table: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """(11, columns) per primitive column of ``table`` (:meth:`_field_table`) the constants of ln f_i along
+        rays from ``origin``: with M_i = √a_i S_i (world → scaled, times √a_i) and v_i(X) = M_i X − M_i o_i,
+        Q_i = M_iᵀ M_i (rows 0–5: (0,0), (1,1), (2,2), (0,1), (0,2), (1,2)), b_i = M_iᵀ v_i(origin) (rows 6–8),
+        |v_i(origin)|² (row 9) and a_i + ln b_i (row 10), so that along X(t) = origin + t·d
+        ln f_i = row 10 − (t² dᵀQ_i d + 2t d·b_i + row 9) and ∇f_i = −2 f_i (b_i + t Q_i d)."""
+        m = table[:9].reshape(3, 3, -1)  # m[j, k] = √a_i S_i[k, j]
+        v0 = np.einsum("jkc,j->kc", m, origin) - table[9:12]
+        q = np.einsum("jkc,lkc->jlc", m, m)
+        out = np.empty((11, table.shape[1]))
+        out[0], out[1], out[2], out[3], out[4], out[5] = q[0, 0], q[1, 1], q[2, 2], q[0, 1], q[0, 2], q[1, 2]
+        out[6:9] = np.einsum("jkc,kc->jc", m, v0)
+        out[9] = np.einsum("kc,kc->c", v0, v0)
+        out[10] = table[12]
+        return out
+
     def _ray_terms(self, x: np.ndarray, idx: np.ndarray, table: np.ndarray, origin: np.ndarray,
                    gradient: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Eq. 4's residual measured along each point's line of sight (beyond the paper; module docstring,
-        "Residual along the line of sight"), for the attached points x (n, 3) seen from ``origin`` (3,) (their primitive
-        columns idx (Pmax, n) of ``table``, :meth:`_field_table`).
+        "Residual along the line of sight"), for the attached points x (n, 3) seen from ``origin`` (3,) (their
+        primitive columns idx (Pmax, n) of ``table``, :meth:`_field_table`).
 
-        Along the ray X(t) = o + t·d through the point (range ρ), every primitive's √a_i u_i(t) = v_i + t·w_i
-        is affine, so ln f_i(t) = e_i − (A_i t² + 2 B_i t + C_i) is a quadratic in t. The ray is crossed with
-        the ellipsoid of the primitive whose field is highest at the point (the front root of one quadratic),
-        then moved onto the part's own skin f^b = C (the sum of its primitives' fields, Eq. 2) by
-        :data:`RAY_NEWTON_STEPS` Newton steps along t. With Δ = ρ − t* (m, > 0 behind the skin),
-        r = C·k·σ_r·tanh(Δ/σ_r), k the field's sharpness and σ_r = :data:`RAY_SATURATION`/k: near the skin r
-        is f − C of a point as deep, and it is odd in Δ, so range noise along the ray pulls neither way.
+        Along the ray X(t) = o + t·d through the point (range ρ), ln f_i(t) = e_i − (A_i t² + 2 B_i t + C_i) is
+        a quadratic in t for every primitive (:meth:`_sight_table`). The ray is crossed with the ellipsoid of
+        the primitive whose field is highest at the point (the front root of one quadratic), then moved onto
+        the part's own skin f^b = C (the sum of its primitives' fields, Eq. 2) by at most
+        :data:`RAY_NEWTON_STEPS` Newton steps along t. With Δ = ρ − t* (m, > 0
+        behind the skin), r = C·k·σ_r·tanh(Δ/σ_r), k the field's sharpness and σ_r = :data:`RAY_SATURATION`/k:
+        near the skin r is f − C of a point as deep, and it is odd in Δ, so range noise along the ray pulls
+        neither way.
 
         Returns hit (n,) (the ray reaches the skin in front of the camera, at least :data:`RAY_MIN_COSINE`
         from grazing), r (n,) (meaningful where hit), and, if ``gradient``, the screws (6, n) [g̃; X* × g̃]
         with g̃ = ∂r/∂Δ · ∇f^b(X*) / (∇f^b(X*) · d), so that ∂r/∂θ_k = screw · twist_k as for f − C (the
-        crossing moves by −∂f/∂θ / (∂f/∂t))."""
+        crossing moves by −∂f/∂θ / (∂f/∂t)). In blocks of ``_FIELD_CHUNK`` points, so that the temporaries
+        stay in cache."""
         n = len(x)
-        tg = np.take(table, idx, axis=1)  # (13, Pmax, n)
-        m = tg[:9].reshape(3, 3, *idx.shape)  # m[j, k] = √a_i S_i[k, j]
-        ray = x.T - origin[:, None]
-        rho = np.sqrt(np.einsum("kn,kn->n", ray, ray))
-        d = ray / rho
-        w = m[0] * d[0] + m[1] * d[1] + m[2] * d[2]  # (3, Pmax, n)
-        v = m[0] * origin[0] + m[1] * origin[1] + m[2] * origin[2] - tg[9:12]
-        qa = np.einsum("kpn,kpn->pn", w, w)
-        qb = np.einsum("kpn,kpn->pn", v, w)
-        qc = np.einsum("kpn,kpn->pn", v, v)
-        e0 = tg[12]
-        dom = np.argmax(e0 - rho * (rho * qa + 2.0 * qb) - qc, axis=0)[None]  # the highest field at the point
-        a1, b1 = np.take_along_axis(qa, dom, 0)[0], np.take_along_axis(qb, dom, 0)[0]
-        c1 = np.take_along_axis(qc, dom, 0)[0] - (np.take_along_axis(e0, dom, 0)[0] - math.log(self.level))
-        disc = b1 * b1 - a1 * c1
-        t_star = (-b1 - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a1, 1e-300)
-        for step in range(RAY_NEWTON_STEPS + 1):
-            f_i = np.exp(e0 - t_star * (t_star * qa + 2.0 * qb) - qc)  # (Pmax, n)
-            f = f_i.sum(axis=0)
-            slope = -2.0 * ((t_star * qa + qb) * f_i).sum(axis=0)  # ∂f/∂t, > 0 entering
-            if step < RAY_NEWTON_STEPS:
-                t_star = t_star - (f - self.level) / np.where(slope > 1e-9, slope, 1.0)
-        vs = v + t_star * w  # √a_i u_i at the crossing
-        grad = np.einsum("jkpn,kpn->jn", m, -2.0 * f_i * vs)  # ∇f^b(X*)
-        cosine = slope / np.maximum(np.sqrt(np.einsum("jn,jn->n", grad, grad)), 1e-12)
-        hit = ((disc > 0.0) & (t_star > 0.0) & (cosine >= RAY_MIN_COSINE)
-               & (np.abs(f - self.level) < 1e-3 * self.level))
+        hit, r = np.empty(n, dtype=bool), np.empty(n)
+        screw = np.empty((6, n)) if gradient else None
+        sight = self._sight_table(table, origin)
         k = self.shape.field_sharpness_per_m
         sat = RAY_SATURATION / k
-        th = np.tanh((rho - t_star) / sat)
-        r = self.level * k * sat * th
-        if not gradient:
-            return hit, r, None
-        grad *= np.where(hit, self.level * k * (1.0 - th * th) / np.where(hit, slope, 1.0), 0.0)
-        xs = origin[:, None] + t_star * d
-        screw = np.empty((6, n))
-        screw[:3] = grad
-        screw[3] = xs[1] * grad[2] - xs[2] * grad[1]
-        screw[4] = xs[2] * grad[0] - xs[0] * grad[2]
-        screw[5] = xs[0] * grad[1] - xs[1] * grad[0]
+        log_level = math.log(self.level)
+        for i in range(0, n, _FIELD_CHUNK):
+            rows = slice(i, min(n, i + _FIELD_CHUNK))
+            st = np.take(sight, idx[:, rows], axis=1)  # (11, Pmax, m)
+            ray = x[rows].T - origin[:, None]
+            rho = np.sqrt(np.einsum("kn,kn->n", ray, ray))
+            d = ray / rho
+            qd = np.empty((3,) + st.shape[1:])  # Q_i d
+            qd[0] = st[0] * d[0] + st[3] * d[1] + st[4] * d[2]
+            qd[1] = st[3] * d[0] + st[1] * d[1] + st[5] * d[2]
+            qd[2] = st[4] * d[0] + st[5] * d[1] + st[2] * d[2]
+            qa = np.einsum("kpn,kn->pn", qd, d)
+            qb = np.einsum("kpn,kn->pn", st[6:9], d)
+            qc, e0 = st[9], st[10]
+            cols = np.arange(len(rho))
+            dom = np.argmax(e0 - rho * (rho * qa + 2.0 * qb) - qc, axis=0)  # the highest field at the point
+            a1, b1 = qa[dom, cols], qb[dom, cols]
+            c1 = qc[dom, cols] - (e0[dom, cols] - log_level)
+            disc = b1 * b1 - a1 * c1
+            t_star = (-b1 - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a1, 1e-300)
+            f_i = np.exp(e0 - t_star * (t_star * qa + 2.0 * qb) - qc)  # (Pmax, m)
+            f = f_i.sum(axis=0)
+            for _ in range(RAY_NEWTON_STEPS):  # onto the blended skin
+                slope = -2.0 * ((t_star * qa + qb) * f_i).sum(axis=0)  # ∂f/∂t, > 0 entering
+                t_star -= (f - self.level) / np.where(slope > 1e-9, slope, 1.0)
+                f_i = np.exp(e0 - t_star * (t_star * qa + 2.0 * qb) - qc)
+                f = f_i.sum(axis=0)
+            slope = -2.0 * ((t_star * qa + qb) * f_i).sum(axis=0)
+            grad = -2.0 * (f_i * (st[6:9] + t_star * qd)).sum(axis=1)  # ∇f^b(X*), (3, m)
+            cosine = slope / np.maximum(np.sqrt(np.einsum("jn,jn->n", grad, grad)), 1e-12)
+            hit[rows] = ((disc > 0.0) & (t_star > 0.0) & (cosine >= RAY_MIN_COSINE)
+                         & (np.abs(f - self.level) < 1e-3 * self.level))
+            th = np.tanh((rho - t_star) / sat)
+            r[rows] = self.level * k * sat * th
+            if not gradient:
+                continue
+            grad *= np.where(hit[rows], self.level * k * (1.0 - th * th) / np.where(hit[rows], slope, 1.0), 0.0)
+            xs = origin[:, None] + t_star * d
+            screw[:3, rows] = grad
+            screw[3, rows] = xs[1] * grad[2] - xs[2] * grad[1]
+            screw[4, rows] = xs[2] * grad[0] - xs[0] * grad[2]
+            screw[5, rows] = xs[0] * grad[1] - xs[1] * grad[0]
         return hit, r, screw
 
     def _along_sight(self, x: np.ndarray, idx: np.ndarray, table: np.ndarray, origin: np.ndarray,

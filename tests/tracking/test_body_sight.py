@@ -44,19 +44,24 @@ def _crossing(body, g, a, origin, ray, part, rho):
     return 0.5 * (lo + hi)
 
 
+def _skin_along_rays(posed, n, seed):
+    """Rays from the camera through n skin samples of the first pose that face it: their parts, unit directions,
+    the ranges t_skin (n,) where they enter the skin, and the pose's primitive columns and field table."""
+    body, g, a, origin = posed
+    pts, part, ray = _facing_skin(body, g[0], a[0], origin, n, np.random.default_rng(seed))
+    t_skin = _crossing(body, g[0], a[0], origin, ray, part, np.linalg.norm(pts - origin, axis=1))
+    rot, pos, _, _ = body._kinematics_frames(g[:1], a[:1])
+    return ray, t_skin, body._prim_columns(part), body._field_table(rot, pos)
+
+
 def test_residual_is_the_range_behind_the_skin(posed):
     body, g, a, origin = posed
-    rng = np.random.default_rng(5)
-    pts, part, ray = _facing_skin(body, g[0], a[0], origin, 300, rng)
-    rho = np.linalg.norm(pts - origin, axis=1)
-    t_skin = _crossing(body, g[0], a[0], origin, ray, part, rho)
-    rot, pos, _, _ = body._kinematics_frames(g[:1], a[:1])
-    table = body._field_table(rot, pos)
+    ray, t_skin, idx, table = _skin_along_rays(posed, 300, 5)
     k = body.shape.field_sharpness_per_m
     sat = RAY_SATURATION / k
     for depth in (-0.04, -0.01, 0.0, 0.005, 0.03):   # metres behind the skin along the ray
         x = origin + (t_skin + depth)[:, None] * ray
-        hit, r, _ = body._ray_terms(x, body._prim_columns(part), table, origin, gradient=False)
+        hit, r, _ = body._ray_terms(x, idx, table, origin, gradient=False)
         assert hit.mean() > 0.95
         expected = body.level * k * sat * np.tanh(depth / sat)
         # all but a few rays (which enter the skin elsewhere first, where the bisection's bracket does not look)
@@ -66,12 +71,7 @@ def test_residual_is_the_range_behind_the_skin(posed):
 def test_residual_is_odd_and_bounded(posed):
     # noise along the ray pulls neither way: a point δ in front weighs as one δ behind
     body, g, a, origin = posed
-    rng = np.random.default_rng(6)
-    pts, part, ray = _facing_skin(body, g[0], a[0], origin, 200, rng)
-    rho = np.linalg.norm(pts - origin, axis=1)
-    t_skin = _crossing(body, g[0], a[0], origin, ray, part, rho)
-    rot, pos, _, _ = body._kinematics_frames(g[:1], a[:1])
-    table, idx = body._field_table(rot, pos), body._prim_columns(part)
+    ray, t_skin, idx, table = _skin_along_rays(posed, 200, 6)
     front = body._ray_terms(origin + (t_skin - 0.02)[:, None] * ray, idx, table, origin, gradient=False)
     behind = body._ray_terms(origin + (t_skin + 0.02)[:, None] * ray, idx, table, origin, gradient=False)
     both = front[0] & behind[0]

@@ -137,17 +137,25 @@ def test_field_sharpness_follows_the_range_noise():
     assert field_sharpness_for(0.01, BodyShape(field_sharpness_per_m=40.0)) == 40.0
 
 
+def _ray_noise(clouds, sigma_m, seed, sideways_m=0.0):
+    """The clouds with N(0, σ²) noise along each point's ray from VIEWPOINT (and isotropic ``sideways_m``),
+    drawn frame after frame from one generator: the same noise for the same seed."""
+    rng = np.random.default_rng(seed)
+    noisy = []
+    for c in clouds:
+        ray = (c - VIEWPOINT) / np.linalg.norm(c - VIEWPOINT, axis=1, keepdims=True)
+        moved = c + ray * rng.normal(scale=sigma_m, size=(len(c), 1))
+        noisy.append(moved + rng.normal(scale=sideways_m, size=c.shape) if sideways_m else moved)
+    return noisy
+
+
 def test_noisy_clouds_track_better_with_the_field_softened(walk):
     # 6 cm of range noise along the sensor's rays (a 10 cm baseline at about 6 m): told the noise, the tracker
     # softens the field (tracking.tracker.field_sharpness_for) and is centred in the noise, not pulled by the
     # few points inside the skin. The residual f − C, whose fall-off the softening sets (the residual along the
     # line of sight has its own test below; here it gives 20.5 mm / 4.45° told and 24.0 mm / 8.90° untold)
     clouds, truth, names, _ = walk
-    rng = np.random.default_rng(3)
-    noisy = []
-    for c in clouds:
-        ray = (c - VIEWPOINT) / np.linalg.norm(c - VIEWPOINT, axis=1, keepdims=True)
-        noisy.append(c + ray * rng.normal(scale=0.06, size=(len(c), 1)))
+    noisy = _ray_noise(clouds, 0.06, seed=3)
     results = {}
     for noise in (None, 0.06):
         track = track_sequence(noisy, 14.0, load_motion_model("multi"),
@@ -165,11 +173,7 @@ def test_outline_rays_hold_the_noisy_walk(walk):
     # the noisy walk above (6 cm along the rays, the field softened), now with the rays through the outline of
     # its silhouette seen from the sensor (tracking.frame_terms): sharp sideways where the range is not
     clouds, truth, names, _ = walk
-    rng = np.random.default_rng(3)
-    noisy = []
-    for c in clouds:  # and 2 cm sideways, as stereo's windows blur the range across the silhouette
-        ray = (c - VIEWPOINT) / np.linalg.norm(c - VIEWPOINT, axis=1, keepdims=True)
-        noisy.append(c + ray * rng.normal(scale=0.06, size=(len(c), 1)) + rng.normal(scale=0.02, size=c.shape))
+    noisy = _ray_noise(clouds, 0.06, seed=3, sideways_m=0.02)  # stereo's windows blur the range sideways too
     rays = body_clouds.sampled_walk_outlines(len(clouds), VIEWPOINT)
     assert all(100 < len(r) <= 400 for r in rays)
     results = {}
@@ -199,11 +203,7 @@ def test_residual_along_sight_is_not_pulled_towards_the_sensor(walk):
     # 4 cm of independent range noise along the sensor's rays: with f − C the fitted legs sit nearer the sensor
     # (tracking.body, "Residual along the line of sight"); measured along each point's ray they do not
     clouds, truth, names, _ = walk
-    rng = np.random.default_rng(4)
-    noisy = []
-    for c in clouds:
-        ray = (c - VIEWPOINT) / np.linalg.norm(c - VIEWPOINT, axis=1, keepdims=True)
-        noisy.append(c + ray * rng.normal(scale=0.04, size=(len(c), 1)))
+    noisy = _ray_noise(clouds, 0.04, seed=4)
     results, offsets = {}, {}
     for along in (False, True):
         options = TrackerOptions(viewpoint=tuple(VIEWPOINT), range_noise_m=0.04, residual_along_sight=along)
