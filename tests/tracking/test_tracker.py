@@ -219,6 +219,14 @@ def test_residual_along_sight_is_not_pulled_towards_the_sensor(walk):
     assert results[True].mpjpe_lower < results[False].mpjpe_lower, summary
 
 
+def test_residual_along_sight_needs_the_viewpoint():
+    from tracking.tracker import sight_origin_of
+
+    assert sight_origin_of(TrackerOptions()) is None   # no viewpoint: f − C
+    np.testing.assert_array_equal(sight_origin_of(TrackerOptions(viewpoint=(0.5, -3.0, 1.2))), [0.5, -3.0, 1.2])
+    assert sight_origin_of(TrackerOptions(viewpoint=(0.5, -3.0, 1.2), residual_along_sight=False)) is None
+
+
 def test_outline_rays_need_a_viewpoint_and_one_set_per_frame():
     from stereo.errors import InputError
     from tracking.tracker import outlines_of
