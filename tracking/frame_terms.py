@@ -33,7 +33,7 @@ Lines of sight (beyond the paper, ``sight_origin``): given where the clouds' ran
 each cloud point's residual is measured along its own ray from there and it is attached to the part it
 lies inside (:mod:`tracking.body`, "Residual along the line of sight"); the outline points keep f − C.
 Over the nine sequences (mean lower-body MPJPE / knee RMSE), seed 0: 27.3 mm / 4.64° → 24.2 mm / 4.26°;
-seeds 1 and 2: 27.7 / 4.62 → 23.6 / 4.19, 25 of the 27 runs better or the same.
+seeds 1 and 2: 27.7 / 4.62 → 23.6 / 4.19; 23 of the 27 (sequence, seed) runs better.
 """
 
 from __future__ import annotations
