@@ -1075,7 +1075,7 @@ class BodyModel:
             rows = slice(i, min(n, i + _FIELD_CHUNK))
             st = np.take(sight, idx[:, rows], axis=1)  # (11, Pmax, m)
             ray = x[rows].T - origin[:, None]
-            rho = np.sqrt(np.einsum("kn,kn->n", ray, ray))
+            rho = np.maximum(np.sqrt(np.einsum("kn,kn->n", ray, ray)), 1e-9)  # a point at the origin: no ray
             d = ray / rho
             qd = np.empty((3,) + st.shape[1:])  # Q_i d
             qd[0] = st[0] * d[0] + st[3] * d[1] + st[4] * d[2]
