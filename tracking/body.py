@@ -1053,11 +1053,10 @@ class BodyModel:
         Along the ray X(t) = o + t·d through the point (range ρ), ln f_i(t) = e_i − (A_i t² + 2 B_i t + C_i) is
         a quadratic in t for every primitive (:meth:`_sight_table`). The ray is crossed with the ellipsoid of
         the primitive whose field is highest at the point (the front root of one quadratic), then moved onto
-        the part's own skin f^b = C (the sum of its primitives' fields, Eq. 2) by at most
-        :data:`RAY_NEWTON_STEPS` Newton steps along t. With Δ = ρ − t* (m, > 0
-        behind the skin), r = C·k·σ_r·tanh(Δ/σ_r), k the field's sharpness and σ_r = :data:`RAY_SATURATION`/k:
-        near the skin r is f − C of a point as deep, and it is odd in Δ, so range noise along the ray pulls
-        neither way.
+        the part's own skin f^b = C (the sum of its primitives' fields, Eq. 2) by :data:`RAY_NEWTON_STEPS`
+        Newton steps along t. With Δ = ρ − t* (m, > 0 behind the skin), r = C·k·σ_r·tanh(Δ/σ_r), k the field's
+        sharpness and σ_r = :data:`RAY_SATURATION`/k: near the skin r is f − C of a point as deep, and it is
+        odd in Δ, so range noise along the ray pulls neither way.
 
         Returns hit (n,) (the ray reaches the skin in front of the camera, at least :data:`RAY_MIN_COSINE`
         from grazing), r (n,) (meaningful where hit), and, if ``gradient``, the screws (6, n) [g̃; X* × g̃]
