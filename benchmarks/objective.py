@@ -16,6 +16,9 @@ with costs (``attached_costs`` on ``FramePoints``), the residuals (``residuals_f
 of the normal equations (``normal_statistics_frames``), each batched over all frames against one call per
 frame (``attached_cost``, ``residuals``, ``normal_statistics`` in a loop); and the phase search's cost table
 (``attached_cost_table``, 24 angle sets × T frames × 200 points) against one ``_attach_points`` per pair.
+Line of sight: the three batched calls at 3 000 points with every point measured along its ray from a
+camera 4 m in front of the first pose (``sight``, tracking/body.py "Residual along the line of sight")
+against f − C, in the same process.
 Each figure is the best of R batches of calls (a batch lasts about 0.1 s), in milliseconds per call.
 """
 
@@ -110,6 +113,26 @@ def frames_line(body: BodyModel, g: np.ndarray, a: np.ndarray, clouds: list[np.n
     return [(per_call_ms(loop, repeat), per_call_ms(batched, repeat)) for batched, loop in pairs]
 
 
+def sight_figures(body: BodyModel, g: np.ndarray, a: np.ndarray, clouds: list[np.ndarray], dofs: list,
+                  repeat: int) -> None:
+    """The batched merit, residuals and part moments with the residual along the line of sight against f − C
+    (module docstring, "Line of sight"), ms per call and their ratio."""
+    frames = FramePoints.of(clouds)
+    sight = (g[0, :3] + np.array([0.0, -4.0, 0.3]), np.ones(len(frames.points), dtype=bool))
+    body.prefetch_kinematics(g, a)
+    plain = body.attach_frames(g, a, frames)
+    inside = body.attach_frames(g, a, frames, prefer_inside=True)
+    pairs = ((lambda: body.attached_costs(g, a, frames, 0.1), lambda: body.attached_costs(g, a, frames, 0.1, sight)),
+             (lambda: body.residuals_frames(g, a, frames, plain),
+              lambda: body.residuals_frames(g, a, frames, inside, sight)),
+             (lambda: body.normal_statistics_frames(g, a, frames, plain, dofs),
+              lambda: body.normal_statistics_frames(g, a, frames, inside, dofs, sight)))
+    figures = [(per_call_ms(normal, repeat), per_call_ms(along, repeat)) for normal, along in pairs]
+    print(f"{len(clouds)} frames × {len(clouds[0])} points along the line of sight (f − C → sight, ms): "
+          + ", ".join(f"{name} {one:.2f} → {many:.2f} ({many / one:.2f}×)"
+                      for name, (one, many) in zip(("merit", "residuals", "F+JᵀJ moments"), figures, strict=True)))
+
+
 def frames_figures(motion, body: BodyModel, n_frames: int, repeat: int) -> None:
     """The T-frame figures (module docstring, "Frames"): batched against one call per frame, ms per call."""
     rng = np.random.default_rng(1)
@@ -127,6 +150,7 @@ def frames_figures(motion, body: BodyModel, n_frames: int, repeat: int) -> None:
         print(f"{n_frames} frames × {n} points (per frame → batched, ms): "
               + ", ".join(f"{name} {one:.2f} → {many:.2f}"
                           for name, (one, many) in zip(("merit", "residuals", "F+JᵀJ moments"), figures, strict=True)))
+    sight_figures(body, g, a, full, dofs, repeat)
     small = [c[:200] for c in full]
     angles = motion.rotations[np.linspace(0, len(motion.rotations) - 1, 24).astype(int)]
     rot, pos, _, _ = body._kinematics_many(np.zeros((len(angles), 6)), angles)
