@@ -45,8 +45,8 @@ def _crossing(body, g, a, origin, ray, part, rho):
 
 
 def _skin_along_rays(posed, n, seed):
-    """Rays from the camera through n skin samples of the first pose that face it: their parts, unit directions,
-    the ranges t_skin (n,) where they enter the skin, and the pose's primitive columns and field table."""
+    """Rays from the camera through n skin samples of the first pose that face it: their unit directions (n, 3),
+    the ranges t_skin (n,) where they enter the skin, their parts' primitive columns and the pose's field table."""
     body, g, a, origin = posed
     pts, part, ray = _facing_skin(body, g[0], a[0], origin, n, np.random.default_rng(seed))
     t_skin = _crossing(body, g[0], a[0], origin, ray, part, np.linalg.norm(pts - origin, axis=1))
@@ -143,7 +143,8 @@ def test_points_inside_a_part_stay_on_it(posed):
                                   body.attach_frames(g[:1], a[:1], outside))
 
 
-def test_grazing_rays_keep_the_bounded_field_residual(posed):
+def test_the_fallback_residual_is_bounded_like_the_ray_residual(posed):
+    # rays that miss or graze their part keep f − C, bounded by the same tanh (BodyModel._bounded)
     body, g, a, origin = posed
     assert 0.0 < RAY_MIN_COSINE < 1.0
     bounded, factor = body._bounded(np.array([-0.5, 0.0, 3.0, 50.0]))
