@@ -147,6 +147,15 @@ def test_the_fallback_residual_is_bounded_like_the_ray_residual(posed):
     # rays that miss or graze their part keep f − C, bounded by the same tanh (BodyModel._bounded)
     body, g, a, origin = posed
     assert 0.0 < RAY_MIN_COSINE < 1.0
+    pts, part = body.sample_skin(g[0], a[0], 4000, np.random.default_rng(9))
+    _, grad = body.field_and_gradient(g[0], a[0], pts, part)
+    ray = (pts - origin) / np.linalg.norm(pts - origin, axis=1, keepdims=True)
+    cosine = np.sum(grad * ray, axis=1) / np.linalg.norm(grad, axis=1)
+    grazing = (cosine > 0.0) & (cosine < 0.5 * RAY_MIN_COSINE)   # seen edge-on, where the ray's depth is ill-posed
+    rot, pos, _, _ = body._kinematics_frames(g[:1], a[:1])
+    hit, _, _ = body._ray_terms(pts[grazing], body._prim_columns(part[grazing]), body._field_table(rot, pos),
+                                origin, gradient=False)
+    assert grazing.sum() > 20 and hit.mean() < 0.1
     bounded, factor = body._bounded(np.array([-0.5, 0.0, 3.0, 50.0]))
     assert bounded[1] == 0.0 and np.all(np.abs(bounded) <= body.level * RAY_SATURATION)
     scale = body.level * RAY_SATURATION
