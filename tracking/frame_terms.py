@@ -331,6 +331,7 @@ class FrameBlocks:
                  outlines: Outlines | None = None, sight_origin: np.ndarray | None = None) -> None:
         self.pool = pool if pool is not None else FramePool(workers=0)
         self.counts = np.array([len(c) for c in clouds], dtype=np.intp)
+        self.sight_origin = None if sight_origin is None else np.asarray(sight_origin, dtype=float).reshape(3)
         self.blocks = split_frames(self.counts, self.pool.parts)
         self._open = True
         self._pending: tuple | None = None  # a re-attachment not yet sent (reattach)
@@ -343,7 +344,7 @@ class FrameBlocks:
         else:
             sequence, start, rays = clouds, 0, outlines
         self._handle: Shared = self.pool.build(_build, self.blocks, body, sequence, start, self.counts,
-                                               max_distance_m, tolerance_m, dofs, rays, sight_origin)
+                                               max_distance_m, tolerance_m, dofs, rays, self.sight_origin)
 
     @property
     def here(self) -> FrameTerms | None:

@@ -81,9 +81,13 @@ def test_refine_problem_in_two_processes_is_the_one_process_problem(walk, pool):
     _assert_same(*results)
 
 
-def test_reduced_evaluations_have_the_norm_of_the_point_residuals(walk, pool):
+@pytest.mark.parametrize("along_sight", [False, True])
+def test_reduced_evaluations_have_the_norm_of_the_point_residuals(walk, pool, along_sight):
+    # the point residuals (for checks) are what the blocks sum, also measured along the lines of sight
     model, body, clouds, g, mu, alpha = walk
-    problem = SequenceProblem(body, model, clouds, np.zeros(len(clouds), dtype=int), pool=pool)
+    sight_origin = g[0, :3] + np.array([0.3, -4.0, 0.2]) if along_sight else None
+    problem = SequenceProblem(body, model, clouds, np.zeros(len(clouds), dtype=int), pool=pool,
+                              sight_origin=sight_origin)
     x = problem.pack(g, mu, alpha[None])
     problem.reattach(x)
     r, jtj, jtr = problem.normal_equations(x)
