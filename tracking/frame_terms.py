@@ -82,6 +82,14 @@ class OutlinePoints:
         self.frame = np.repeat(np.arange(len(clouds)), self.counts)
         self.origin = None if outlines is None else np.asarray(outlines.origin, dtype=float)
 
+    def sight(self, origin: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """The ``sight`` argument of :class:`BodyModel`'s frame methods for these points: the clouds' points
+        measured along their lines of sight from ``origin`` (3,), the outline points by f − C; None without an
+        origin."""
+        if origin is None:
+            return None
+        return np.asarray(origin, dtype=float).reshape(3), ~self.is_outline
+
     def place(self, body: BodyModel, global_poses: np.ndarray, angles: np.ndarray) -> None:
         """Each outline ray's point where the ray comes closest to ``body`` at these poses
         (:meth:`BodyModel.closest_on_rays`)."""
@@ -148,8 +156,7 @@ class FrameTerms:
         self._frame_of_attached: np.ndarray | None = None
         self._merits: dict[int, np.ndarray] = {}
         # the clouds' points measured along their lines of sight from sight_origin (BodyModel._ray_terms)
-        self._sight = None if sight_origin is None else (np.asarray(sight_origin, dtype=float).reshape(3),
-                                                         ~self._outline.is_outline)
+        self._sight = self._outline.sight(sight_origin)
 
     def _pose(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
         """The block's kinematics at these poses, every pose by the one vectorised pass

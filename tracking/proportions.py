@@ -116,8 +116,7 @@ class ProportionTerms:
         self.points = self._outline.frames
         self.attachment = np.full(len(self.points.points), -1)
         # the clouds' points measured along their lines of sight (as in the batch fits, tracking.frame_terms)
-        self._sight = None if sight_origin is None else (np.asarray(sight_origin, dtype=float).reshape(3),
-                                                         ~self._outline.is_outline)
+        self._sight = self._outline.sight(sight_origin)
         self.global_poses, self.angles = global_poses, joint_angles
         self.max_distance_m = max_distance_m
         self.n_groups = len(SEGMENT_GROUPS) + 2  # segment groups, then trunk and limb girth
