@@ -625,7 +625,8 @@ def outlines_of(options: TrackerOptions, t_count: int) -> Outlines | None:
         if r.ndim != 2 or r.shape[1] != 3 or not np.all(np.isfinite(r)):
             raise InputError(f"outline_rays: frame {t}: expected finite (K, 3) directions, found shape {r.shape}")
         norm = np.linalg.norm(r, axis=1, keepdims=True)
-        rays.append(r[norm[:, 0] > 0] / norm[norm[:, 0] > 0])
+        some = norm[:, 0] > 0
+        rays.append(r[some] / norm[some])
     return Outlines(np.asarray(options.viewpoint, dtype=float), tuple(rays))
 
 
