@@ -15,10 +15,11 @@ Steps (:func:`track_sequence`):
    the neighbouring frame's fit: forward from the first frame over the first half of the sequence and
    backward from the last over the second half (the two halves run side by side,
    :mod:`tracking.parallel`); then the phase search again with the fitted G_t.
-3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8; skipped when the activity
-   changes); then the person's segment lengths are fitted with the poses held
-   (:mod:`tracking.proportions`); then the steady fit repeated (``style="steady"``) or one α per window
-   of frames (Eq. 10, ``style="variable"``) started from the steady solution. Both refine G_t and μ_t;
+3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8; when the activity changes, a
+   variable pass instead in the variable style, none in the steady); then the person's segment lengths are
+   fitted with the poses held (:mod:`tracking.proportions`); then the steady fit repeated
+   (``style="steady"``) or one α per window of frames (Eq. 10, ``style="variable"``) started from the
+   previous solution. Both refine G_t and μ_t;
    each window's α is pulled towards its activity's mean style, and smoothly to its neighbours' except
    across a change of activity found by the phase search (a run → walk transition must not be dragged
    into the longer activity's style); each frame's activity is read from α (LDA,
@@ -100,7 +101,11 @@ class TrackerOptions:
     window_frames: int = 2
     max_iterations: int = 15
     max_distance_m: float = 0.1            # attachment outlier distance (Eq. 3)
-    max_points: int = 3000                 # points per frame kept for fitting (random subset, seeded)
+    # points per frame kept for fitting (random subset, seeded). 1500 rather than 3000: over nine sequences × two
+    # seeds, mean lower-body MPJPE 23.4 → 23.3 mm, knee 4.12 → 3.98°, one-process CPU time −26 % (with the
+    # variable pass before the proportions fit of a transition: 22.4 mm, 3.87°); 1000: 22.9 mm, 4.17°, the time
+    # hardly lower than at 1500 (the stages' fixed costs)
+    max_points: int = 1500
     min_points: int = 60                   # fewer → the frame is "lost"
     init_phase: float | None = None        # μ_1 override
     heading: float | None = None           # heading override (radians, 0 = walking towards −Y)
@@ -696,11 +701,20 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     iterations = {"recursive": it_recursive, "steady": 0, "variable": 0}
     prior_alpha = alpha.copy()
     one_activity = len(set(model.classify(alpha))) == 1
+    fit_shape = options.fit_proportions and options.skeleton is None
     if one_activity:
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
                                    prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
                                    sight_origin=sight)
-    if options.fit_proportions and options.skeleton is None:
+    elif fit_shape and options.style == "variable":
+        # the activity changes, so one α cannot hold the poses the proportions are fitted under: a variable pass
+        # places them instead (with the phase search's poses alone, the walk → run's thighs came out 9–10 % short
+        # and its pelvis up to 15 % narrow; two seeds, walk → run 36.6 / 37.9 → 33.9 / 33.9 mm, run → walk
+        # 25.1 / 27.1 → 20.3 / 20.3, at 3 000 points a frame)
+        g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
+                                   prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
+                                   sight_origin=sight)
+    if fit_shape:
         clock_p = time.perf_counter()
         progress("proportions", 0, 1)
         angles = model.joint_angles(model.theta(mu, alpha), body.skeleton)
