@@ -57,6 +57,7 @@ only evaluated against the primitives of the part it is attached to. The chain r
 from __future__ import annotations
 
 import copy
+import functools
 import math
 
 import numpy as np
@@ -88,7 +89,7 @@ def _root_rotation(g: np.ndarray) -> np.ndarray:
 
 
 _SINGLE_THREAD_MNK = 2**18
-_FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points
+_FLOAT32_POINTS = 512  # BodyModel._attach_points: float32 from this many points (see _float32_points)
 _FIELD_CHUNK = 8192  # BodyModel._attached_field: points per pass (8192–16384 are fastest here)
 _FRAMES_PASS_POINTS = 1 << 15  # frame-batched kernels: whole segments up to about this many points per pass
 RAY_SATURATION = 1.0  # the residual along the ray saturates at this many 1/sharpness (BodyModel._ray_terms)
@@ -125,6 +126,26 @@ def robust_weights(residuals: np.ndarray, scale: float, kind: str = "geman_mcclu
         a = np.abs(r)
         return np.where(a <= scale, 1.0, np.sqrt(scale / np.maximum(a, scale)))
     raise InputError(f"robust_weights: kind must be 'geman_mcclure' or 'huber', found {kind!r}")
+
+
+@functools.cache
+def _float32_points() -> int | float:
+    """The segment size from which the attachment runs in float32: ``_FLOAT32_POINTS`` where this machine's
+    float32 matrix products give every column the same bits whatever the width of the product (OpenBLAS's
+    float64 kernels do; its float32 kernels do on some processors and not on others, e.g. its Haswell kernels
+    on an AMD EPYC of 2026-12), else never (float64 throughout). A frame's attachment must not depend on the
+    frames it is evaluated with (:meth:`BodyModel._attach_segments`), or the results would depend on how the
+    frames are shared out between processes. Probed once, on products of the attachment's shapes."""
+    rng = np.random.default_rng(0)
+    for rows, inner in ((28, 10), (16, 28)):
+        a = rng.standard_normal((rows, inner)).astype(np.float32)
+        b = rng.standard_normal((inner, 1024)).astype(np.float32)
+        whole = a @ b
+        for width in (4, 16, 32, 256, 512):
+            parts = np.concatenate([a @ b[:, i:i + width] for i in range(0, b.shape[1], width)], axis=1)
+            if not np.array_equal(parts, whole):
+                return math.inf
+    return _FLOAT32_POINTS
 
 
 class BodyModel:
@@ -523,7 +544,8 @@ class BodyModel:
         ρ_i > 1 or nearly) the radial distances |q_i| (1 − 1/ρ_i) come from the same features, with
         ρ_i² = (a_i + s_i − E'_i) / a_i and |q_i|² = |Y − d_i|², the squared distance to the centre.
 
-        In float32 for segments of ``_FLOAT32_POINTS`` points or more: this decides a discrete attachment and
+        In float32 for segments of ``_FLOAT32_POINTS`` points or more (where this machine's float32 products
+        allow it, :func:`_float32_points`): this decides a discrete attachment and
         values the line search's merit, where a relative error of ~10⁻⁴ in f^b (from the expansion's
         cancellation, |E'_i| terms of a few hundred) is harmless (the merit of a frame moves by ~10⁻⁶
         relative), and it halves the time of the solver's most frequent kernel; the points whose every field
@@ -538,7 +560,7 @@ class BodyModel:
             return np.zeros(0, dtype=np.intp), np.zeros(0)
         if len(counts) == 1:
             return self._attach_group(x, counts, form, max_distance_m,
-                                      np.float32 if len(x) >= _FLOAT32_POINTS else np.float64, chunk, prefer_inside)
+                                      np.float32 if len(x) >= _float32_points() else np.float64, chunk, prefer_inside)
         coef, weights, root, centres = form
         counts = np.asarray(counts, dtype=np.intp)
         groups = _segment_groups(counts, _FRAMES_PASS_POINTS)
@@ -549,8 +571,8 @@ class BodyModel:
                                          prefer_inside)
                    for s0, s1 in groups]
             return np.concatenate([p for p, _ in out]), np.concatenate([f for _, f in out])
-        small = (counts > 0) & (counts < _FLOAT32_POINTS)
-        large = counts >= _FLOAT32_POINTS
+        small = (counts > 0) & (counts < _float32_points())
+        large = counts >= _float32_points()
         if not small.any() or not large.any():
             return self._attach_group(x, counts, form, max_distance_m, np.float32 if large.any() else np.float64,
                                       chunk, prefer_inside)
