@@ -190,7 +190,7 @@ def _columns(unknowns: slice, terms: ProportionTerms, x: np.ndarray, step: float
 
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
-                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 30.0, ratio_sigma: float = 0.03,
+                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 10.0, ratio_sigma: float = 0.03,
                     pool: FramePool | None = None, outlines: Outlines | None = None,
                     sight_origin: np.ndarray | None = None) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
     """Fit segment log-scales, trunk and limb girths and a root height offset with the poses held.
@@ -199,7 +199,11 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     Returns (skeleton, body shape, log-scales (groups + 2 girths,), vertical offset (m)). Uses at most
     ``frames`` evenly spread frames that have points. The ground is z = 0: ``floor_weight`` (per metre)
     pulls the lowest soles of the third of the frames where they are lowest (the stance frames, also when
-    running) onto it, which fixes the leg length that a cloud seen from above the hips cannot.
+    running) onto it, which fixes the leg length that a cloud seen from above the hips cannot. 10 rather than
+    30: with the tracked (not the true) poses, the heavier pull made the shank 3–5 % long on every sequence;
+    nine sequences × three seeds, mean lower-body MPJPE 22.45 → 22.03 mm (better on each seed), knee 4.02°
+    either way; 3 gave 22.64 mm against 10's 21.80 on seeds 0 and 1. A floor that is not quite at z = 0 in a
+    user's calibration also pulls less.
     ``ratio_sigma``: a prior on the thigh's log-scale against the shank's. A surface fit hardly sees where
     the knee sits along the leg; without it the fit traded one for the other (subject 09's run: thigh 6–13 %
     short, shank 5–12 % long, the knee placed high). Over seven sequences × three seeds, mean lower-body
