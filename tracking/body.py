@@ -1104,38 +1104,21 @@ class BodyModel:
             qd[2] = st[4] * d[0] + st[5] * d[1] + st[2] * d[2]
             qa = np.einsum("kpn,kn->pn", qd, d)
             qb = np.einsum("kpn,kn->pn", st[6:9], d)
-            c0 = st[10] - st[9]  # ln f_i(t) = c0 − t (2 qb + qa t)
-            qb2 = 2.0 * qb
-            # the primitive whose field is highest at the point, its quadratic picked by comparisons (exact, and
-            # much cheaper than fancy indexing)
-            value = c0 - rho * (qb2 + rho * qa)
-            dom = np.argmax(value, axis=0)
-            a1, b1, c1 = qa[-1].copy(), qb[-1].copy(), c0[-1].copy()
-            for p in range(len(qa) - 2, -1, -1):
-                pick = dom == p
-                np.copyto(a1, qa[p], where=pick)
-                np.copyto(b1, qb[p], where=pick)
-                np.copyto(c1, c0[p], where=pick)
-            c1 = log_level - c1
+            qc, e0 = st[9], st[10]
+            cols = np.arange(len(rho))
+            dom = np.argmax(e0 - rho * (rho * qa + 2.0 * qb) - qc, axis=0)  # the highest field at the point
+            a1, b1 = qa[dom, cols], qb[dom, cols]
+            c1 = qc[dom, cols] - (e0[dom, cols] - log_level)
             disc = b1 * b1 - a1 * c1
             t_star = (-b1 - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a1, 1e-300)
-            u = qa * t_star  # A_i t
-            f_i = np.exp(c0 - t_star * (u + qb2))  # (Pmax, m)
+            f_i = np.exp(e0 - t_star * (t_star * qa + 2.0 * qb) - qc)  # (Pmax, m)
             f = f_i.sum(axis=0)
             for _ in range(RAY_NEWTON_STEPS):  # onto the blended skin
-                u += qb
-                u *= f_i
-                slope = -2.0 * u.sum(axis=0)  # ∂f/∂t = −2 Σ (A_i t + B_i) f_i, > 0 entering
+                slope = -2.0 * ((t_star * qa + qb) * f_i).sum(axis=0)  # ∂f/∂t, > 0 entering
                 t_star -= (f - self.level) / np.where(slope > 1e-9, slope, 1.0)
-                np.multiply(qa, t_star, out=u)
-                e = u + qb2
-                e *= t_star
-                np.subtract(c0, e, out=e)
-                f_i = np.exp(e, out=e)
+                f_i = np.exp(e0 - t_star * (t_star * qa + 2.0 * qb) - qc)
                 f = f_i.sum(axis=0)
-            u += qb
-            u *= f_i
-            slope = -2.0 * u.sum(axis=0)
+            slope = -2.0 * ((t_star * qa + qb) * f_i).sum(axis=0)
             grad = -2.0 * (f_i * (st[6:9] + t_star * qd)).sum(axis=1)  # ∇f^b(X*), (3, m)
             cosine = slope / np.maximum(np.sqrt(np.einsum("jn,jn->n", grad, grad)), 1e-12)
             hit[rows] = ((disc > 0.0) & (t_star > 0.0) & (cosine >= RAY_MIN_COSINE)
