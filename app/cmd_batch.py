@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--model", default="multi", help="motion model: walk, run, multi (default) or a .npz path")
     g.add_argument("--iterations", type=int, default=15, help="maximum Levenberg–Marquardt iterations (default 15)")
     g.add_argument("--max-points", type=int, default=None,
-                   help="points per frame used for fitting (default: the tracker's, 1500)")
+                   help="points per frame used for fitting (default: the tracker's, 3000)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     g.add_argument("--video", action="store_true", help="also render RESULTS_DIR/<capture>/video.mp4 (off: "
                    "rendering costs about as much as tracking; `strider render` can make it later)")

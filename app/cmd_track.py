@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="walking direction in degrees (0 = towards −Y, 90 = towards +X); default from the clouds")
     p.add_argument("--iterations", type=int, default=15, help="maximum Levenberg–Marquardt iterations (default 15)")
     p.add_argument("--max-points", type=int, default=None,
-                   help="points per frame used for fitting (default: the tracker's, 1500)")
+                   help="points per frame used for fitting (default: the tracker's, 3000)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="tracking worker processes besides the main one (default: the cores less one; 0: none); "

@@ -101,11 +101,11 @@ class TrackerOptions:
     window_frames: int = 2
     max_iterations: int = 15
     max_distance_m: float = 0.1            # attachment outlier distance (Eq. 3)
-    # points per frame kept for fitting (random subset, seeded). 1500 rather than 3000: over nine sequences × two
-    # seeds, mean lower-body MPJPE 23.4 → 23.3 mm, knee 4.12 → 3.98°, one-process CPU time −26 % (with the
-    # variable pass before the proportions fit of a transition: 22.4 mm, 3.87°); 1000: 22.9 mm, 4.17°, the time
-    # hardly lower than at 1500 (the stages' fixed costs)
-    max_points: int = 1500
+    # points per frame kept for fitting (random subset, seeded). 1500 was tried (session 8): over the nine
+    # benchmark sequences × two seeds about the same (23.4 → 23.3 mm, knee 4.12 → 3.98°) at 26 % less CPU time,
+    # but on the robustness sweep's hard captures much worse: the capsule body 20.8 → 29.3 mm (knee 4.8 → 8.9°),
+    # the treadmill without background/ 30.8 → 42.6, JPEG quality 40 17.4 → 21.4
+    max_points: int = 3000
     min_points: int = 60                   # fewer → the frame is "lost"
     init_phase: float | None = None        # μ_1 override
     heading: float | None = None           # heading override (radians, 0 = walking towards −Y)
