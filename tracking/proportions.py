@@ -200,10 +200,10 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     ``frames`` evenly spread frames that have points. The ground is z = 0: ``floor_weight`` (per metre)
     pulls the lowest soles of the third of the frames where they are lowest (the stance frames, also when
     running) onto it, which fixes the leg length that a cloud seen from above the hips cannot. 10 rather than
-    30: with the tracked (not the true) poses, the heavier pull made the shank 3–5 % long on every sequence;
-    nine sequences × three seeds, mean lower-body MPJPE 22.45 → 22.03 mm (better on each seed), knee 4.02°
-    either way; 3 gave 22.64 mm against 10's 21.80 on seeds 0 and 1. A floor that is not quite at z = 0 in a
-    user's calibration also pulls less.
+    30: with the tracked (not the true) poses, the heavier pull made the shank 3–5 % long on every sequence.
+    Nine sequences, seeds 0 and 1: 22.27 → 21.91 mm, knee 3.95 → 3.99°; at 1 500 points a frame, three seeds,
+    22.45 → 22.03 mm (better on each seed), and a weight of 3 gave 22.64 against 21.80 on two. A floor that is
+    not quite at z = 0 in a user's calibration also pulls less.
     ``ratio_sigma``: a prior on the thigh's log-scale against the shank's. A surface fit hardly sees where
     the knee sits along the leg; without it the fit traded one for the other (subject 09's run: thigh 6–13 %
     short, shank 5–12 % long, the knee placed high). Over seven sequences × three seeds, mean lower-body
