@@ -1,12 +1,13 @@
 """The person's proportions: segment-length factors of the skeleton fitted to the whole sequence.
 
 Beyond the paper (which used a body model fitted beforehand): the generic skeleton scaled to the stature
-gets every bone length wrong by a few per cent, which costs centimetres of joint error. With the poses of
-a first batch fit held, we fit s = (log-scales of segment groups, a common vertical offset of the root)
-to Eq. 7 by Levenberg–Marquardt. The few (≤ 7) shape parameters each change the whole skeleton, so their
+gets every bone length wrong by a few per cent, which costs centimetres of joint error. From the poses of
+a first batch fit, we fit s = (log-scales of segment groups, a common vertical offset of the root) to
+Eq. 7 by Levenberg–Marquardt, with each picked frame's leg angles and root position free about the batch
+fit's (``free_poses``). The few (≤ 7) shape parameters each change the whole skeleton, so their
 Jacobian columns are taken by forward differences of the exact residuals (one evaluation of Eq. 7 per
-parameter and iteration, on :meth:`BodyModel.resized` bodies, cheap next to the pose fit; the pose
-Jacobians stay analytic). A Gaussian prior on the
+parameter and iteration, on :meth:`BodyModel.resized` bodies); so are the free poses', one evaluation per
+kind of DOF for every frame at once (a frame's rows depend on its own pose alone). A Gaussian prior on the
 log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions, and one on the thigh's
 against the shank's (σ = 0.03) keeps the knee from sliding along the leg.
 
@@ -53,6 +54,10 @@ def rescale(skeleton: Skeleton, log_scales: np.ndarray) -> Skeleton:
 
 
 FOOT_PARTS = ("left_foot", "right_foot")
+# free_poses: the joints whose angles move with the proportions in each picked frame (the legs', whose lengths
+# the poses co-adapt with: fitted under poses held from a fit with the generic skeleton, the shank came out
+# 3–5 % long and the thigh short; given the true poses, within 0.6 %)
+FREE_LEG_JOINTS = ("LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot")
 
 
 def sole_heights(body: BodyModel, global_poses: np.ndarray, joint_angles: np.ndarray) -> np.ndarray:
@@ -97,17 +102,21 @@ class _Rows:
     ratio_sigma: float
     floor_weight: float
     n_floor: int
+    angle_sigma: float = 0.1      # rad: each picked frame's leg angles about the held ones (free_poses)
+    position_sigma: float = 0.03  # m: its root position about the held one
 
 
 class ProportionTerms:
-    """Eq. 7's residuals over the proportions fit's unknowns x (log-scales, girths, root offset), the poses
-    and the picked frames' points held, with their attachment and the body of the last x: one in each
-    process of a pool (:meth:`tracking.parallel.FramePool.build`), each taking some of the forward-difference
-    columns of the Jacobian (one body built and one evaluation per column: most of the fit's time)."""
+    """Eq. 7's residuals over the proportions fit's unknowns x (log-scales, girths, root offset; with
+    ``free_poses`` also each picked frame's leg angles and root position about the held ones, type after type:
+    x[n_shape + c·F + t] is DOF type c of frame t), the picked frames' points held, with their attachment and
+    the body of the last x: one in each process of a pool (:meth:`tracking.parallel.FramePool.build`), each
+    taking some of the forward-difference column groups of the Jacobian (:meth:`columns`: one evaluation per
+    shape unknown, one per DOF type for all frames at once; most of the fit's time)."""
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape, clouds: list[np.ndarray], global_poses: np.ndarray,
                  joint_angles: np.ndarray, max_distance_m: float, rows: _Rows, outlines: Outlines | None = None,
-                 sight_origin: np.ndarray | None = None) -> None:
+                 sight_origin: np.ndarray | None = None, free_poses: bool = False) -> None:
         self.skeleton, self.shape, self.rows = skeleton, shape, rows
         self.base = BodyModel(skeleton, shape)
         # the picked frames' points, evaluated at once: each frame's cloud, then one point per outline ray
@@ -120,25 +129,45 @@ class ProportionTerms:
         self.global_poses, self.angles = global_poses, joint_angles
         self.max_distance_m = max_distance_m
         self.n_groups = len(SEGMENT_GROUPS) + 2  # segment groups, then trunk and limb girth
+        self.n_shape = self.n_groups + 1          # … and the root offset
+        # with free_poses: the DOF types of every picked frame, its legs' Euler angles, then its root position
+        self.pose_dofs = [(skeleton.index(n), k) for n in FREE_LEG_JOINTS if n in skeleton.names
+                          for k in range(3)] if free_poses else []
+        self.n_types = len(self.pose_dofs) + 3 if free_poses else 0
+        self.n_frames = len(global_poses)
+        self.n_unknowns = self.n_shape + self.n_types * self.n_frames
         self._built: dict[bytes, BodyModel] = {}  # the last body built (the root offset x[-1] changes no body)
         self._last: dict[bytes, np.ndarray] = {}  # the last residuals (the solver asks for them twice at each x)
+        self._row_frame = np.zeros(0, dtype=np.intp)  # the picked frame of each residual row at the last x (−1: none)
 
-    def _posed(self, x: np.ndarray) -> tuple[BodyModel, np.ndarray]:
+    def _pose_deltas(self, x: np.ndarray) -> np.ndarray:
+        """(n_types, F) the poses' unknowns of x, type after type."""
+        return x[self.n_shape:].reshape(self.n_types, self.n_frames)
+
+    def _posed(self, x: np.ndarray) -> tuple[BodyModel, np.ndarray, np.ndarray]:
+        """The body of x's shape, and the picked frames' G (F, 6) and Θ (F, J, 3) at x (kinematics prefetched)."""
         g = self.global_poses.copy()
         g[:, 2] += x[self.n_groups]
+        angles = self.angles
+        if self.n_types:
+            deltas = self._pose_deltas(x)
+            angles = angles.copy()
+            for c, (joint, slot) in enumerate(self.pose_dofs):
+                angles[:, joint, slot] += deltas[c]
+            g[:, :3] += deltas[len(self.pose_dofs):].T
         key = x[:self.n_groups].tobytes()
         if key not in self._built:
             self._built.clear()
             self._built[key] = self.base.resized(rescale(self.skeleton, x[:self.n_groups - 2]),
                                                  regirth(self.shape, x[self.n_groups - 2], x[self.n_groups - 1]))
         body = self._built[key]
-        body.prefetch_kinematics(g, self.angles)
-        return body, g
+        body.prefetch_kinematics(g, angles)
+        return body, g, angles
 
     def reattach(self, x: np.ndarray) -> None:
-        body, g = self._posed(x)
-        self._outline.place(body, g, self.angles)
-        self.attachment[:] = body.attach_frames(g, self.angles, self.points, max_distance_m=self.max_distance_m,
+        body, g, angles = self._posed(x)
+        self._outline.place(body, g, angles)
+        self.attachment[:] = body.attach_frames(g, angles, self.points, max_distance_m=self.max_distance_m,
                                                 prefer_inside=False if self._sight is None else self._sight[1])
         self._last.clear()  # the residuals depend on the attachment
 
@@ -148,52 +177,88 @@ class ProportionTerms:
         if key in self._last:
             return self._last[key]
         thigh, shank = list(SEGMENT_GROUPS).index("thigh"), list(SEGMENT_GROUPS).index("shank")
-        body, g = self._posed(x)
+        body, g, angles = self._posed(x)
         points, attachment, rows = self.points, self.attachment, self.rows
         attached = np.bincount(points.frame[attachment >= 0], minlength=len(g))  # n_k per frame
-        r = body.residuals_frames(g, self.angles, points, attachment, self._sight)
+        r = body.residuals_frames(g, angles, points, attachment, self._sight)
         parts = [r / np.repeat(np.sqrt(np.maximum(attached, 1)), attached)]
         parts.append(x[:self.n_groups] / rows.prior_sigma * 0.1)
         # thigh against shank: the surface barely says where the knee sits along the leg, so their ratio
         # keeps near the generic one (log-ratio σ = ratio_sigma)
         parts.append(np.array([(x[thigh] - x[shank]) / rows.ratio_sigma * 0.1]))
         # floor contact: in the lower third of the frames (stance) the lowest sole touches z = 0
-        kinematics = [body._kinematics(g[k], self.angles[k]) for k in range(len(g))]  # prefetched by _posed
+        kinematics = [body._kinematics(g[k], angles[k]) for k in range(len(g))]  # prefetched by _posed
         heights = _soles(body, np.stack([kin[0] for kin in kinematics]), np.stack([kin[1] for kin in kinematics]))
-        parts.append(rows.floor_weight * np.sort(heights)[: rows.n_floor])
+        lowest = np.argsort(heights, kind="stable")[: rows.n_floor]
+        parts.append(rows.floor_weight * heights[lowest])
+        # the free poses held near the batch fit's (σ angle_sigma, position_sigma), as weakly as the shape's prior
+        n_prior = 0
+        if self.n_types:
+            sigma = np.repeat([rows.angle_sigma, rows.position_sigma], [len(self.pose_dofs), 3])
+            parts.append((self._pose_deltas(x) / sigma[:, None] * 0.1).ravel())
+            n_prior = self.n_types * self.n_frames
+        self._row_frame = np.concatenate([points.frame[attachment >= 0], np.full(self.n_groups + 1, -1), lowest,
+                                          np.full(n_prior, -1)])
         self._last.clear()
         self._last[key] = np.concatenate(parts)
         return self._last[key]
 
-    def columns(self, x: np.ndarray, unknowns: slice, step: float) -> np.ndarray:
-        """Forward-difference columns (r(x + step·e_i) − r(x))/step of the Jacobian for i in ``unknowns``."""
+    @property
+    def n_column_groups(self) -> int:
+        """Column groups of :meth:`columns`: each shape unknown, then each DOF type of the free poses."""
+        return self.n_shape + self.n_types
+
+    def columns(self, x: np.ndarray, groups: slice, step: float) -> np.ndarray:
+        """Forward-difference columns (r(x + step·e_i) − r(x))/step of the Jacobian for the column groups
+        ``groups``, in x's order. A shape unknown is one column, one evaluation. A DOF type of the free poses
+        is F columns from one evaluation with every frame's unknown of that type stepped at once (a frame's
+        rows depend on its own pose alone, and its attachment is held): each column keeps its frame's point and
+        floor rows; the poses' prior rows are exact."""
         r = self.residuals(x)
-        out = np.empty((len(r), len(range(*unknowns.indices(len(x))))))
-        for column, i in enumerate(range(*unknowns.indices(len(x)))):  # one evaluation per unknown (a few)
+        row_frame = self._row_frame.copy()  # of x: the residuals just evaluated (or kept) are x's
+        chosen = range(*groups.indices(self.n_column_groups))
+        width = sum(1 if i < self.n_shape else self.n_frames for i in chosen)
+        out = np.zeros((len(r), width))
+        column = 0
+        for i in chosen:
             xp = x.copy()
-            xp[i] += step
-            out[:, column] = (self.residuals(xp) - r) / step
+            if i < self.n_shape:  # one evaluation per shape unknown (a few)
+                xp[i] += step
+                out[:, column] = (self.residuals(xp) - r) / step
+                column += 1
+                continue
+            c = i - self.n_shape
+            cols = self.n_shape + c * self.n_frames + np.arange(self.n_frames)
+            xp[cols] += step
+            diff = (self.residuals(xp) - r) / step
+            frames = np.arange(self.n_frames)
+            out[:, column:column + self.n_frames] = np.where(row_frame[:, None] == frames[None, :], diff[:, None], 0.0)
+            sigma = self.rows.angle_sigma if c < len(self.pose_dofs) else self.rows.position_sigma
+            prior_rows = len(r) - self.n_types * self.n_frames + c * self.n_frames + frames
+            out[prior_rows, column + frames] = 0.1 / sigma
+            column += self.n_frames
         return out
 
 
-def _proportion_terms(unknowns: slice, *args) -> ProportionTerms:
+def _proportion_terms(groups: slice, *args) -> ProportionTerms:
     return ProportionTerms(*args)
 
 
-def _reattach_terms(unknowns: slice, terms: ProportionTerms, x: np.ndarray) -> None:
+def _reattach_terms(groups: slice, terms: ProportionTerms, x: np.ndarray) -> None:
     terms.reattach(x)
 
 
-def _columns(unknowns: slice, terms: ProportionTerms, x: np.ndarray, step: float) -> np.ndarray:
-    return terms.columns(x, unknowns, step)
+def _columns(groups: slice, terms: ProportionTerms, x: np.ndarray, step: float) -> np.ndarray:
+    return terms.columns(x, groups, step)
 
 
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
                     max_iterations: int = 6, frames: int = 12, floor_weight: float = 10.0, ratio_sigma: float = 0.03,
                     pool: FramePool | None = None, outlines: Outlines | None = None,
-                    sight_origin: np.ndarray | None = None) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
-    """Fit segment log-scales, trunk and limb girths and a root height offset with the poses held.
+                    sight_origin: np.ndarray | None = None, free_poses: bool = True
+                    ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
+    """Fit segment log-scales, trunk and limb girths and a root height offset to the picked frames' poses.
 
     clouds: T × (N_t, 3); global_poses (T, 6); joint_angles (T, J, 3).
     Returns (skeleton, body shape, log-scales (groups + 2 girths,), vertical offset (m)). Uses at most
@@ -210,8 +275,16 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     MPJPE 36.9 mm without, 36.5 / 36.1 / 35.8 mm at σ = 0.06 / 0.03 / 0.015; 0.03 (a few per cent) is kept
     rather than the tightest tried, so that a person whose ratio differs from the generic one still moves it.
 
-    ``pool``: the Jacobian's finite-difference columns shared out between its processes, each holding the
-    picked frames (:class:`ProportionTerms`; the columns, ~100 kB, cross the pipe); the result is the same
+    ``free_poses``: the picked frames' leg angles (:data:`FREE_LEG_JOINTS`) and root positions are fitted with
+    the lengths, each held near the given pose (σ 0.1 rad, 3 cm); else the poses are held. Poses fitted with
+    the generic skeleton have adapted to its lengths, and held, they hold the lengths there (the shank 3–5 %
+    long, the thigh-to-shank ratio low); nine sequences × two seeds, mean lower-body MPJPE 21.9 → 20.9 mm,
+    knee 3.99 → 3.84° (seed 0: the sample walk 19.0 → 13.9, the capsule run 32.4 → 29.4, the run → walk
+    20.7 → 21.1), for 0.5 → 2.6 s of CPU on the sample walk's fit. Only the shape is returned; the batch fits
+    that follow fit the poses again.
+
+    ``pool``: the Jacobian's finite-difference column groups shared out between its processes, each holding
+    the picked frames (:class:`ProportionTerms`; the columns, ~100 kB, cross the pipe); the result is the same
     without it. ``outlines``, ``sight_origin``: as in :class:`tracking.problem.SequenceProblem`.
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
@@ -222,14 +295,16 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     picked = [np.asarray(clouds[t], dtype=float) for t in pick]
     rows = _Rows(prior_sigma, ratio_sigma, floor_weight, max(1, len(pick) // 3))
     pool = pool if pool is not None else FramePool(workers=0)
-    n_unknowns = n_groups + 1
-    # the Jacobian's columns shared out between the processes, each holding every picked frame
-    shares = split_frames([1.0] * n_unknowns, pool.parts)
+    # the Jacobian's column groups (ProportionTerms.columns) shared out between the processes, each holding every
+    # picked frame
+    n_types = (3 * sum(n in skeleton.names for n in FREE_LEG_JOINTS) + 3) if free_poses else 0
+    shares = split_frames([1.0] * (n_groups + 1 + n_types), pool.parts)
     picked_outlines = None if outlines is None else Outlines(outlines.origin, tuple(outlines.rays[t] for t in pick))
     handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],
-                        max_distance_m, rows, picked_outlines, sight_origin)
+                        max_distance_m, rows, picked_outlines, sight_origin, free_poses)
     try:
         here: ProportionTerms = handle.value
+        n_unknowns = here.n_unknowns
 
         def reattach(x):
             pool.run_blocks(_reattach_terms, shares, handle, x)  # every process's copy alike
@@ -245,4 +320,4 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
         pool.release(handle)
     x = result.x
     return (rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1]), x[:n_groups],
-            x[n_groups:])
+            x[n_groups:n_groups + 1])

@@ -73,6 +73,36 @@ def test_outline_rays_join_the_proportions_fit():
     every = np.concatenate(rays.rays)
     frame = np.repeat(np.arange(t_count), [len(r) for r in rays.rays])
     np.testing.assert_allclose(np.cross(held - viewpoint, every), 0.0, atol=1e-9)
-    fitted, posed = terms._posed(x)
+    fitted, posed, _ = terms._posed(x)
     np.testing.assert_allclose(held, fitted.closest_on_rays(posed, angles, viewpoint, every, frame))
     assert len(terms.residuals(x)) > sum(len(c) for c in clouds) * 0.9
+
+
+def test_free_poses_undo_poses_adapted_to_other_lengths():
+    # the poses handed to the fit are off as a fit with other lengths leaves them (the left knee bent 0.15 rad
+    # too far, the hips 0.08 rad back, the root 2 cm forward): held, they pull the thigh's length off; freed
+    # near them (free_poses), the fit finds the true lengths and poses together
+    rng = np.random.default_rng(8)
+    generic = generic_skeleton(1.4)
+    names = list(SEGMENT_GROUPS)
+    truth_scales = np.zeros(len(names))
+    truth_scales[names.index("thigh")] = np.log(1.08)
+    true_skeleton = rescale(generic, truth_scales)
+    body = BodyModel(true_skeleton, BodyShape.default())
+    t_count = 6
+    g, angles = _knee_bends(body, generic, t_count)
+    clouds = [body.sample_skin(g[t], angles[t], 1500, rng)[0] for t in range(t_count)]
+    held_g, held = g.copy(), angles.copy()
+    knee, hip = generic.index("LeftLeg"), generic.index("LeftUpLeg")
+    held[:, knee, generic.orders[knee].index("X")] += 0.15
+    held[:, hip, generic.orders[hip].index("X")] -= 0.08
+    held_g[:, 0] += 0.02
+    errors = {}
+    for case, (free, pose_g, pose) in {"true poses": (False, g, angles), "held": (False, held_g, held),
+                                       "freed": (True, held_g, held)}.items():
+        _, _, log_scales, _ = fit_proportions(generic, BodyShape.default(), clouds, pose_g, pose, frames=t_count,
+                                              max_iterations=10, free_poses=free)
+        errors[case] = abs(np.exp(log_scales[names.index("thigh")]) - 1.08)
+    # when written: true poses 0.026 (the thigh-to-shank prior holds it back), held 0.054, freed 0.025
+    assert errors["freed"] < errors["true poses"] + 0.01
+    assert errors["freed"] < 0.6 * errors["held"]
