@@ -284,8 +284,9 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     that follow fit the poses again.
 
     ``pool``: the Jacobian's finite-difference column groups shared out between its processes, each holding
-    the picked frames (:class:`ProportionTerms`; the columns, ~100 kB, cross the pipe); the result is the same
-    without it. ``outlines``, ``sight_origin``: as in :class:`tracking.problem.SequenceProblem`.
+    the picked frames (:class:`ProportionTerms`; the columns cross the pipe: with the free poses of 12
+    frames, about 45 MB in all, 2 MB without); the result is the same without it. ``outlines``,
+    ``sight_origin``: as in :class:`tracking.problem.SequenceProblem`.
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
     if not usable:
