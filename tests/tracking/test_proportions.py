@@ -1,4 +1,4 @@
-"""Segment lengths and girths of a person recovered from clouds with the poses held."""
+"""Segment lengths and girths of a person recovered from clouds, the poses held or freed near given ones."""
 
 import numpy as np
 
