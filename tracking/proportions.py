@@ -60,6 +60,11 @@ FOOT_PARTS = ("left_foot", "right_foot")
 FREE_LEG_JOINTS = ("LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot")
 
 
+def _free_pose_dofs(skeleton: Skeleton) -> list[tuple[int, int]]:
+    """(joint, Euler slot) of every angle of :data:`FREE_LEG_JOINTS` the skeleton has (free_poses)."""
+    return [(skeleton.index(n), k) for n in FREE_LEG_JOINTS if n in skeleton.names for k in range(3)]
+
+
 def sole_heights(body: BodyModel, global_poses: np.ndarray, joint_angles: np.ndarray) -> np.ndarray:
     """(T,) height (m) of the lowest point of either foot's ellipsoids in each frame.
 
@@ -131,8 +136,7 @@ class ProportionTerms:
         self.n_groups = len(SEGMENT_GROUPS) + 2  # segment groups, then trunk and limb girth
         self.n_shape = self.n_groups + 1          # … and the root offset
         # with free_poses: the DOF types of every picked frame, its legs' Euler angles, then its root position
-        self.pose_dofs = [(skeleton.index(n), k) for n in FREE_LEG_JOINTS if n in skeleton.names
-                          for k in range(3)] if free_poses else []
+        self.pose_dofs = _free_pose_dofs(skeleton) if free_poses else []
         self.n_types = len(self.pose_dofs) + 3 if free_poses else 0
         self.n_frames = len(global_poses)
         self.n_unknowns = self.n_shape + self.n_types * self.n_frames
@@ -219,6 +223,7 @@ class ProportionTerms:
         chosen = range(*groups.indices(self.n_column_groups))
         width = sum(1 if i < self.n_shape else self.n_frames for i in chosen)
         out = np.zeros((len(r), width))
+        frames = np.arange(self.n_frames)
         column = 0
         for i in chosen:
             xp = x.copy()
@@ -228,10 +233,8 @@ class ProportionTerms:
                 column += 1
                 continue
             c = i - self.n_shape
-            cols = self.n_shape + c * self.n_frames + np.arange(self.n_frames)
-            xp[cols] += step
+            xp[self.n_shape + c * self.n_frames + frames] += step
             diff = (self.residuals(xp) - r) / step
-            frames = np.arange(self.n_frames)
             out[:, column:column + self.n_frames] = np.where(row_frame[:, None] == frames[None, :], diff[:, None], 0.0)
             sigma = self.rows.angle_sigma if c < len(self.pose_dofs) else self.rows.position_sigma
             prior_rows = len(r) - self.n_types * self.n_frames + c * self.n_frames + frames
@@ -298,7 +301,7 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     pool = pool if pool is not None else FramePool(workers=0)
     # the Jacobian's column groups (ProportionTerms.columns) shared out between the processes, each holding every
     # picked frame
-    n_types = (3 * sum(n in skeleton.names for n in FREE_LEG_JOINTS) + 3) if free_poses else 0
+    n_types = len(_free_pose_dofs(skeleton)) + 3 if free_poses else 0  # as ProportionTerms.n_types
     shares = split_frames([1.0] * (n_groups + 1 + n_types), pool.parts)
     picked_outlines = None if outlines is None else Outlines(outlines.origin, tuple(outlines.rays[t] for t in pick))
     handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],

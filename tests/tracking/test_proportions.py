@@ -19,18 +19,24 @@ def _knee_bends(body, generic, t_count):
     return g, angles
 
 
-def test_recovers_a_longer_thigh_and_thicker_limbs():
-    rng = np.random.default_rng(4)
+def _longer_thigh(rng, shape, t_count=6):
+    """A person 1.4 m tall with a thigh 8 % longer than the generic one's, in ``shape``, bending the left knee
+    (:func:`_knee_bends`), and clouds of 1500 points sampled on the skin: (generic, true skeleton, G, Θ,
+    clouds)."""
     generic = generic_skeleton(1.4)
-    names = list(SEGMENT_GROUPS)
-    truth_scales = np.zeros(len(names))
-    truth_scales[names.index("thigh")] = np.log(1.08)
+    truth_scales = np.zeros(len(SEGMENT_GROUPS))
+    truth_scales[list(SEGMENT_GROUPS).index("thigh")] = np.log(1.08)
     true_skeleton = rescale(generic, truth_scales)
-    true_shape = regirth(BodyShape.default(), 0.0, np.log(1.15))
-    body = BodyModel(true_skeleton, true_shape)
-    t_count = 6
+    body = BodyModel(true_skeleton, shape)
     g, angles = _knee_bends(body, generic, t_count)
     clouds = [body.sample_skin(g[t], angles[t], 1500, rng)[0] for t in range(t_count)]
+    return generic, true_skeleton, g, angles, clouds
+
+def test_recovers_a_longer_thigh_and_thicker_limbs():
+    names = list(SEGMENT_GROUPS)
+    t_count = 6
+    generic, true_skeleton, g, angles, clouds = _longer_thigh(np.random.default_rng(4),
+                                                              regirth(BodyShape.default(), 0.0, np.log(1.15)))
     skeleton, shape, log_scales, dz = fit_proportions(generic, BodyShape.default(), clouds, g, angles,
                                                       frames=t_count, max_iterations=10)
     assert abs(np.exp(log_scales[names.index("thigh")]) - 1.08) < 0.03
@@ -82,16 +88,9 @@ def test_free_poses_undo_poses_adapted_to_other_lengths():
     # the poses handed to the fit are off as a fit with other lengths leaves them (the left knee bent 0.15 rad
     # too far, the hips 0.08 rad back, the root 2 cm forward): held, they pull the thigh's length off; freed
     # near them (free_poses), the fit finds the true lengths and poses together
-    rng = np.random.default_rng(8)
-    generic = generic_skeleton(1.4)
     names = list(SEGMENT_GROUPS)
-    truth_scales = np.zeros(len(names))
-    truth_scales[names.index("thigh")] = np.log(1.08)
-    true_skeleton = rescale(generic, truth_scales)
-    body = BodyModel(true_skeleton, BodyShape.default())
     t_count = 6
-    g, angles = _knee_bends(body, generic, t_count)
-    clouds = [body.sample_skin(g[t], angles[t], 1500, rng)[0] for t in range(t_count)]
+    generic, _, g, angles, clouds = _longer_thigh(np.random.default_rng(8), BodyShape.default())
     held_g, held = g.copy(), angles.copy()
     knee, hip = generic.index("LeftLeg"), generic.index("LeftUpLeg")
     held[:, knee, generic.orders[knee].index("X")] += 0.15
