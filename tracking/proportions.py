@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.sparse as sp
 
 from tracking.body import BodyModel, BodyShape
 from tracking.frame_terms import OutlinePoints, Outlines
@@ -117,7 +118,8 @@ class ProportionTerms:
     x[n_shape + c·F + t] is DOF type c of frame t), the picked frames' points held, with their attachment and
     the body of the last x: one in each process of a pool (:meth:`tracking.parallel.FramePool.build`), each
     taking some of the forward-difference column groups of the Jacobian (:meth:`columns`: one evaluation per
-    shape unknown, one per DOF type for all frames at once; most of the fit's time)."""
+    shape unknown, one per DOF type for all frames at once; most of the fit's time), which :meth:`jacobian`
+    assembles."""
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape, clouds: list[np.ndarray], global_poses: np.ndarray,
                  joint_angles: np.ndarray, max_distance_m: float, rows: _Rows, outlines: Outlines | None = None,
@@ -213,34 +215,42 @@ class ProportionTerms:
         return self.n_shape + self.n_types
 
     def columns(self, x: np.ndarray, groups: slice, step: float) -> np.ndarray:
-        """Forward-difference columns (r(x + step·e_i) − r(x))/step of the Jacobian for the column groups
-        ``groups``, in x's order. A shape unknown is one column, one evaluation. A DOF type of the free poses
-        is F columns from one evaluation with every frame's unknown of that type stepped at once (a frame's
-        rows depend on its own pose alone, and its attachment is held): each column keeps its frame's point and
-        floor rows; the poses' prior rows are exact."""
+        """Forward differences (r(x + step·e) − r(x))/step (rows, len(groups)) for the column groups ``groups``.
+        A shape unknown's is its Jacobian column (one evaluation). A DOF type's is that of every frame's
+        unknown of the type stepped at once (one evaluation): a frame's rows depend on its own pose alone, and
+        its attachment is held, so :meth:`jacobian` spreads it over the type's F columns by the rows' frames."""
         r = self.residuals(x)
-        row_frame = self._row_frame.copy()  # of x: the residuals just evaluated (or kept) are x's
-        chosen = range(*groups.indices(self.n_column_groups))
-        width = sum(1 if i < self.n_shape else self.n_frames for i in chosen)
-        out = np.zeros((len(r), width))
-        frames = np.arange(self.n_frames)
-        column = 0
-        for i in chosen:
+        out = np.empty((len(r), len(range(*groups.indices(self.n_column_groups)))))
+        for column, i in enumerate(range(*groups.indices(self.n_column_groups))):
             xp = x.copy()
-            if i < self.n_shape:  # one evaluation per shape unknown (a few)
+            if i < self.n_shape:
                 xp[i] += step
-                out[:, column] = (self.residuals(xp) - r) / step
-                column += 1
-                continue
-            c = i - self.n_shape
-            xp[self.n_shape + c * self.n_frames + frames] += step
-            diff = (self.residuals(xp) - r) / step
-            out[:, column:column + self.n_frames] = np.where(row_frame[:, None] == frames[None, :], diff[:, None], 0.0)
-            sigma = self.rows.angle_sigma if c < len(self.pose_dofs) else self.rows.position_sigma
-            prior_rows = len(r) - self.n_types * self.n_frames + c * self.n_frames + frames
-            out[prior_rows, column + frames] = 0.1 / sigma
-            column += self.n_frames
+            else:
+                c = i - self.n_shape
+                xp[self.n_shape + c * self.n_frames:self.n_shape + (c + 1) * self.n_frames] += step
+            out[:, column] = (self.residuals(xp) - r) / step
         return out
+
+    def jacobian(self, differences: np.ndarray, row_frame: np.ndarray) -> sp.csr_matrix:
+        """The Jacobian (rows, n_unknowns) at x from :meth:`columns`' differences of every column group at x and
+        the picked frame of each of x's residual rows (``row_frame``, −1: none; ``_row_frame`` after
+        :meth:`residuals` of x): the shape's columns dense; DOF type c's difference spread over its F columns,
+        each keeping its frame's point and floor rows; the poses' prior rows exact."""
+        rows = len(differences)
+        n_pose = self.n_types * self.n_frames
+        shape = sp.csr_matrix(differences[:, :self.n_shape])
+        if not self.n_types:
+            return shape
+        framed = np.flatnonzero(row_frame >= 0)
+        sigma = np.repeat([self.rows.angle_sigma, self.rows.position_sigma], [len(self.pose_dofs), 3])
+        types = np.arange(self.n_types)
+        row_index = np.concatenate([np.tile(framed, self.n_types), rows - n_pose + np.arange(n_pose)])
+        col_index = np.concatenate([(types[:, None] * self.n_frames + row_frame[framed][None]).ravel(),
+                                    np.arange(n_pose)])
+        values = np.concatenate([differences[framed, self.n_shape:].T.ravel(),
+                                 np.repeat(0.1 / sigma, self.n_frames)])
+        pose = sp.csr_matrix((values, (row_index, col_index)), shape=(rows, n_pose))
+        return sp.hstack([shape, pose], format="csr")
 
 
 def _proportion_terms(groups: slice, *args) -> ProportionTerms:
@@ -287,8 +297,10 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     that follow fit the poses again.
 
     ``pool``: the Jacobian's finite-difference column groups shared out between its processes, each holding
-    the picked frames (:class:`ProportionTerms`; the columns cross the pipe: with the free poses of 12
-    frames, about 45 MB in all, 2 MB without); the result is the same without it. ``outlines``,
+    the picked frames (:class:`ProportionTerms`). One difference vector per group crosses the pipe (a DOF
+    type's, not its F columns: about 5 MB for 12 frames of 3 000 points, where the spread columns took
+    45 MB), and the Jacobian is assembled sparse here (:meth:`ProportionTerms.jacobian`): the sample walk's
+    fit 2.5–2.7 → 1.9–2.0 s with one worker. The result is the same without it. ``outlines``,
     ``sight_origin``: as in :class:`tracking.problem.SequenceProblem`.
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
@@ -314,7 +326,10 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
             pool.run_blocks(_reattach_terms, shares, handle, x)  # every process's copy alike
 
         def residuals_and_jacobian(x):
-            return here.residuals(x), np.concatenate(pool.run_blocks(_columns, shares, handle, x, 1e-5), axis=1)
+            r = here.residuals(x)
+            row_frame = here._row_frame.copy()  # of x's rows (the columns evaluate other x)
+            return r, here.jacobian(np.concatenate(pool.run_blocks(_columns, shares, handle, x, 1e-5), axis=1),
+                                    row_frame)
 
         x0 = np.zeros(n_unknowns)
         reattach(x0)

@@ -105,3 +105,32 @@ def test_free_poses_undo_poses_adapted_to_other_lengths():
     # when written: true poses 0.026 (the thigh-to-shank prior holds it back), held 0.054, freed 0.025
     assert errors["freed"] < errors["true poses"] + 0.01
     assert errors["freed"] < 0.6 * errors["held"]
+
+
+def test_free_pose_jacobian_matches_a_difference_per_unknown():
+    # the pose columns are evaluated one DOF type at a time for every frame at once, and spread over the
+    # frames by the rows' frames (ProportionTerms.jacobian): they equal stepping each unknown on its own
+    from tracking.proportions import ProportionTerms, _Rows
+
+    t_count = 3
+    generic, _, g, angles, clouds = _longer_thigh(np.random.default_rng(3), BodyShape.default(), t_count)
+    terms = ProportionTerms(generic, BodyShape.default(), clouds, g, angles, 0.1, _Rows(0.08, 0.03, 10.0, 1),
+                            free_poses=True)
+    x = np.random.default_rng(5).normal(0.0, 0.02, terms.n_unknowns)
+    terms.reattach(x)
+    r = terms.residuals(x)
+    row_frame = terms._row_frame.copy()
+    step = 1e-6
+    jac = terms.jacobian(terms.columns(x, slice(0, terms.n_column_groups), step), row_frame).toarray()
+    assert jac.shape == (len(r), terms.n_unknowns)
+    plain = np.empty_like(jac)
+    for i in range(terms.n_unknowns):
+        xp = x.copy()
+        xp[i] += step
+        plain[:, i] = (terms.residuals(xp) - r) / step
+    np.testing.assert_allclose(jac, plain, rtol=0, atol=1e-6 * np.abs(plain).max())
+    # a frame's pose columns touch its own rows and its prior rows alone
+    pose = jac[:, terms.n_shape:].reshape(len(r), terms.n_types, t_count)
+    frame_rows = row_frame >= 0
+    for t in range(t_count):
+        assert not np.any(pose[frame_rows & (row_frame != t)][:, :, t])
