@@ -138,6 +138,13 @@ class TrackerOptions:
     # line of sight from ``viewpoint`` (where the stereo measured its range, and its noise lies): unbiased where
     # the distance to the skin is not (tracking.body, "Residual along the line of sight"); needs the viewpoint
     residual_along_sight: bool = True
+    # each frame's points in the batch fits and the refinement weighted by (r̄/r_t)^p, r_t the median range of its
+    # cloud from ``viewpoint`` and r̄ their mean (range_weights; times ``frame_weights``); 0: off, as without
+    # the viewpoint. Stereo's range noise grows as r², so a far frame's points say less. p = 2, nine sequences ×
+    # seeds 0, 1: mean lower-body MPJPE 20.86 / 20.87 → 20.22 / 20.79 mm, knee 3.82 / 3.86 → 3.72 / 3.83° (the
+    # sample run 24.8 / 24.8 → 23.4 / 24.6, walk → run 33.1 / 32.3 → 31.5 / 31.8); walking towards the camera
+    # (robustness) 21.6 → 21.0; p = 4 (the variances' own ratio) 20.88 on average
+    range_weight_power: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -674,6 +681,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     outlines = outlines_of(options, len(clouds))
     sight = sight_origin_of(options)
     clouds, init, body, timings = prepare(clouds, fps, model, options, pool)
+    options = _with_range_weights(options, clouds, init.lost)
     if outlines is not None:
         # none where the person was not found (a stray blob's outline); the batch fits' and the refinement's
         # blocks take their frames' rays from the shared copy
@@ -766,6 +774,31 @@ def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.nda
     centres = 0.5 * (starts + stops - 1)
     frames = np.arange(len(alpha))
     return np.stack([np.interp(frames, centres, alpha[starts, k]) for k in range(alpha.shape[1])], axis=1)
+
+
+def range_weights(clouds: list[np.ndarray], lost: np.ndarray, viewpoint: np.ndarray, power: float) -> np.ndarray:
+    """(T,) weights of the frames' points by their range from the sensor (``TrackerOptions.range_weight_power``):
+    (r̄/r_t)^power, r_t the median distance of frame t's points from ``viewpoint`` (3,), normalised to mean 1
+    over the frames found; 1 on frames lost or empty."""
+    found = np.array([not lost[t] and len(clouds[t]) > 0 for t in range(len(clouds))])
+    weights = np.ones(len(clouds))
+    if not found.any() or power == 0:
+        return weights
+    ranges = np.array([np.median(np.linalg.norm(np.asarray(clouds[t]) - viewpoint, axis=1))
+                       for t in np.flatnonzero(found)])
+    w = (ranges.mean() / np.maximum(ranges, 1e-6)) ** power
+    weights[found] = w / w.mean()
+    return weights
+
+
+def _with_range_weights(options: TrackerOptions, clouds: list[np.ndarray], lost: np.ndarray) -> TrackerOptions:
+    """``options`` with ``frame_weights`` times :func:`range_weights` (unchanged without a viewpoint or with
+    ``range_weight_power`` 0); InputError on ``frame_weights`` that are not one positive weight per frame."""
+    if options.viewpoint is None or options.range_weight_power == 0:
+        return options
+    given = _frame_weights(options, len(clouds), slice(None))
+    w = range_weights(clouds, lost, np.asarray(options.viewpoint, dtype=float), options.range_weight_power)
+    return replace(options, frame_weights=tuple(float(v) for v in (w if given is None else given * w)))
 
 
 def _frame_weights(options: TrackerOptions, t_count: int, frames: slice) -> np.ndarray | None:

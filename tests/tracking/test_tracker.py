@@ -99,6 +99,26 @@ def test_frame_weights_must_be_one_positive_weight_per_frame():
             _frame_weights(TrackerOptions(frame_weights=bad), 3, slice(0, 3))
 
 
+
+def test_range_weights_fall_with_the_square_of_the_range():
+    # stereo's range noise grows as r²: a frame twice as far weighs a quarter as much; the weights keep a mean
+    # of 1 over the frames found, lost or empty frames keep 1, and given frame weights are multiplied in
+    from tracking.tracker import _with_range_weights, range_weights
+
+    viewpoint = np.zeros(3)
+    rng = np.random.default_rng(0)
+    clouds = [rng.normal(0.0, 0.1, (200, 3)) + [0.0, r, 0.0] for r in (2.0, 4.0, 3.0, 4.0)] + [np.zeros((0, 3))]
+    lost = np.array([False, False, True, False, False])
+    w = range_weights(clouds, lost, viewpoint, 2.0)
+    assert w[2] == 1.0 and w[4] == 1.0
+    assert abs(w[0] / w[1] - 4.0) < 0.05 and abs(w[1] / w[3] - 1.0) < 0.01
+    assert abs(w[[0, 1, 3]].mean() - 1.0) < 1e-12
+    np.testing.assert_array_equal(range_weights(clouds, lost, viewpoint, 0.0), 1.0)
+    given = TrackerOptions(viewpoint=(0.0, 0.0, 0.0), frame_weights=(0.1, 1.0, 1.0, 1.0, 1.0))
+    np.testing.assert_allclose(_with_range_weights(given, clouds, lost).frame_weights, [0.1, 1.0, 1.0, 1.0, 1.0] * w)
+    # without the sensor's position there is no range to weigh by
+    assert _with_range_weights(TrackerOptions(), clouds, lost).frame_weights is None
+
 def test_workers_change_nothing(walk):
     # the per-frame work shared out between processes (tracking.parallel) gives the one-process result
     clouds, _, _, _ = walk
