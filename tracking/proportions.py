@@ -9,7 +9,7 @@ Jacobian columns are taken by forward differences of the exact residuals (one ev
 parameter and iteration, on :meth:`BodyModel.resized` bodies); so are the free poses', one evaluation per
 kind of DOF for every frame at once (a frame's rows depend on its own pose alone). A Gaussian prior on the
 log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions, and one on the thigh's
-against the shank's (σ = 0.03) keeps the knee from sliding along the leg.
+against the shank's (σ = 0.05) keeps the knee from sliding along the leg.
 
 Groups (left and right alike): pelvis width (hip joints), thigh (hip → knee), shank (knee → ankle),
 trunk (spine, neck, head), upper arm and forearm, and the whole body's size; plus two girths (the trunk's
@@ -267,7 +267,7 @@ def _columns(groups: slice, terms: ProportionTerms, x: np.ndarray, step: float) 
 
 def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_poses: np.ndarray,
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
-                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 10.0, ratio_sigma: float = 0.03,
+                    max_iterations: int = 6, frames: int = 12, floor_weight: float = 10.0, ratio_sigma: float = 0.05,
                     pool: FramePool | None = None, outlines: Outlines | None = None,
                     sight_origin: np.ndarray | None = None, free_poses: bool = True
                     ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
@@ -285,8 +285,12 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     ``ratio_sigma``: a prior on the thigh's log-scale against the shank's. A surface fit hardly sees where
     the knee sits along the leg; without it the fit traded one for the other (subject 09's run: thigh 6–13 %
     short, shank 5–12 % long, the knee placed high). Over seven sequences × three seeds, mean lower-body
-    MPJPE 36.9 mm without, 36.5 / 36.1 / 35.8 mm at σ = 0.06 / 0.03 / 0.015; 0.03 (a few per cent) is kept
-    rather than the tightest tried, so that a person whose ratio differs from the generic one still moves it.
+    MPJPE 36.9 mm without, 36.5 / 36.1 / 35.8 mm at σ = 0.06 / 0.03 / 0.015 (with the poses held). 0.05 since
+    the poses are freed: the shipped CMU subjects' thigh-to-shank ratios spread by 0.05 in log (0.07 with
+    subject 05's 0.83; 02's is 1.04, the generic 0.94), and 0.03 held such people back. Nine sequences × two
+    seeds, 20.22 / 20.79 → 20.18 / 20.79 mm, knee 3.72 / 3.83 → 3.71 / 3.79° (walk → run 31.5 / 31.8 →
+    30.8 / 30.6); in ``benchmarks/robustness.py`` the heavy body's knee 4.77 → 4.19°, the capsule body's
+    4.91 → 4.42°, subject 02's run 22.1 → 21.6 mm, no row worse by more than 0.1 mm.
 
     ``free_poses``: the picked frames' leg angles (:data:`FREE_LEG_JOINTS`) and root positions are fitted with
     the lengths, each held near the given pose (σ 0.1 rad, 3 cm); else the poses are held. Poses fitted with
