@@ -108,7 +108,7 @@ class _Rows:
     ratio_sigma: float
     floor_weight: float
     n_floor: int
-    angle_sigma: float = 0.1      # rad: each picked frame's leg angles about the held ones (free_poses)
+    angle_sigma: float = 0.2      # rad: each picked frame's leg angles about the held ones (free_poses)
     position_sigma: float = 0.03  # m: its root position about the held one
 
 
@@ -293,17 +293,21 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     4.91 → 4.42°, subject 02's run 22.1 → 21.6 mm, no row worse by more than 0.1 mm.
 
     ``free_poses``: the picked frames' leg angles (:data:`FREE_LEG_JOINTS`) and root positions are fitted with
-    the lengths, each held near the given pose (σ 0.1 rad, 3 cm); else the poses are held. Poses fitted with
+    the lengths, each held near the given pose (σ 0.2 rad, 3 cm); else the poses are held. Poses fitted with
     the generic skeleton have adapted to its lengths, and held, they hold the lengths there (the shank 3–5 %
     long, the thigh-to-shank ratio low); nine sequences × two seeds, mean lower-body MPJPE 21.9 → 20.9 mm,
     knee 3.99 → 3.84° (seed 0: the sample walk 19.0 → 13.9, the capsule run 32.4 → 29.4, the run → walk
     20.7 → 21.1), for 0.5 → 2.6 s of CPU on the sample walk's fit. Only the shape is returned; the batch fits
-    that follow fit the poses again.
+    that follow fit the poses again. σ 0.1 → 0.2 rad (session 9): nine sequences × two seeds 20.18 / 20.79 →
+    20.04 / 20.29 mm, knee 3.71 / 3.79 → 3.74 / 3.77° (0.05 rad: 20.60 / 21.24; 0.4: 19.76 / 20.48, but the
+    heavy and capsule bodies' knees 0.4° worse; 3 → 6 cm for the root: 19.99 / 20.76); robustness rows 6 m
+    away 37.3 → 35.5, 320×240 30.6 → 29.5, the capsule body's knee 4.42 → 4.16°, the treadmill without
+    ``background/`` 25.9 → 27.2 mm.
 
     ``pool``: the Jacobian's finite-difference column groups shared out between its processes, each holding
     the picked frames (:class:`ProportionTerms`). One difference vector per group crosses the pipe (a DOF
-    type's, not its F columns: about 5 MB for 12 frames of 3 000 points, where the spread columns took
-    45 MB), and the Jacobian is assembled sparse here (:meth:`ProportionTerms.jacobian`): the sample walk's
+    type's, not its F columns: about 5 MB for 12 frames of 1 000 points and their outlines, where the spread
+    columns took 45 MB), and the Jacobian is assembled sparse here (:meth:`ProportionTerms.jacobian`): the sample walk's
     fit 2.5–2.7 → 1.9–2.0 s with one worker. The result is the same without it. ``outlines``,
     ``sight_origin``: as in :class:`tracking.problem.SequenceProblem`.
     """
