@@ -17,7 +17,8 @@ Steps (:func:`track_sequence`):
    :mod:`tracking.parallel`); then the phase search again with the fitted G_t.
 3. **Batch fit** of Eq. 7 over all frames: steady style (one α, Eq. 8; when the activity changes, a
    variable pass instead in the variable style, none in the steady); then the person's segment lengths are
-   fitted with the poses held (:mod:`tracking.proportions`); then the steady fit repeated
+   fitted with twelve frames' leg poses free near that fit's (:mod:`tracking.proportions`); then the steady
+   fit repeated
    (``style="steady"``) or one α per window of frames (Eq. 10, ``style="variable"``) started from the
    previous solution. Both refine G_t and μ_t;
    each window's α is pulled towards its activity's mean style, and smoothly to its neighbours' except
@@ -37,7 +38,9 @@ refinement keep the body grazing them (:mod:`tracking.frame_terms`, :class:`Outl
 the range noise lacks. Given the viewpoint, the same fits measure each cloud point along its line of sight
 from it (``TrackerOptions.residual_along_sight``, :func:`sight_origin_of`; :mod:`tracking.body`, "Residual
 along the line of sight"), where the stereo's range noise lies, so that the noise does not draw the body
-towards the camera; step 1 and the recursive pose keep f − C.
+towards the camera; step 1 and the recursive pose keep f − C. The batch fits and the refinement also weigh
+each frame's points by (r̄/r_t)², its cloud's range r_t from the viewpoint against their mean
+(``TrackerOptions.range_weight_power``, :func:`range_weights`): the range noise grows as r².
 
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
