@@ -99,7 +99,6 @@ def test_frame_weights_must_be_one_positive_weight_per_frame():
             _frame_weights(TrackerOptions(frame_weights=bad), 3, slice(0, 3))
 
 
-
 def test_range_weights_fall_with_the_square_of_the_range():
     # stereo's range noise grows as r²: a frame twice as far weighs a quarter as much; the weights keep a mean
     # of 1 over the frames found, lost or empty frames keep 1, and given frame weights are multiplied in
@@ -118,6 +117,7 @@ def test_range_weights_fall_with_the_square_of_the_range():
     np.testing.assert_allclose(_with_range_weights(given, clouds, lost).frame_weights, [0.1, 1.0, 1.0, 1.0, 1.0] * w)
     # without the sensor's position there is no range to weigh by
     assert _with_range_weights(TrackerOptions(), clouds, lost).frame_weights is None
+
 
 def test_workers_change_nothing(walk):
     # the per-frame work shared out between processes (tracking.parallel) gives the one-process result
