@@ -146,7 +146,8 @@ class TrackerOptions:
     # the viewpoint. Stereo's range noise grows as r², so a far frame's points say less. p = 2, nine sequences ×
     # seeds 0, 1: mean lower-body MPJPE 20.86 / 20.87 → 20.22 / 20.79 mm, knee 3.82 / 3.86 → 3.72 / 3.83° (the
     # sample run 24.8 / 24.8 → 23.4 / 24.6, walk → run 33.1 / 32.3 → 31.5 / 31.8); walking towards the camera
-    # (robustness) 21.6 → 21.0; p = 4 (the variances' own ratio) 20.88 on average
+    # (robustness) 21.6 → 21.0; p = 4 (the variances' own ratio) 20.88 on average. Held within [1/4, 4] of their
+    # mean (RANGE_WEIGHT_SPAN)
     range_weight_power: float = 2.0
 
 
@@ -779,10 +780,15 @@ def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.nda
     return np.stack([np.interp(frames, centres, alpha[starts, k]) for k in range(alpha.shape[1])], axis=1)
 
 
+RANGE_WEIGHT_SPAN = 4.0  # range_weights stay within [1/4, 4] of their mean
+
+
 def range_weights(clouds: list[np.ndarray], lost: np.ndarray, viewpoint: np.ndarray, power: float) -> np.ndarray:
     """(T,) weights of the frames' points by their range from the sensor (``TrackerOptions.range_weight_power``):
     (r̄/r_t)^power, r_t the median distance of frame t's points from ``viewpoint`` (3,), normalised to mean 1
-    over the frames found; 1 on frames lost or empty."""
+    over the frames found and held within [1/4, 4] of it (a walk from 10 m to 1.5 m would otherwise give its
+    nearest frame 40 times its farthest one's weight; the benchmark's sequences, 7 → 3 m, stay inside);
+    1 on frames lost or empty."""
     found = np.array([not lost[t] and len(clouds[t]) > 0 for t in range(len(clouds))])
     weights = np.ones(len(clouds))
     if not found.any() or power == 0:
@@ -790,6 +796,7 @@ def range_weights(clouds: list[np.ndarray], lost: np.ndarray, viewpoint: np.ndar
     ranges = np.array([np.median(np.linalg.norm(np.asarray(clouds[t]) - viewpoint, axis=1))
                        for t in np.flatnonzero(found)])
     w = (ranges.mean() / np.maximum(ranges, 1e-6)) ** power
+    w = np.clip(w / w.mean(), 1.0 / RANGE_WEIGHT_SPAN, RANGE_WEIGHT_SPAN)
     weights[found] = w / w.mean()
     return weights
 

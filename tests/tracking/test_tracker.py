@@ -117,6 +117,12 @@ def test_range_weights_fall_with_the_square_of_the_range():
     np.testing.assert_allclose(_with_range_weights(given, clouds, lost).frame_weights, [0.1, 1.0, 1.0, 1.0, 1.0] * w)
     # without the sensor's position there is no range to weigh by
     assert _with_range_weights(TrackerOptions(), clouds, lost).frame_weights is None
+    # a walk from 10 m to 1.5 m: the weights stay within a span of 16 (1/4 to 4 of their mean, before the
+    # mean is restored), the nearest frame still the heaviest
+    walk = [rng.normal(0.0, 0.1, (200, 3)) + [0.0, r, 0.0] for r in np.linspace(10.0, 1.5, 12)]
+    w = range_weights(walk, np.zeros(12, dtype=bool), viewpoint, 2.0)
+    assert abs(w.mean() - 1.0) < 1e-12 and w.max() / w.min() <= 16.0 + 1e-9
+    assert np.all(np.diff(w) >= 0) and w[-1] > w[-2]
 
 
 def test_workers_change_nothing(walk):
