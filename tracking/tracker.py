@@ -787,7 +787,7 @@ def range_weights(clouds: list[np.ndarray], lost: np.ndarray, viewpoint: np.ndar
     """(T,) weights of the frames' points by their range from the sensor (``TrackerOptions.range_weight_power``):
     (r̄/r_t)^power, r_t the median distance of frame t's points from ``viewpoint`` (3,), normalised to mean 1
     over the frames found and held within [1/4, 4] of it (a walk from 10 m to 1.5 m would otherwise give its
-    nearest frame 40 times its farthest one's weight; the benchmark's sequences, 7 → 3 m, stay inside);
+    nearest frame 44 times its farthest one's weight; the benchmark's sequences, 7 → 3 m, stay inside);
     1 on frames lost or empty."""
     found = np.array([not lost[t] and len(clouds[t]) > 0 for t in range(len(clouds))])
     weights = np.ones(len(clouds))
