@@ -66,6 +66,12 @@ def _free_pose_dofs(skeleton: Skeleton) -> list[tuple[int, int]]:
     return [(skeleton.index(n), k) for n in FREE_LEG_JOINTS if n in skeleton.names for k in range(3)]
 
 
+def _pose_types(skeleton: Skeleton, free_poses: bool) -> int:
+    """The DOF types of each picked frame's free pose: its legs' Euler angles, then its root position (0 when
+    the poses are held)."""
+    return len(_free_pose_dofs(skeleton)) + 3 if free_poses else 0
+
+
 def sole_heights(body: BodyModel, global_poses: np.ndarray, joint_angles: np.ndarray) -> np.ndarray:
     """(T,) height (m) of the lowest point of either foot's ellipsoids in each frame.
 
@@ -139,7 +145,10 @@ class ProportionTerms:
         self.n_shape = self.n_groups + 1          # … and the root offset
         # with free_poses: the DOF types of every picked frame, its legs' Euler angles, then its root position
         self.pose_dofs = _free_pose_dofs(skeleton) if free_poses else []
-        self.n_types = len(self.pose_dofs) + 3 if free_poses else 0
+        self.n_types = _pose_types(skeleton, free_poses)
+        # each DOF type's σ about the held pose (the prior rows')
+        self._pose_sigma = (np.repeat([rows.angle_sigma, rows.position_sigma], [len(self.pose_dofs), 3])
+                            if free_poses else np.zeros(0))
         self.n_frames = len(global_poses)
         self.n_unknowns = self.n_shape + self.n_types * self.n_frames
         self._built: dict[bytes, BodyModel] = {}  # the last body built (the root offset x[-1] changes no body)
@@ -200,8 +209,7 @@ class ProportionTerms:
         # the free poses held near the batch fit's (σ angle_sigma, position_sigma), as weakly as the shape's prior
         n_prior = 0
         if self.n_types:
-            sigma = np.repeat([rows.angle_sigma, rows.position_sigma], [len(self.pose_dofs), 3])
-            parts.append((self._pose_deltas(x) / sigma[:, None] * 0.1).ravel())
+            parts.append((self._pose_deltas(x) / self._pose_sigma[:, None] * 0.1).ravel())
             n_prior = self.n_types * self.n_frames
         self._row_frame = np.concatenate([points.frame[attachment >= 0], np.full(self.n_groups + 1, -1), lowest,
                                           np.full(n_prior, -1)])
@@ -242,13 +250,12 @@ class ProportionTerms:
         if not self.n_types:
             return shape
         framed = np.flatnonzero(row_frame >= 0)
-        sigma = np.repeat([self.rows.angle_sigma, self.rows.position_sigma], [len(self.pose_dofs), 3])
         types = np.arange(self.n_types)
         row_index = np.concatenate([np.tile(framed, self.n_types), rows - n_pose + np.arange(n_pose)])
         col_index = np.concatenate([(types[:, None] * self.n_frames + row_frame[framed][None]).ravel(),
                                     np.arange(n_pose)])
         values = np.concatenate([differences[framed, self.n_shape:].T.ravel(),
-                                 np.repeat(0.1 / sigma, self.n_frames)])
+                                 np.repeat(0.1 / self._pose_sigma, self.n_frames)])
         pose = sp.csr_matrix((values, (row_index, col_index)), shape=(rows, n_pose))
         return sp.hstack([shape, pose], format="csr")
 
@@ -321,8 +328,7 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     pool = pool if pool is not None else FramePool(workers=0)
     # the Jacobian's column groups (ProportionTerms.columns) shared out between the processes, each holding every
     # picked frame
-    n_types = len(_free_pose_dofs(skeleton)) + 3 if free_poses else 0  # as ProportionTerms.n_types
-    shares = split_frames([1.0] * (n_groups + 1 + n_types), pool.parts)
+    shares = split_frames([1.0] * (n_groups + 1 + _pose_types(skeleton, free_poses)), pool.parts)
     picked_outlines = None if outlines is None else Outlines(outlines.origin, tuple(outlines.rays[t] for t in pick))
     handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],
                         max_distance_m, rows, picked_outlines, sight_origin, free_poses)

@@ -32,6 +32,7 @@ def _longer_thigh(rng, shape, t_count=6):
     clouds = [body.sample_skin(g[t], angles[t], 1500, rng)[0] for t in range(t_count)]
     return generic, true_skeleton, g, angles, clouds
 
+
 def test_recovers_a_longer_thigh_and_thicker_limbs():
     names = list(SEGMENT_GROUPS)
     t_count = 6
