@@ -48,6 +48,9 @@ def model_dofs(model: MotionModel, skeleton) -> list[tuple[int, int]]:
     return out
 
 
+SIGHT_NOISE_REFERENCE_M = 0.03  # PriorWeights.sight_acceleration's reference range noise
+
+
 @dataclass(frozen=True)
 class PriorWeights:
     """Weights of the soft terms of :class:`SequenceProblem` (dimensionless, relative to a frame's F_t).
@@ -58,6 +61,13 @@ class PriorWeights:
     phase_acceleration: μ_{t+1} − 2μ_t + μ_{t−1} (cycles per frame²).
     translation_acceleration: per metre of second difference of the root position.
     rotation_acceleration: per radian of second difference of the root orientation.
+    sight_acceleration: per metre of second difference of the root position along the line of sight from the
+    sensor, on top of translation_acceleration, for a frame whose range noise is SIGHT_NOISE_REFERENCE_M; it
+    grows as the square of the frame's noise σ_t (stereo's σ_t ∝ r_t²). Stereo measures the range of a
+    person far away in patches of correlated error, so the fitted root wanders along the sight by several
+    centimetres within a few frames (the sample walk → run at 6 m: second differences of the error up to
+    4–5 cm) while its lateral and vertical position is sharp; the true root's are 4–6 mm RMS on walks, 14–17
+    mm on runs (at 14 fps). Only where the problem knows the sight origin and the frames' range noise.
     """
 
     coefficients: float = 0.002
@@ -65,6 +75,7 @@ class PriorWeights:
     phase_acceleration: float = 30.0
     translation_acceleration: float = 5.0
     rotation_acceleration: float = 2.0
+    sight_acceleration: float = 20.0
 
 
 class GlobalPoseProblem:
@@ -272,7 +283,8 @@ class SequenceProblem(_HeldFrames):
                  reattach_tolerance_m: float = 0.003, coefficient_means: np.ndarray | None = None,
                  style_breaks: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
                  pool: FramePool | None = None, source: SequenceSlice | None = None,
-                 outlines: Outlines | None = None, sight_origin: np.ndarray | None = None) -> None:
+                 outlines: Outlines | None = None, sight_origin: np.ndarray | None = None,
+                 range_noise_m: np.ndarray | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -295,6 +307,9 @@ class SequenceProblem(_HeldFrames):
         # style_breaks (W − 1,) bool: no style smoothness between windows w and w + 1 (an activity change)
         self.style_breaks = (np.zeros(max(self.n_windows - 1, 0), dtype=bool) if style_breaks is None
                              else np.asarray(style_breaks, dtype=bool).reshape(max(self.n_windows - 1, 0)))
+        # the frames' range noise σ_t (T,) (m; None: unknown) and lines of sight: PriorWeights.sight_acceleration
+        self.range_noise_m = None if range_noise_m is None else np.asarray(range_noise_m, dtype=float)
+        self._sight_directions = _sight_directions(self.clouds, sight_origin)
         self._prior_matrix = self._build_prior_matrix()
         # the α prior pulls each window towards coefficient_means (W, m) (e.g. its activity's mean style)
         self._prior_offset = np.zeros(self._prior_matrix.shape[0])
@@ -349,8 +364,7 @@ class SequenceProblem(_HeldFrames):
             d2 = sp.diags([np.ones(t - 2), -2 * np.ones(t - 2), np.ones(t - 2)], [0, 1, 2], shape=(t - 2, t))
             mu_rows = d2 * np.sqrt(pw.phase_acceleration)
             blocks.append(sp.hstack([sp.csr_matrix((t - 2, 6 * t)), mu_rows, sp.csr_matrix((t - 2, w * m))]))
-            weights = np.array([pw.translation_acceleration] * 3 + [pw.rotation_acceleration] * 3)
-            g_rows = sp.kron(d2, sp.diags(np.sqrt(weights)))
+            g_rows = _root_acceleration_rows(pw, t, self._sight_directions, self.range_noise_m)
             blocks.append(sp.hstack([g_rows, sp.csr_matrix((6 * (t - 2), t + w * m))]))
         p = sp.vstack(blocks).tocsr()
         assert p.shape[1] == n
@@ -435,7 +449,7 @@ class SequenceRefineProblem(_HeldFrames):
                  max_distance_m: float = 0.1, reattach_tolerance_m: float = 0.003,
                  frame_weights: np.ndarray | None = None, pool: FramePool | None = None,
                  source: SequenceSlice | None = None, outlines: Outlines | None = None,
-                 sight_origin: np.ndarray | None = None) -> None:
+                 sight_origin: np.ndarray | None = None, range_noise_m: np.ndarray | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
@@ -450,6 +464,9 @@ class SequenceRefineProblem(_HeldFrames):
                                   dofs=self.dofs, pool=pool, source=source, outlines=outlines,
                                   sight_origin=sight_origin)  # as in SequenceProblem
         self._keys = MeritKeys()
+        # the frames' range noise σ_t (T,) (m; None: unknown) and lines of sight: PriorWeights.sight_acceleration
+        self.range_noise_m = None if range_noise_m is None else np.asarray(range_noise_m, dtype=float)
+        self._sight_directions = _sight_directions(self.clouds, sight_origin)
         self._prior_matrix, self._prior_offset = self._build_priors(stiffness, smoothness, priors or PriorWeights())
         self._prior_normal = (self._prior_matrix.T @ self._prior_matrix).tocsr()
 
@@ -484,9 +501,8 @@ class SequenceRefineProblem(_HeldFrames):
             blocks.append(sp.hstack([sp.csr_matrix(((t - 1) * k, 6 * t)), smoothness * d1]))
             offsets.append(smoothness * (d1 @ self.theta_model.ravel()))
         if t >= 3:
-            d2 = sp.diags([np.ones(t - 2), -2 * np.ones(t - 2), np.ones(t - 2)], [0, 1, 2], shape=(t - 2, t))
-            weights = np.array([pw.translation_acceleration] * 3 + [pw.rotation_acceleration] * 3)
-            blocks.append(sp.hstack([sp.kron(d2, sp.diags(np.sqrt(weights))), sp.csr_matrix((6 * (t - 2), t * k))]))
+            blocks.append(sp.hstack([_root_acceleration_rows(pw, t, self._sight_directions, self.range_noise_m),
+                                     sp.csr_matrix((6 * (t - 2), t * k))]))
             offsets.append(np.zeros(6 * (t - 2)))
         return sp.vstack(blocks).tocsr(), np.concatenate(offsets)
 
@@ -520,6 +536,39 @@ class SequenceRefineProblem(_HeldFrames):
         data = sp.csr_matrix(((a * s2[:, None, None]).ravel(), (np.repeat(col, q, axis=1).ravel(),
                                                                  np.tile(col, (1, q)).ravel())), shape=(n, n))
         return _reduced(squares, scales, prior_r), (data + self._prior_normal).tocsr(), jtr
+
+
+def _sight_directions(clouds: list[np.ndarray], origin: np.ndarray | None) -> np.ndarray | None:
+    """(T, 3) unit directions from ``origin`` to each frame's cloud centroid (a frame without points takes the
+    nearest frame's), or None without an origin or any points."""
+    counts = np.array([len(c) for c in clouds])
+    if origin is None or not counts.any():
+        return None
+    have = np.flatnonzero(counts > 0)
+    nearest = have[np.abs(np.arange(len(clouds))[:, None] - have[None, :]).argmin(axis=1)]
+    d = np.array([clouds[t].mean(axis=0) for t in nearest]) - np.asarray(origin, dtype=float)
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+
+
+def _root_acceleration_rows(pw: PriorWeights, t: int, directions: np.ndarray | None,
+                            range_noise_m: np.ndarray | None) -> sp.csr_matrix:
+    """(6(T − 2), 6T) the prior rows on the second differences of G over T ≥ 3 frames: √translation_acceleration
+    per metre in every direction, √rotation_acceleration per radian, and along the line of sight s of the
+    triple's middle frame (``directions`` (T, 3)) √(a + b_t) instead, b_t = sight_acceleration ·
+    (σ_t / SIGHT_NOISE_REFERENCE_M)² (σ_t = ``range_noise_m`` (T,) of that frame): the row block
+    √a·I + (√(a + b_t) − √a)·s sᵀ."""
+    d2 = sp.diags([np.ones(t - 2), -2 * np.ones(t - 2), np.ones(t - 2)], [0, 1, 2], shape=(t - 2, t))
+    weights = np.array([pw.translation_acceleration] * 3 + [pw.rotation_acceleration] * 3)
+    if directions is None or range_noise_m is None or pw.sight_acceleration <= 0.0:
+        return sp.kron(d2, sp.diags(np.sqrt(weights))).tocsr()
+    a = pw.translation_acceleration
+    b = pw.sight_acceleration * (np.asarray(range_noise_m, dtype=float)[1:-1] / SIGHT_NOISE_REFERENCE_M) ** 2
+    s = directions[1:-1]
+    blocks = np.zeros((t - 2, 6, 6))
+    blocks[:, :3, :3] = (np.sqrt(a) * np.eye(3)
+                         + (np.sqrt(a + b) - np.sqrt(a))[:, None, None] * s[:, :, None] * s[:, None, :])
+    blocks[:, 3:, 3:] = np.sqrt(pw.rotation_acceleration) * np.eye(3)
+    return (sp.block_diag(list(blocks), format="csr") @ sp.kron(d2, sp.eye(6))).tocsr()
 
 
 def _frame_scales(counts: np.ndarray, frame_weights: np.ndarray | None) -> np.ndarray:

@@ -543,13 +543,15 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
               phases: np.ndarray, coefficients: np.ndarray, style: str, options: TrackerOptions,
               prior_coefficients: np.ndarray | None = None, frame_weights: np.ndarray | None = None,
               pool: FramePool | None = None, source: SequenceSlice | None = None, outlines: Outlines | None = None,
-              sight_origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+              sight_origin: np.ndarray | None = None, range_noise_m: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Step 3 over one chunk: minimise Eq. 7. coefficients: (m,) or (T, m) start; prior_coefficients (T, m):
     the style each frame's α is pulled towards (its activity's mean). Returns G, μ, α (T, m), iters.
     ``pool``: the frames' data terms evaluated in its processes too, each block's kept there
     (:class:`tracking.frame_terms.FrameBlocks`; ``source``: where in the shared sequence the chunk's clouds
     are); the result is the same without it. ``outlines``: the chunk's outline rays (:class:`Outlines`);
-    ``sight_origin``: the clouds' residuals along the lines of sight from there (:func:`sight_origin_of`)."""
+    ``sight_origin``: the clouds' residuals along the lines of sight from there (:func:`sight_origin_of`);
+    ``range_noise_m`` (T,): the frames' range noise, for the prior along the lines of sight (PriorWeights)."""
     t_count = len(clouds)
     window = _windows(t_count, style, options.window_frames)
     means, breaks = None, None
@@ -560,7 +562,7 @@ def batch_fit(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], glo
     with SequenceProblem(body, model, clouds, window, priors=options.priors,
                          max_distance_m=options.max_distance_m, coefficient_means=means,
                          style_breaks=breaks, frame_weights=frame_weights, pool=pool, source=source,
-                         outlines=outlines, sight_origin=sight_origin) as problem:
+                         outlines=outlines, sight_origin=sight_origin, range_noise_m=range_noise_m) as problem:
         coefficients = np.asarray(coefficients, dtype=float)
         if coefficients.ndim == 1:
             alpha_w = np.tile(coefficients, (problem.n_windows, 1))
@@ -686,6 +688,9 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     sight = sight_origin_of(options)
     clouds, init, body, timings = prepare(clouds, fps, model, options, pool)
     options = _with_range_weights(options, clouds, init.lost)
+    noise = (None if options.viewpoint is None or options.range_noise_m is None
+             else frame_range_noise(clouds, init.lost, np.asarray(options.viewpoint, dtype=float),
+                                    options.range_noise_m))
     if outlines is not None:
         # none where the person was not found (a stray blob's outline); the batch fits' and the refinement's
         # blocks take their frames' rays from the shared copy
@@ -717,7 +722,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     if one_activity:
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
                                    prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
-                                   sight_origin=sight)
+                                   sight_origin=sight, range_noise=noise)
     elif fit_shape and options.style == "variable":
         # the activity changes, so one α cannot hold the poses the proportions are fitted under: a variable pass
         # places them instead (with the phase search's poses alone, the walk → run's thighs came out 9–10 % short
@@ -725,7 +730,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         # 25.1 / 27.1 → 20.3 / 20.3, at 3 000 points a frame)
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
                                    prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
-                                   sight_origin=sight)
+                                   sight_origin=sight, range_noise=noise)
     if fit_shape:
         clock_p = time.perf_counter()
         progress("proportions", 0, 1)
@@ -743,11 +748,11 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         if one_activity and options.style == "steady":
             g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
                                        prior_coefficients=prior_alpha, progress=progress, pool=pool,
-                                       outlines=outlines, sight_origin=sight)
+                                       outlines=outlines, sight_origin=sight, range_noise=noise)
     if options.style == "variable":
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "variable", options, iterations,
                                    prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
-                                   sight_origin=sight)
+                                   sight_origin=sight, range_noise=noise)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
     if options.refine_stiffness > 0:
@@ -758,7 +763,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         # 6 m away 56.4 → 53.9, 320×240 60.8 → 57.1, the capsule run 52.0 → 50.7, walk → run 45.7 → 43.6)
         body = body.resized(body.skeleton, replace(body.shape, field_sharpness_per_m=BodyShape().field_sharpness_per_m))
         g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress,
-                                                       pool, outlines, sight)
+                                                       pool, outlines, sight, noise)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
     activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
@@ -783,22 +788,46 @@ def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.nda
 RANGE_WEIGHT_SPAN = 4.0  # range_weights stay within [1/4, 4] of their mean
 
 
+def _frame_ranges(clouds: list[np.ndarray], found: np.ndarray, viewpoint: np.ndarray) -> np.ndarray:
+    """The median distance from ``viewpoint`` (3,) of each found frame's points (found (T,) bool)."""
+    return np.array([np.median(np.linalg.norm(np.asarray(clouds[t]) - viewpoint, axis=1))
+                     for t in np.flatnonzero(found)])
+
+
+def _found(clouds: list[np.ndarray], lost: np.ndarray) -> np.ndarray:
+    return np.array([not lost[t] and len(clouds[t]) > 0 for t in range(len(clouds))], dtype=bool)
+
+
 def range_weights(clouds: list[np.ndarray], lost: np.ndarray, viewpoint: np.ndarray, power: float) -> np.ndarray:
     """(T,) weights of the frames' points by their range from the sensor (``TrackerOptions.range_weight_power``):
     (r̄/r_t)^power, r_t the median distance of frame t's points from ``viewpoint`` (3,), normalised to mean 1
     over the frames found and held within [1/4, 4] of it (a walk from 10 m to 1.5 m would otherwise give its
     nearest frame 44 times its farthest one's weight; the benchmark's sequences, 7 → 3 m, stay inside);
     1 on frames lost or empty."""
-    found = np.array([not lost[t] and len(clouds[t]) > 0 for t in range(len(clouds))])
+    found = _found(clouds, lost)
     weights = np.ones(len(clouds))
     if not found.any() or power == 0:
         return weights
-    ranges = np.array([np.median(np.linalg.norm(np.asarray(clouds[t]) - viewpoint, axis=1))
-                       for t in np.flatnonzero(found)])
+    ranges = _frame_ranges(clouds, found, viewpoint)
     w = (ranges.mean() / np.maximum(ranges, 1e-6)) ** power
     w = np.clip(w / w.mean(), 1.0 / RANGE_WEIGHT_SPAN, RANGE_WEIGHT_SPAN)
     weights[found] = w / w.mean()
     return weights
+
+
+def frame_range_noise(clouds: list[np.ndarray], lost: np.ndarray, viewpoint: np.ndarray,
+                      range_noise_m: float) -> np.ndarray:
+    """(T,) each frame's range noise σ_t = σ·(r_t / r̃)² (m), σ = ``range_noise_m`` the stereo's at the person's
+    median distance r̃ (``TrackerOptions.range_noise_m``; :func:`stereo.triangulate.person_range_noise`, σ ∝
+    r²), r_t the median distance of frame t's points from ``viewpoint`` (3,) and r̃ their median over the
+    frames found; σ on frames lost or empty. For the along-sight prior of the batch fits and the refinement
+    (:class:`tracking.problem.PriorWeights`, ``sight_acceleration``)."""
+    found = _found(clouds, lost)
+    noise = np.full(len(clouds), float(range_noise_m))
+    if found.any():
+        ranges = _frame_ranges(clouds, found, viewpoint)
+        noise[found] *= (ranges / max(float(np.median(ranges)), 1e-6)) ** 2
+    return noise
 
 
 def _with_range_weights(options: TrackerOptions, clouds: list[np.ndarray], lost: np.ndarray) -> TrackerOptions:
@@ -825,11 +854,13 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
                 alpha: np.ndarray, style: str, options: TrackerOptions, iterations: dict[str, int],
                 prior_coefficients: np.ndarray | None = None, progress: ProgressCallback = _no_progress,
                 pool: FramePool | None = None, outlines: Outlines | None = None,
-                sight_origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                sight_origin: np.ndarray | None = None, range_noise: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch fit of Eq. 7 in ``style`` over the sequence, chunk by chunk; returns new G, μ, α (T, m).
     prior_coefficients (T, m): see :func:`batch_fit`; ``pool``: each chunk's data terms shared out in it,
     its workers taking their frames from ``clouds`` (shared in it by :func:`prepare`); ``outlines``: the
-    sequence's outline rays (shared there too), or None; ``sight_origin``: see :func:`batch_fit`."""
+    sequence's outline rays (shared there too), or None; ``sight_origin``: see :func:`batch_fit`;
+    ``range_noise`` (T,): the frames' range noise (:func:`frame_range_noise`), or None."""
     progress(f"batch {style}", 0, len(clouds))
     g, mu, alpha = g.copy(), mu.copy(), alpha.copy()
     for start, stop, keep_from, keep_to in _chunks(len(clouds), options.chunk_frames, options.chunk_overlap):
@@ -838,7 +869,8 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
                                         None if prior_coefficients is None else prior_coefficients[sl],
                                         _frame_weights(options, len(clouds), sl), pool,
                                         SequenceSlice(clouds, start, outlines),
-                                        None if outlines is None else outlines.frames(sl), sight_origin)
+                                        None if outlines is None else outlines.frames(sl), sight_origin,
+                                        None if range_noise is None else range_noise[sl])
         keep = slice(keep_from - start, keep_to - start)
         g[keep_from:keep_to], alpha[keep_from:keep_to] = g_c[keep], a_c[keep]
         # keep phases continuous across chunks: shift the chunk by whole cycles to match
@@ -852,7 +884,8 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
 def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
                   lost: np.ndarray, options: TrackerOptions, progress: ProgressCallback = _no_progress,
                   pool: FramePool | None = None, outlines: Outlines | None = None,
-                  sight_origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+                  sight_origin: np.ndarray | None = None, range_noise: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, int]:
     """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
     Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
@@ -860,8 +893,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     (:class:`SequenceRefineProblem`), started from the batch solution, so the PCA space no longer caps the
     accuracy (e.g. ankle flexion, style details) while the motion model still holds the legs where the data
     is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
-    the largest iteration count. ``pool``, ``outlines``, ``sight_origin``: as in :func:`_batch_pass` (the same
-    result without the pool).
+    the largest iteration count. ``pool``, ``outlines``, ``sight_origin``, ``range_noise``: as in
+    :func:`_batch_pass` (the same result without the pool).
     """
     progress("refinement", 0, len(clouds))
     g, theta = g.copy(), theta.copy()
@@ -876,7 +909,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
                                    frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
                                    source=SequenceSlice(sequence, start, outlines),
                                    outlines=None if outlines is None else outlines.frames(sl),
-                                   sight_origin=sight_origin) as problem:
+                                   sight_origin=sight_origin,
+                                   range_noise_m=None if range_noise is None else range_noise[sl]) as problem:
             x = problem.pack(g[sl], theta[sl])
             problem.reattach(x)
             result = levenberg_marquardt(problem.reduced_residuals, None, x,

@@ -217,3 +217,42 @@ def test_frame_weights_scale_a_frames_rows_and_its_merit(setup):
     d, d0 = jtj.diagonal(), jtj0.diagonal()
     assert np.all(d[6:12] < d0[6:12])     # frame 1's G block carries a tenth of its data
     np.testing.assert_allclose(d[:6], d0[:6])
+
+
+@pytest.mark.parametrize("kind", ["batch", "refine"])
+def test_root_acceleration_prior_is_stiffer_along_the_line_of_sight(setup, kind):
+    """The second differences of the root position cost translation_acceleration per m² in every direction,
+    and along the line of sight of the triple's middle frame sight_acceleration·(σ_t / 3 cm)² more (σ_t its
+    range noise); without a sight origin or the noise, the same in every direction."""
+    from tracking.problem import SIGHT_NOISE_REFERENCE_M
+
+    model, body, clouds, g, mu, alpha = setup
+    origin, noise = np.array([0.5, -4.0, 1.2]), np.array([0.02, 0.045, 0.03, 0.025])
+    priors = PriorWeights(translation_acceleration=5.0, sight_acceleration=20.0)
+
+    def prior_rows(**kwargs):
+        if kind == "batch":
+            problem = SequenceProblem(body, model, clouds, np.zeros(len(clouds), int), priors=priors, **kwargs)
+        else:
+            problem = SequenceRefineProblem(body, model, clouds, model.theta(mu, alpha), stiffness=0.1,
+                                            smoothness=0.5, priors=priors, **kwargs)
+        return problem._prior_matrix  # x starts with G (T·6) in both
+
+    sight = clouds[1].mean(axis=0) - origin
+    sight /= np.linalg.norm(sight)
+    across = np.cross(sight, [0.0, 0.0, 1.0])
+    across /= np.linalg.norm(across)
+
+    def cost(matrix, direction):
+        # frame 0's root moved by 1 cm: it enters only the second difference centred on frame 1
+        e = np.zeros(matrix.shape[1])
+        e[:3] = 0.01 * direction
+        r = matrix @ e
+        return float(r @ r)
+
+    sighted = prior_rows(sight_origin=origin, range_noise_m=noise)
+    expected_b = 20.0 * (noise[1] / SIGHT_NOISE_REFERENCE_M) ** 2
+    assert cost(sighted, sight) == pytest.approx(1e-4 * (5.0 + expected_b), rel=1e-9)
+    assert cost(sighted, across) == pytest.approx(1e-4 * 5.0, rel=1e-9)
+    for plain in (prior_rows(), prior_rows(sight_origin=origin), prior_rows(range_noise_m=noise)):
+        assert cost(plain, sight) == pytest.approx(1e-4 * 5.0, rel=1e-9)

@@ -267,3 +267,18 @@ def test_outline_rays_need_a_viewpoint_and_one_set_per_frame():
         outlines_of(TrackerOptions(viewpoint=(0.0, 0.0, 1.0), outline_rays=rays), 3)
     with pytest.raises(InputError, match="frame 1"):
         outlines_of(TrackerOptions(viewpoint=(0.0, 0.0, 1.0), outline_rays=(rays[0], np.array([np.nan] * 3))), 2)
+
+
+def test_frame_range_noise_grows_with_the_square_of_the_range():
+    # the stereo's σ is given at the person's median distance; a frame 1.5× as far is 2.25× as noisy, lost or
+    # empty frames keep σ
+    from tracking.tracker import frame_range_noise
+
+    rng = np.random.default_rng(1)
+    clouds = [rng.normal(0.0, 0.05, (300, 3)) + [0.0, r, 0.0] for r in (4.0, 6.0, 4.0, 5.0, 3.0)] + [np.zeros((0, 3))]
+    lost = np.array([False, False, False, False, True, False])
+    noise = frame_range_noise(clouds, lost, np.zeros(3), 0.03)
+    ranges = np.array([np.median(np.linalg.norm(c, axis=1)) for c in clouds[:4]])
+    np.testing.assert_allclose(noise[:4], 0.03 * (ranges / np.median(ranges)) ** 2)
+    assert noise[1] / noise[0] == pytest.approx(2.25, rel=0.02)
+    assert noise[4] == noise[5] == 0.03
