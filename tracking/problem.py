@@ -72,9 +72,14 @@ class PriorWeights:
 
     coefficients: float = 0.002
     style_smoothness: float = 0.3
-    phase_acceleration: float = 30.0
+    # phase 100 and rotation 0.5 rather than 30 and 2 (session 10): nine sequences × seeds 0, 1, mean lower-body
+    # MPJPE 20.05 → 19.74 mm, knee 3.69 → 3.60° (the capsule run 27.3 / 31.3 → 27.1 / 28.1, but the sample run
+    # 22.2 / 22.4 → 24.0 / 24.2); the robustness sweep's 41 captures 16.68 → 16.52 mm, knee 3.18 → 2.92° (the
+    # capsule body 4.05 → 3.01°, the mirrored rig 4.45 → 2.44°); rotation 0.5 alone 19.98, phase 100 alone 19.99,
+    # rotation 1 with phase 100 19.81, rotation 0.5 with phase 300 19.86
+    phase_acceleration: float = 100.0
     translation_acceleration: float = 5.0
-    rotation_acceleration: float = 2.0
+    rotation_acceleration: float = 0.5
     sight_acceleration: float = 20.0
 
 
