@@ -40,7 +40,10 @@ from it (``TrackerOptions.residual_along_sight``, :func:`sight_origin_of`; :mod:
 along the line of sight"), where the stereo's range noise lies, so that the noise does not draw the body
 towards the camera; step 1 and the recursive pose keep f − C. The batch fits and the refinement also weigh
 each frame's points by (r̄/r_t)², its cloud's range r_t from the viewpoint against their mean
-(``TrackerOptions.range_weight_power``, :func:`range_weights`): the range noise grows as r².
+(``TrackerOptions.range_weight_power``, :func:`range_weights`): the range noise grows as r². Given the
+range noise as well, they charge the root's second difference along the line of sight in proportion to
+each frame's noise variance (:func:`frame_range_noise`, ``PriorWeights.sight_acceleration``), where the
+stereo's patchy range error makes a far person's root wander.
 
 The no-motion-model baseline (§4.1, :func:`track_without_model`) fits each frame separately over G_t
 and every joint angle, started from the previous frame's result.
@@ -795,6 +798,7 @@ def _frame_ranges(clouds: list[np.ndarray], found: np.ndarray, viewpoint: np.nda
 
 
 def _found(clouds: list[np.ndarray], lost: np.ndarray) -> np.ndarray:
+    """(T,) bool: the frames found (not lost) with points."""
     return np.array([not lost[t] and len(clouds[t]) > 0 for t in range(len(clouds))], dtype=bool)
 
 
