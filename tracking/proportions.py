@@ -4,7 +4,7 @@ Beyond the paper (which used a body model fitted beforehand): the generic skelet
 gets every bone length wrong by a few per cent, which costs centimetres of joint error. From the poses of
 a first batch fit, we fit s = (log-scales of segment groups, a common vertical offset of the root) to
 Eq. 7 by Levenberg–Marquardt, with each picked frame's leg angles and root position free about the batch
-fit's (``free_poses``). The few (≤ 7) shape parameters each change the whole skeleton, so their
+fit's (``free_poses``). The few (ten) shape parameters each change the whole body, so their
 Jacobian columns are taken by forward differences of the exact residuals (one evaluation of Eq. 7 per
 parameter and iteration, on :meth:`BodyModel.resized` bodies); so are the free poses', one evaluation per
 kind of DOF for every frame at once (a frame's rows depend on its own pose alone). A Gaussian prior on the
@@ -12,8 +12,9 @@ log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic prop
 against the shank's (σ = 0.05) keeps the knee from sliding along the leg.
 
 Groups (left and right alike): pelvis width (hip joints), thigh (hip → knee), shank (knee → ankle),
-trunk (spine, neck, head), upper arm and forearm, and the whole body's size; plus two girths (the trunk's
-widths and depths, the limbs' radii: people are not all built alike).
+trunk (spine, neck, head), upper arm and forearm, and the whole body's size; plus three girths (the trunk's
+widths and depths, the limbs' radii, and the thighs' against the other limbs': people are not all built
+alike, and a heavy person's thighs grow more than their knees, calves and arms).
 """
 
 from __future__ import annotations
@@ -97,10 +98,21 @@ LIMB_GIRTH = ("deltoid_radius", "upper_arm_radius", "forearm_radius", "wrist_rad
               "knee_radius", "calf_radius", "ankle_radius")
 
 
-def regirth(shape: BodyShape, log_trunk: float, log_limbs: float) -> BodyShape:
-    """The body shape with the trunk's widths/depths and the limbs' radii scaled by e^log_trunk, e^log_limbs."""
+# the girths fitted after the segment groups' log-scales (regirth's arguments, in order). The thighs' own girth
+# (session 11): a heavy person's thighs grow more than the other limbs (the robustness sweep's heavy body: thighs
+# ×1.33, calves ×1.25, knees and ankles as generic). Its lower-body MPJPE over seeds 0, 1, 2: 20.0 / 18.7 / 17.6
+# → 17.5 / 17.0 / 15.6 mm, knee 4.24 / 3.02 / 2.84 → 2.96 / 2.68 / 2.47°; nine sequences × two seeds 19.74 →
+# 19.86 mm, knee 3.60 → 3.55°; the robustness sweep 16.52 → 16.44 mm, knee 2.92 → 2.92°
+GIRTHS = ("trunk", "limbs", "thighs")
+N_GROUPS = len(SEGMENT_GROUPS) + len(GIRTHS)  # the shape's unknowns: x[:N_GROUPS] of the fit
+
+
+def regirth(shape: BodyShape, log_trunk: float, log_limbs: float, log_thighs: float = 0.0) -> BodyShape:
+    """The body shape with the trunk's widths/depths and the limbs' radii scaled by e^log_trunk, e^log_limbs,
+    and the thighs' radius by e^log_thighs on top."""
     values = {k: getattr(shape, k) * np.exp(log_trunk) for k in TRUNK_GIRTH}
     values.update({k: getattr(shape, k) * np.exp(log_limbs) for k in LIMB_GIRTH})
+    values["thigh_radius"] *= np.exp(log_thighs)
     return replace(shape, **values)
 
 
@@ -141,7 +153,7 @@ class ProportionTerms:
         self._sight = self._outline.sight(sight_origin)
         self.global_poses, self.angles = global_poses, joint_angles
         self.max_distance_m = max_distance_m
-        self.n_groups = len(SEGMENT_GROUPS) + 2  # segment groups, then trunk and limb girth
+        self.n_groups = N_GROUPS                  # segment groups, then the girths (GIRTHS)
         self.n_shape = self.n_groups + 1          # … and the root offset
         # with free_poses: the DOF types of every picked frame, its legs' Euler angles, then its root position
         self.pose_dofs = _free_pose_dofs(skeleton) if free_poses else []
@@ -173,8 +185,8 @@ class ProportionTerms:
         key = x[:self.n_groups].tobytes()
         if key not in self._built:
             self._built.clear()
-            self._built[key] = self.base.resized(rescale(self.skeleton, x[:self.n_groups - 2]),
-                                                 regirth(self.shape, x[self.n_groups - 2], x[self.n_groups - 1]))
+            self._built[key] = self.base.resized(rescale(self.skeleton, x[:len(SEGMENT_GROUPS)]),
+                                                 regirth(self.shape, *x[len(SEGMENT_GROUPS):N_GROUPS]))
         body = self._built[key]
         body.prefetch_kinematics(g, angles)
         return body, g, angles
@@ -278,10 +290,10 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
                     pool: FramePool | None = None, outlines: Outlines | None = None,
                     sight_origin: np.ndarray | None = None, free_poses: bool = True
                     ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
-    """Fit segment log-scales, trunk and limb girths and a root height offset to the picked frames' poses.
+    """Fit segment log-scales, the girths (:data:`GIRTHS`) and a root height offset to the picked frames' poses.
 
     clouds: T × (N_t, 3); global_poses (T, 6); joint_angles (T, J, 3).
-    Returns (skeleton, body shape, log-scales (groups + 2 girths,), vertical offset (m)). Uses at most
+    Returns (skeleton, body shape, log-scales (groups + girths, :data:`N_GROUPS`), vertical offset (m)). Uses at most
     ``frames`` evenly spread frames that have points. The ground is z = 0: ``floor_weight`` (per metre)
     pulls the lowest soles of the third of the frames where they are lowest (the stance frames, also when
     running) onto it, which fixes the leg length that a cloud seen from above the hips cannot. 10 rather than
@@ -320,9 +332,9 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
     if not usable:
-        return skeleton, shape, np.zeros(len(SEGMENT_GROUPS) + 2), np.zeros(1)
+        return skeleton, shape, np.zeros(N_GROUPS), np.zeros(1)
     pick = np.array(usable)[np.unique(np.linspace(0, len(usable) - 1, min(frames, len(usable))).astype(int))]
-    n_groups = len(SEGMENT_GROUPS) + 2   # segment groups, then trunk and limb girth
+    n_groups = N_GROUPS
     picked = [np.asarray(clouds[t], dtype=float) for t in pick]
     rows = _Rows(prior_sigma, ratio_sigma, floor_weight, max(1, len(pick) // 3))
     pool = pool if pool is not None else FramePool(workers=0)
@@ -352,5 +364,5 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     finally:
         pool.release(handle)
     x = result.x
-    return (rescale(skeleton, x[:n_groups - 2]), regirth(shape, x[n_groups - 2], x[n_groups - 1]), x[:n_groups],
+    return (rescale(skeleton, x[:len(SEGMENT_GROUPS)]), regirth(shape, *x[len(SEGMENT_GROUPS):n_groups]), x[:n_groups],
             x[n_groups:n_groups + 1])

@@ -3,7 +3,7 @@
 import numpy as np
 
 from tracking.body import BodyModel, BodyShape
-from tracking.proportions import SEGMENT_GROUPS, fit_proportions, regirth, rescale, sole_heights
+from tracking.proportions import GIRTHS, SEGMENT_GROUPS, fit_proportions, regirth, rescale, sole_heights
 from tracking.skeleton import forward_kinematics, generic_skeleton
 
 
@@ -49,6 +49,20 @@ def test_recovers_a_longer_thigh_and_thicker_limbs():
     assert np.abs(p_fit - p_true).max() < 0.02
 
 
+def test_recovers_thicker_thighs_alone():
+    # a heavy person's thighs grow more than the other limbs: the thighs' own girth takes them, and the knees,
+    # calves and arms stay generic
+    t_count = 6
+    true_shape = regirth(BodyShape.default(), 0.0, 0.0, np.log(1.25))
+    generic, true_skeleton, g, angles, clouds = _longer_thigh(np.random.default_rng(5), true_shape)
+    _, shape, _, _ = fit_proportions(generic, BodyShape.default(), clouds, g, angles, frames=t_count,
+                                     max_iterations=10)
+    default = BodyShape.default()
+    assert abs(shape.thigh_radius / default.thigh_radius - 1.25) < 0.05
+    for name in ("calf_radius", "knee_radius", "upper_arm_radius"):
+        assert abs(getattr(shape, name) / getattr(default, name) - 1.0) < 0.05
+
+
 def test_outline_rays_join_the_proportions_fit():
     # the visible side only, with 3 cm of noise, and the outline rays (the silhouette seen from the sensor,
     # tracking.frame_terms): each ray's point rides its ray to where it passes the body being fitted, and the
@@ -74,7 +88,7 @@ def test_outline_rays_join_the_proportions_fit():
     assert abs(shape.thigh_radius / BodyShape.default().thigh_radius - 1.15) < 0.05   # 1.131 when written
     terms = ProportionTerms(generic, BodyShape.default(), clouds, g, angles, 0.1, _Rows(0.08, 0.03, 30.0, 2), rays)
     x = np.zeros(terms.n_groups + 1)
-    x[terms.n_groups - 1] = np.log(1.1)   # thicker limbs: the body the points are placed against
+    x[len(SEGMENT_GROUPS) + GIRTHS.index("limbs")] = np.log(1.1)   # thicker limbs: the body the points meet
     terms.reattach(x)
     held = terms.points.points[terms._outline.rows]
     every = np.concatenate(rays.rays)
