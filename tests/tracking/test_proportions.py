@@ -54,7 +54,7 @@ def test_recovers_thicker_thighs_alone():
     # calves and arms stay generic
     t_count = 6
     true_shape = regirth(BodyShape.default(), 0.0, 0.0, np.log(1.25))
-    generic, true_skeleton, g, angles, clouds = _longer_thigh(np.random.default_rng(5), true_shape)
+    generic, _, g, angles, clouds = _longer_thigh(np.random.default_rng(5), true_shape)
     _, shape, _, _ = fit_proportions(generic, BodyShape.default(), clouds, g, angles, frames=t_count,
                                      max_iterations=10)
     default = BodyShape.default()
