@@ -116,6 +116,12 @@ def regirth(shape: BodyShape, log_trunk: float, log_limbs: float, log_thighs: fl
     return replace(shape, **values)
 
 
+def _shaped(skeleton: Skeleton, shape: BodyShape, groups: np.ndarray) -> tuple[Skeleton, BodyShape]:
+    """The skeleton and body shape of the fit's shape unknowns ``groups`` (N_GROUPS,): the segment groups'
+    log-scales (:func:`rescale`), then the girths (:data:`GIRTHS`, :func:`regirth`)."""
+    return rescale(skeleton, groups[:len(SEGMENT_GROUPS)]), regirth(shape, *groups[len(SEGMENT_GROUPS):N_GROUPS])
+
+
 @dataclass(frozen=True)
 class _Rows:
     """The soft rows of the proportions fit: the log-scales' prior (σ ``prior_sigma``), the thigh against the
@@ -185,8 +191,7 @@ class ProportionTerms:
         key = x[:self.n_groups].tobytes()
         if key not in self._built:
             self._built.clear()
-            self._built[key] = self.base.resized(rescale(self.skeleton, x[:len(SEGMENT_GROUPS)]),
-                                                 regirth(self.shape, *x[len(SEGMENT_GROUPS):N_GROUPS]))
+            self._built[key] = self.base.resized(*_shaped(self.skeleton, self.shape, x[:self.n_groups]))
         body = self._built[key]
         body.prefetch_kinematics(g, angles)
         return body, g, angles
@@ -364,5 +369,4 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     finally:
         pool.release(handle)
     x = result.x
-    return (rescale(skeleton, x[:len(SEGMENT_GROUPS)]), regirth(shape, *x[len(SEGMENT_GROUPS):n_groups]), x[:n_groups],
-            x[n_groups:n_groups + 1])
+    return (*_shaped(skeleton, shape, x[:n_groups]), x[:n_groups], x[n_groups:n_groups + 1])
