@@ -2,7 +2,7 @@
 
 Conventions: the left image is the reference; a pixel at column u matches the right image at ``u − d`` with
 ``d = f·B/Z`` pixels (see :mod:`stereo.rectify`). Disparities are subpixel: SGBM's 1/16-pixel parabolic
-fit, then a gradient-based correction of that fit's pixel-locking bias (:func:`refine_disparity`). Invalid
+fit, then a gradient-based refinement free of that fit's pixel-locking bias (:func:`refine_disparity`). Invalid
 pixels — failed uniqueness, left–right check (``disp12MaxDiff``), speckles, the unmatched left border —
 are NaN.
 
@@ -39,7 +39,7 @@ class SGBMParams:
     speckle_window_size: int = 100
     speckle_range: int = 2
     mode: str = "sgbm_3way"
-    refine_window: int = 9
+    refine_window: int = 7
 
     @property
     def max_disparity(self) -> int:
@@ -49,7 +49,7 @@ class SGBMParams:
 def sgbm_params_for(focal_px: float, baseline_m: float, *, min_depth_m: float = 1.5, max_depth_m: float = 8.0,
                     block_size: int = 5, uniqueness_ratio: int = 10, speckle_window_size: int = 100,
                     speckle_range: int = 2, disp12_max_diff: int = 1, mode: str = "sgbm_3way",
-                    refine_window: int = 9) -> SGBMParams:
+                    refine_window: int = 7) -> SGBMParams:
     """SGBM settings whose disparity range covers depths ``[min_depth_m, max_depth_m]`` for this pair.
 
     ``d = f·B/Z``: ``min_disparity = ⌊f·B/max_depth⌋ − 1`` and ``num_disparities`` the smallest multiple of
@@ -148,19 +148,28 @@ _DERIVATIVE_5 = np.array([[1.0, -8.0, 0.0, 8.0, -1.0]], dtype=np.float32) / 12.0
 
 
 def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, *, window: int = 7,
-                     iterations: int = 1, max_step_px: float = 1.0) -> np.ndarray:
+                     iterations: int = 2, max_step_px: float = 1.0) -> np.ndarray:
     """Gradient-based subpixel refinement of a disparity map, removing SGBM's "pixel-locking" bias.
 
     SGBM's parabola fit on its matching cost pulls disparities towards integers (errors up to ±0.3 px, i.e.
-    several centimetres at 3 m with a 10 cm baseline). Here each valid pixel's right-image sample
-    ``R(u − d, v)`` is linearised in d and, over a ``window``×``window`` neighbourhood, the correction δ
-    and an intensity offset b minimise ``Σ (L − R(u − d) + G·δ − b)²`` with ``G = ∂R/∂x`` (a 1-D
-    Lucas–Kanade step; the offset absorbs exposure differences between cameras). The warp is bicubic and
+    several centimetres at 3 m with a 10 cm baseline). Here the disparity is a smooth field, started at the
+    mean of SGBM's valid disparities over each pixel's ``window``×``window`` box, and refined by Gauss–Newton
+    steps of a 1-D Lucas–Kanade fit: each pixel's right-image sample ``R(u − d, v)`` is linearised in d and,
+    over its window, the correction δ and an intensity offset b minimise ``Σ (L − R(u − d) + G·δ − b)²``
+    with ``G = ∂R/∂x`` (the offset absorbs exposure differences between cameras). The warp is bicubic and
     the derivative a five-point stencil: with bilinear warps and 3-point derivatives the correction itself
-    is biased by a few hundredths of a pixel. One iteration is the default: later ones only correct the
-    window mean again while keeping each pixel's SGBM noise, and measured worse on rendered planes. Steps
-    larger than
-    ``max_step_px`` and ill-conditioned windows leave the pixel invalid (NaN).
+    is biased by a few hundredths of a pixel.
+
+    The warp is the smooth field, not each pixel's own SGBM value (as until session 12, over 9-pixel windows,
+    one step): warped by their own pixel-locked values, the window's pixels are linearised about points up
+    to ±0.5 px apart, and the fit kept part of their bias. On a person 6 m away (disparity 9 px) the cloud's
+    mean range error then wandered by ±2–4 cm from frame to frame as the person's disparity crossed whole
+    pixels (RMS over the frames 16 mm; 43 mm without any refinement); now 9 mm, and the oblique skin and the
+    feet are measured 4–9 mm less far behind the skin. The price is noise: SGBM's own values are smoother
+    than a 7-pixel fit where the texture is weak, so the sample walk's points lie 15 mm from the skin
+    (median) against 11.5 before; the tracks, which average thousands of points a frame, gain
+    (``benchmarks/README.md``, Tracking, session 12). Steps larger than ``max_step_px`` and ill-conditioned
+    windows leave the pixel invalid (NaN).
 
     left, right: (H, W) uint8 rectified grey images; disparity: (H, W) float32 pixels, NaN invalid.
     Returns the refined (H, W) float32 disparity.
@@ -175,9 +184,10 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     xs = np.arange(w, dtype=np.float32)[None, :]
     ys = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
     wts = valid.astype(np.float32)
-    d = np.where(valid, disparity, 0.0).astype(np.float32)
     box = (window, window)
     n = cv2.boxFilter(wts, -1, box, normalize=False)
+    d = np.where(valid, disparity, 0.0).astype(np.float32)
+    d = np.where(valid, cv2.boxFilter(d, -1, box, normalize=False) / np.maximum(n, 1.0), 0.0).astype(np.float32)
     for _ in range(iterations):
         map_x = xs - d
         Rw = cv2.remap(Rimg, map_x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)

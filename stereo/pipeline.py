@@ -82,7 +82,7 @@ class StereoConfig:
     speckle_window_size: int = 100
     speckle_range: int = 2
     disp12_max_diff: int = 1
-    refine_window: int = 9
+    refine_window: int = 7
     rectify_alpha: float = 0.0
     use_roi: bool = True
     parallel: bool = True

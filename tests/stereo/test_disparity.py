@@ -64,6 +64,21 @@ def test_subpixel_accuracy_and_pixel_locking_removed(d_true: float) -> None:
     assert abs(np.nanmean(ref[core] - d_true)) < 0.025  # … the refinement removes it
 
 
+def test_no_pixel_locking_left_at_any_fraction() -> None:
+    # a plane's mean disparity at eighths of a pixel: warped by each pixel's own pixel-locked SGBM value (before
+    # session 12) the refinement kept up to 0.024 px of the bias (1.5 cm at 6 m, disparity 9 px), swinging with
+    # the fraction; warped by the window's mean, 0.003 at most
+    raw_params = sgbm_params_for(500.0, 0.1, refine_window=0)
+    matcher = make_matcher(raw_params)
+    core = (slice(20, -20), slice(raw_params.max_disparity + 20, -20))
+    bias = []
+    for d_true in 12.0 + np.arange(1, 8) / 8:
+        left, right = shifted_pair(d_true)
+        raw = compute_disparity(matcher, raw_params, left, right)
+        bias.append(np.nanmean(refine_disparity(left, right, raw)[core]) - d_true)
+    assert np.max(np.abs(bias)) < 0.006
+
+
 def test_refine_keeps_invalid_pixels_invalid() -> None:
     left, right = shifted_pair(15.25)
     d = np.full(left.shape, 15.0, np.float32)
