@@ -186,8 +186,9 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     wts = valid.astype(np.float32)
     box = (window, window)
     n = cv2.boxFilter(wts, -1, box, normalize=False)
-    d = np.where(valid, disparity, 0.0).astype(np.float32)
-    d = np.where(valid, cv2.boxFilter(d, -1, box, normalize=False) / np.maximum(n, 1.0), 0.0).astype(np.float32)
+    # the start: each pixel's window mean of SGBM's valid disparities
+    sgbm = np.where(valid, disparity, 0.0).astype(np.float32)
+    d = np.where(valid, cv2.boxFilter(sgbm, -1, box, normalize=False) / np.maximum(n, 1.0), 0.0).astype(np.float32)
     for _ in range(iterations):
         map_x = xs - d
         Rw = cv2.remap(Rimg, map_x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
