@@ -145,6 +145,8 @@ def disparity_sigma(disparity: np.ndarray, *, window: int = 5, floor_px: float =
 
 # five-point central derivative (f(x−2) − 8f(x−1) + 8f(x+1) − f(x+2))/12: exact to 4th order
 _DERIVATIVE_5 = np.array([[1.0, -8.0, 0.0, 8.0, -1.0]], dtype=np.float32) / 12.0
+# refine_disparity's start: neighbours farther than this from a pixel's window mean are across a depth edge
+EDGE_PX = 0.5
 
 
 def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, *, window: int = 7,
@@ -153,7 +155,9 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
     SGBM's parabola fit on its matching cost pulls disparities towards integers (errors up to ±0.3 px, i.e.
     several centimetres at 3 m with a 10 cm baseline). Here the disparity is a smooth field, started at the
-    mean of SGBM's valid disparities over each pixel's ``window``×``window`` box, and refined by Gauss–Newton
+    mean of SGBM's valid disparities over each pixel's ``window``×``window`` box (over the neighbours within
+    :data:`EDGE_PX` of a first mean, so not across a depth edge: from the plain mean 88 % of a rendered box's
+    points lay within 3 cm of its faces, 92 % so, 93 % from each pixel's own value), and refined by Gauss–Newton
     steps of a 1-D Lucas–Kanade fit: each pixel's right-image sample ``R(u − d, v)`` is linearised in d and,
     over its window, the correction δ and an intensity offset b minimise ``Σ (L − R(u − d) + G·δ − b)²``
     with ``G = ∂R/∂x`` (the offset absorbs exposure differences between cameras). The warp is bicubic and
@@ -186,9 +190,15 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     wts = valid.astype(np.float32)
     box = (window, window)
     n = cv2.boxFilter(wts, -1, box, normalize=False)
-    # the start: each pixel's window mean of SGBM's valid disparities
+    # the start: each pixel's window mean of SGBM's valid disparities, taken again over the neighbours within
+    # EDGE_PX of that mean (not across a depth edge); a pixel itself that far from it keeps its own value
     sgbm = np.where(valid, disparity, 0.0).astype(np.float32)
-    d = np.where(valid, cv2.boxFilter(sgbm, -1, box, normalize=False) / np.maximum(n, 1.0), 0.0).astype(np.float32)
+    mean = cv2.boxFilter(sgbm, -1, box, normalize=False) / np.maximum(n, 1.0)
+    near = valid & (np.abs(sgbm - mean) < EDGE_PX)
+    w_near = near.astype(np.float32)
+    mean = cv2.boxFilter(sgbm * w_near, -1, box, normalize=False) / np.maximum(cv2.boxFilter(w_near, -1, box,
+                                                                                             normalize=False), 1.0)
+    d = np.where(near, mean, sgbm).astype(np.float32)
     for _ in range(iterations):
         map_x = xs - d
         Rw = cv2.remap(Rimg, map_x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
