@@ -168,9 +168,9 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     one step): warped by their own pixel-locked values, the window's pixels are linearised about points up
     to ±0.5 px apart, and the fit kept part of their bias. On a person 6 m away (disparity 9 px) the cloud's
     mean range error then wandered by ±2–4 cm from frame to frame as the person's disparity crossed whole
-    pixels (RMS over the frames 16 mm; 43 mm without any refinement); now 9 mm, and the oblique skin and the
-    feet are measured 4–9 mm less far behind the skin. The price is noise: SGBM's own values are smoother
-    than a 7-pixel fit where the texture is weak, so the sample walk's points lie 15 mm from the skin
+    pixels (RMS over the frames 16 mm; 43 mm without any refinement); now 10 mm, and the oblique skin and the
+    feet are measured 3–9 mm less far behind the skin. The price is noise: SGBM's own values are smoother
+    than a 7-pixel fit where the texture is weak, so the sample walk's points lie 14 mm from the skin
     (median) against 11.5 before; the tracks, which average thousands of points a frame, gain
     (``benchmarks/README.md``, Tracking, session 12). Steps larger than ``max_step_px`` and ill-conditioned
     windows leave the pixel invalid (NaN).
