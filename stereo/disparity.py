@@ -196,8 +196,8 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     mean = cv2.boxFilter(sgbm, -1, box, normalize=False) / np.maximum(n, 1.0)
     near = valid & (np.abs(sgbm - mean) < EDGE_PX)
     w_near = near.astype(np.float32)
-    mean = cv2.boxFilter(sgbm * w_near, -1, box, normalize=False) / np.maximum(cv2.boxFilter(w_near, -1, box,
-                                                                                             normalize=False), 1.0)
+    n_near = cv2.boxFilter(w_near, -1, box, normalize=False)
+    mean = cv2.boxFilter(sgbm * w_near, -1, box, normalize=False) / np.maximum(n_near, 1.0)
     d = np.where(near, mean, sgbm).astype(np.float32)
     for _ in range(iterations):
         map_x = xs - d
