@@ -121,6 +121,12 @@ class TrackerOptions:
     fit_proportions: bool = True           # fit segment lengths to the sequence (tracking.proportions)
     refine_stiffness: float = 0.1          # final refinement of all angles about Θ(μ_t, α_t); 0 = off
     refine_smoothness: float = 0.5         # … and of the corrections θ_t − Θ_t between neighbouring frames
+    # … and the refinement's pull (per radian off the axis) keeping the knees turning about their axis
+    # (tracking.hinges), 0 = off. Without it the corrections turned the knees 2–5° RMS off their axis. Nine
+    # sequences × seeds 0, 1 (session 13): mean lower-body MPJPE 18.41 / 17.84 → 18.22 / 17.58 mm, knee 3.47 /
+    # 3.51 → 3.22 / 3.30° (the sample run's knee 4.28 / 4.19 → 3.80 / 3.80°, 09_05 3.16 / 3.20 → 2.66 / 2.60°);
+    # 1: 18.20 / 17.65 mm, knee 3.26 / 3.34°; 10: 18.32 mm, knee 3.31° (seed 0)
+    refine_hinge: float = 3.0
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
     chunk_overlap: int = 8
     divergence_m: float = 0.03             # RMS point-to-skin distance above which a frame is flagged
@@ -909,6 +915,7 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         sl = slice(start, stop)
         with SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
                                    smoothness=options.refine_smoothness, priors=options.priors,
+                                   hinge_weight=options.refine_hinge,
                                    max_distance_m=options.max_distance_m,
                                    frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
                                    source=SequenceSlice(sequence, start, outlines),
