@@ -123,9 +123,10 @@ class TrackerOptions:
     refine_smoothness: float = 0.5         # … and of the corrections θ_t − Θ_t between neighbouring frames
     # … and the refinement's pull (per radian off the axis) keeping the knees turning about their axis
     # (tracking.hinges), 0 = off. Without it the corrections turned the knees 2–5° RMS off their axis. Nine
-    # sequences × seeds 0, 1 (session 13): mean lower-body MPJPE 18.41 / 17.84 → 18.22 / 17.58 mm, knee 3.47 /
-    # 3.51 → 3.22 / 3.30° (the sample run's knee 4.28 / 4.19 → 3.80 / 3.80°, 09_05 3.16 / 3.20 → 2.66 / 2.60°);
-    # 1: 18.20 / 17.65 mm, knee 3.26 / 3.34°; 10: 18.32 mm, knee 3.31° (seed 0)
+    # sequences × seeds 0, 1 (session 13): mean lower-body MPJPE 18.41 / 17.84 → 18.30 / 17.56 mm, knee 3.47 /
+    # 3.51 → 3.24 / 3.29° (the sample run's knee 4.28 / 4.19 → 3.82 / 3.80°, 09_05 3.16 / 3.20 → 2.64 / 2.60°);
+    # the robustness sweep 14.25 → 14.07 mm, knee 2.75 → 2.64° (26 rows better, 6 worse). A prototype at 1:
+    # 18.20 / 17.65 mm, knee 3.26 / 3.34°; at 10: 18.32 mm, knee 3.31° (seed 0; the walk → run 6.05°)
     refine_hinge: float = 3.0
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
     chunk_overlap: int = 8
