@@ -26,7 +26,9 @@ import scipy.sparse as sp
 
 from tracking.body import BodyModel, BodyShape
 from tracking.frame_terms import OutlinePoints, Outlines
+from tracking.hinges import Hinge
 from tracking.parallel import FramePool, split_frames
+from tracking.rotations import euler_to_matrix
 from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
 
@@ -134,6 +136,7 @@ class _Rows:
     n_floor: int
     angle_sigma: float = 0.2      # rad: each picked frame's leg angles about the held ones (free_poses)
     position_sigma: float = 0.03  # m: its root position about the held one
+    hinge_weight: float = 50.0    # per radian off the axis: the free poses' hinge joints (fit_proportions' hinges)
 
 
 class ProportionTerms:
@@ -147,7 +150,8 @@ class ProportionTerms:
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape, clouds: list[np.ndarray], global_poses: np.ndarray,
                  joint_angles: np.ndarray, max_distance_m: float, rows: _Rows, outlines: Outlines | None = None,
-                 sight_origin: np.ndarray | None = None, free_poses: bool = False) -> None:
+                 sight_origin: np.ndarray | None = None, free_poses: bool = False,
+                 hinges: tuple[Hinge, ...] = ()) -> None:
         self.skeleton, self.shape, self.rows = skeleton, shape, rows
         self.base = BodyModel(skeleton, shape)
         # the picked frames' points, evaluated at once: each frame's cloud, then one point per outline ray
@@ -164,6 +168,8 @@ class ProportionTerms:
         # with free_poses: the DOF types of every picked frame, its legs' Euler angles, then its root position
         self.pose_dofs = _free_pose_dofs(skeleton) if free_poses else []
         self.n_types = _pose_types(skeleton, free_poses)
+        # the free poses' hinge joints (none when the poses are held: their rows would not depend on x)
+        self.hinges = tuple(h for h in hinges if h.joint in skeleton.names) if free_poses else ()
         # each DOF type's σ about the held pose (the prior rows')
         self._pose_sigma = (np.repeat([rows.angle_sigma, rows.position_sigma], [len(self.pose_dofs), 3])
                             if free_poses else np.zeros(0))
@@ -223,13 +229,20 @@ class ProportionTerms:
         heights = _soles(body, np.stack([kin[0] for kin in kinematics]), np.stack([kin[1] for kin in kinematics]))
         lowest = np.argsort(heights, kind="stable")[: rows.n_floor]
         parts.append(rows.floor_weight * heights[lowest])
+        # the free poses' hinge joints turning about their axis: hinge_weight·(R h − h), each row of its frame
+        # (tracking.hinges; as the refinement keeps them)
+        for hinge in self.hinges:
+            j = self.skeleton.index(hinge.joint)
+            parts.append(rows.hinge_weight * (euler_to_matrix(angles[:, j], hinge.order) @ hinge.axis
+                                              - hinge.axis).ravel())
+        hinge_frames = np.tile(np.repeat(np.arange(len(g)), 3), len(self.hinges))
         # the free poses held near the batch fit's (σ angle_sigma, position_sigma), as weakly as the shape's prior
         n_prior = 0
         if self.n_types:
             parts.append((self._pose_deltas(x) / self._pose_sigma[:, None] * 0.1).ravel())
             n_prior = self.n_types * self.n_frames
         self._row_frame = np.concatenate([points.frame[attachment >= 0], np.full(self.n_groups + 1, -1), lowest,
-                                          np.full(n_prior, -1)])
+                                          hinge_frames, np.full(n_prior, -1)])
         self._last.clear()
         self._last[key] = np.concatenate(parts)
         return self._last[key]
@@ -293,7 +306,8 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
                     joint_angles: np.ndarray, *, max_distance_m: float = 0.1, prior_sigma: float = 0.08,
                     max_iterations: int = 6, frames: int = 12, floor_weight: float = 10.0, ratio_sigma: float = 0.05,
                     pool: FramePool | None = None, outlines: Outlines | None = None,
-                    sight_origin: np.ndarray | None = None, free_poses: bool = True
+                    sight_origin: np.ndarray | None = None, free_poses: bool = True, hinges: tuple[Hinge, ...] = (),
+                    hinge_weight: float = 50.0
                     ) -> tuple[Skeleton, BodyShape, np.ndarray, np.ndarray]:
     """Fit segment log-scales, the girths (:data:`GIRTHS`) and a root height offset to the picked frames' poses.
 
@@ -327,6 +341,11 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     heavy and capsule bodies' knees 0.4° worse; 3 → 6 cm for the root: 19.99 / 20.76); robustness rows 6 m
     away 37.3 → 35.5, 320×240 30.6 → 29.5, the capsule body's knee 4.42 → 4.16°, the treadmill without
     ``background/`` 25.9 → 27.2 mm.
+    ``hinges`` (:func:`tracking.hinges.model_hinges`, the knees): with ``free_poses``, each picked frame's
+    hinge joints are held on their axis by rows ``hinge_weight``·(R h − h), as the refinement holds them;
+    their three free angles had turned them off it. Nine sequences × seeds 0, 1 (session 13): 18.30 / 17.56 →
+    17.90 / 17.56 mm, knee 3.24 / 3.29 → 3.19 / 3.28° (15: 17.96 / 17.49 mm, knee 3.20 / 3.33°); the
+    robustness sweep 14.07 → 13.99 mm, knee 2.64 → 2.60° (24 rows better, 12 worse).
 
     ``pool``: the Jacobian's finite-difference column groups shared out between its processes, each holding
     the picked frames (:class:`ProportionTerms`). One difference vector per group crosses the pipe (a DOF
@@ -341,14 +360,14 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     pick = np.array(usable)[np.unique(np.linspace(0, len(usable) - 1, min(frames, len(usable))).astype(int))]
     n_groups = N_GROUPS
     picked = [np.asarray(clouds[t], dtype=float) for t in pick]
-    rows = _Rows(prior_sigma, ratio_sigma, floor_weight, max(1, len(pick) // 3))
+    rows = _Rows(prior_sigma, ratio_sigma, floor_weight, max(1, len(pick) // 3), hinge_weight=hinge_weight)
     pool = pool if pool is not None else FramePool(workers=0)
     # the Jacobian's column groups (ProportionTerms.columns) shared out between the processes, each holding every
     # picked frame
     shares = split_frames([1.0] * (n_groups + 1 + _pose_types(skeleton, free_poses)), pool.parts)
     picked_outlines = None if outlines is None else Outlines(outlines.origin, tuple(outlines.rays[t] for t in pick))
     handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],
-                        max_distance_m, rows, picked_outlines, sight_origin, free_poses)
+                        max_distance_m, rows, picked_outlines, sight_origin, free_poses, hinges)
     try:
         here: ProportionTerms = handle.value
         n_unknowns = here.n_unknowns

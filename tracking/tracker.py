@@ -62,6 +62,7 @@ from threadpoolctl import threadpool_limits
 from stereo.errors import InputError
 from tracking.body import BodyModel, BodyShape
 from tracking.frame_terms import Outlines, SequenceSlice
+from tracking.hinges import model_hinges
 from tracking.motion_model import MotionModel
 from tracking.parallel import FramePool, LocalOnly
 from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
@@ -122,12 +123,14 @@ class TrackerOptions:
     refine_stiffness: float = 0.1          # final refinement of all angles about Θ(μ_t, α_t); 0 = off
     refine_smoothness: float = 0.5         # … and of the corrections θ_t − Θ_t between neighbouring frames
     # … and the refinement's pull (per radian off the axis) keeping the knees turning about their axis
-    # (tracking.hinges), 0 = off. Without it the corrections turned the knees 2–5° RMS off their axis. Nine
-    # sequences × seeds 0, 1 (session 13): mean lower-body MPJPE 18.41 / 17.84 → 18.30 / 17.56 mm, knee 3.47 /
-    # 3.51 → 3.24 / 3.29° (the sample run's knee 4.28 / 4.19 → 3.82 / 3.80°, 09_05 3.16 / 3.20 → 2.64 / 2.60°);
-    # the robustness sweep 14.25 → 14.07 mm, knee 2.75 → 2.64° (26 rows better, 6 worse). A prototype at 1:
-    # 18.20 / 17.65 mm, knee 3.26 / 3.34°; at 10: 18.32 mm, knee 3.31° (seed 0; the walk → run 6.05°)
-    refine_hinge: float = 3.0
+    # (tracking.hinges); 0 = off, also in the proportions fit (which holds its free poses there at its own
+    # weight, tracking.proportions). Without it the corrections turned the knees 2–5° RMS off their axis. Nine
+    # sequences × seeds 0, 1 (session 13, the refinement's rows alone): mean lower-body MPJPE 18.41 / 17.84 →
+    # 18.30 / 17.56 mm, knee 3.47 / 3.51 → 3.24 / 3.29° (the sample run's knee 4.28 / 4.19 → 3.82 / 3.80°, 09_05
+    # 3.16 / 3.20 → 2.64 / 2.60°); the robustness sweep 14.25 → 14.07 mm, knee 2.75 → 2.64° (26 rows better, 6
+    # worse). A prototype at 1: 18.20 / 17.65 mm, knee 3.26 / 3.34°; at 10: 18.32 mm, knee 3.31° (seed 0; the
+    # walk → run 6.05°)
+    hinge_weight: float = 3.0
     chunk_frames: int = 40                 # batch fit in chunks of this many frames (with overlap)
     chunk_overlap: int = 8
     divergence_m: float = 0.03             # RMS point-to-skin distance above which a frame is flagged
@@ -748,7 +751,9 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         skeleton, shape, log_scales, dz = fit_proportions(body.skeleton, body.shape,
                                                           subsample(clouds, PROPORTION_POINTS, options.seed + 5),
                                                           g, angles, max_distance_m=options.max_distance_m,
-                                                          pool=pool, outlines=outlines, sight_origin=sight)
+                                                          pool=pool, outlines=outlines, sight_origin=sight,
+                                                          hinges=(model_hinges(model, body.skeleton)
+                                                                  if options.hinge_weight > 0 else ()))
         body = BodyModel(skeleton, shape)
         g = g.copy()
         g[:, 2] += dz[0]
@@ -916,7 +921,7 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         sl = slice(start, stop)
         with SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
                                    smoothness=options.refine_smoothness, priors=options.priors,
-                                   hinge_weight=options.refine_hinge,
+                                   hinge_weight=options.hinge_weight,
                                    max_distance_m=options.max_distance_m,
                                    frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
                                    source=SequenceSlice(sequence, start, outlines),

@@ -69,8 +69,8 @@ def test_refinement_keeps_the_knees_on_their_axis():
     off, lower = {}, {}
     for weight in (0.0, 3.0):
         track = track_sequence(noisy, 14.0, model, TrackerOptions(viewpoint=tuple(VIEWPOINT), range_noise_m=0.03,
-                                                                 refine_hinge=weight))
-        assert track.settings["refine_hinge"] == weight
+                                                                 hinge_weight=weight))
+        assert track.settings["hinge_weight"] == weight
         theta = np.zeros((track.n_frames, model.n_dofs))
         for i, (joint, axis) in enumerate(zip(model.dof_joints, model.dof_axes, strict=True)):
             j = track.skeleton.index(joint)

@@ -1,6 +1,7 @@
 """Segment lengths and girths of a person recovered from clouds, the poses held or freed near given ones."""
 
 import numpy as np
+import pytest
 
 from tracking.body import BodyModel, BodyShape
 from tracking.proportions import GIRTHS, SEGMENT_GROUPS, fit_proportions, regirth, rescale, sole_heights
@@ -122,15 +123,23 @@ def test_free_poses_undo_poses_adapted_to_other_lengths():
     assert errors["freed"] < 0.6 * errors["held"]
 
 
-def test_free_pose_jacobian_matches_a_difference_per_unknown():
+@pytest.mark.parametrize("with_hinges", [False, True])
+def test_free_pose_jacobian_matches_a_difference_per_unknown(with_hinges):
     # the pose columns are evaluated one DOF type at a time for every frame at once, and spread over the
-    # frames by the rows' frames (ProportionTerms.jacobian): they equal stepping each unknown on its own
+    # frames by the rows' frames (ProportionTerms.jacobian): they equal stepping each unknown on its own, also
+    # with the knees' hinge rows (tracking.hinges), each of its own frame
+    from tracking.hinges import model_hinges
+    from tracking.motion_model import load_motion_model
     from tracking.proportions import ProportionTerms, _Rows
 
     t_count = 3
     generic, _, g, angles, clouds = _longer_thigh(np.random.default_rng(3), BodyShape.default(), t_count)
+    hinges = model_hinges(load_motion_model("multi"), generic) if with_hinges else ()
     terms = ProportionTerms(generic, BodyShape.default(), clouds, g, angles, 0.1, _Rows(0.08, 0.03, 10.0, 1),
-                            free_poses=True)
+                            free_poses=True, hinges=hinges)
+    assert len(terms.residuals(np.zeros(terms.n_unknowns))) == (
+        len(ProportionTerms(generic, BodyShape.default(), clouds, g, angles, 0.1, _Rows(0.08, 0.03, 10.0, 1),
+                            free_poses=True).residuals(np.zeros(terms.n_unknowns))) + 3 * t_count * len(hinges))
     x = np.random.default_rng(5).normal(0.0, 0.02, terms.n_unknowns)
     terms.reattach(x)
     r = terms.residuals(x)
