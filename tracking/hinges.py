@@ -3,7 +3,7 @@
 Beyond the paper. In the CMU motion capture the model is learnt from, each knee turns about one axis fixed
 in its parent bone: its local rotation R satisfies R·h = h for one unit h at every frame, as a person's
 knee nearly does. The motion model's poses Θ(μ, α) keep that (0.2° RMS off the axis over its training
-cycles' styles, the elbows 2.5–3.4°, every other joint 3° or more); the refinement's corrections
+cycles' styles, the elbows 2.5–3.4°, the other joints 2.6° or more); the refinement's corrections
 θ_t − Θ_t (``tracking.problem.SequenceRefineProblem``), three Euler angles a joint, need not, and on
 stereo clouds they turned the knees 2–5° RMS off their axis, which the knee-flexion measure (the angle
 between thigh and shank) reads as flexion.
@@ -30,7 +30,8 @@ from tracking.skeleton import Skeleton
 
 AXIS_PHASES = 16       # phases per training cycle at which the model's poses are taken (model_hinges)
 # a joint is a hinge when its rotations leave the axis by less than this share of their range (RMS radians
-# over the range's radians), in the shipped model: the knees 0.2 %, the elbows 2.2–2.9 %, the others 19 % or more
+# over the range's radians), in the shipped model: the knees 0.2 %, the elbows 2.2–2.9 %, the others 19 % or more.
+# The elbows held as hinges too (0.035): nine sequences 17.90 → 18.25 mm, all joints 20.16 → 20.39 mm (seed 0)
 MAX_OFF_RATIO = 0.01
 MIN_RANGE_RAD = np.deg2rad(20.0)  # … and turn through at least this much (a joint that barely moves is no hinge)
 
