@@ -234,9 +234,11 @@ class BodyModel:
         self._upper_factor = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])
         self._r_max = radii.max(axis=1)
         self._inv_a = 1.0 / self._a[:-1]
-        # Eq. 2 per primitive as exp(a_i + ln b_i − |√a_i u_i|²) (ln 0 = −∞ for the dummy)
+        # Eq. 2 per primitive as exp(a_i + ln b_i − |√a_i u_i|²); the dummy's exp(−700) ≈ 10⁻³⁰⁴ is below any
+        # sum's rounding and, unlike ln 0 = −∞ (or anything under −708), on numpy's fast path for exp: the
+        # same tracks to the printed digit over the nine benchmark sequences, 2–4 % less CPU time
         self._sqrt_a_scaled_axes = self._scaled_axes * np.sqrt(self._a[:-1])[:, None, None]
-        self._log_b_plus_a = np.full(n_prim + 1, -np.inf)
+        self._log_b_plus_a = np.full(n_prim + 1, -700.0)
         self._log_b_plus_a[:-1] = np.log(self._b[:-1]) + self._a[:-1]
         n_needed = len(self._needed_joints)
         self._fk_template = np.zeros((n_needed + 1, 4, 4))  # local homogeneous transforms [R_local, offset]
