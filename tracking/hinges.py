@@ -46,6 +46,11 @@ class Hinge:
     order: str
     axis: np.ndarray
 
+    def off_axis(self, euler: np.ndarray) -> np.ndarray:
+        """R h − h (n, 3) at the joint's Euler angles (n, 3) in ``order``: its length is the angle off the axis
+        (radians, to first order), zero for any turn about it."""
+        return euler_to_matrix(euler, self.order) @ self.axis - self.axis
+
 
 def _columns(model: MotionModel, skeleton: Skeleton, joint: str) -> np.ndarray | None:
     """The θ columns (3,) of ``joint``'s Euler angles in the skeleton's order, or None unless the model has
@@ -94,7 +99,7 @@ def hinge_rows(hinges: tuple[Hinge, ...], theta_model: np.ndarray, weight: float
     data, offsets, columns = [], [], []
     for hinge in hinges:
         held = theta_model[:, hinge.columns]                                       # (T, 3)
-        c = euler_to_matrix(held, hinge.order) @ hinge.axis - hinge.axis          # (T, 3)
+        c = hinge.off_axis(held)                                                  # (T, 3)
         d = np.einsum("tkij,j->tik", euler_to_matrix_derivatives(held, hinge.order), hinge.axis)  # (T, 3, 3)
         data.append(weight * d)
         offsets.append(weight * (np.einsum("tik,tk->ti", d, held) - c))

@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from tracking.body import BodyModel, FramePoints
 from tracking.frame_terms import FrameBlocks, MeritKeys, Outlines, SequenceSlice
 from tracking.frame_terms import moment_normal as _moment_normal
-from tracking.hinges import hinge_rows, model_hinges
+from tracking.hinges import Hinge, hinge_rows
 from tracking.motion_model import MotionModel
 from tracking.parallel import FramePool
 
@@ -446,10 +446,10 @@ class SequenceRefineProblem(_HeldFrames):
     ``stiffness``·(θ_t − Θ_t) (Θ_t = Θ(μ_t, α_t) from the batch fit, held); ``smoothness``·(δ_{t+1} − δ_t)
     with δ_t = θ_t − Θ_t — the corrections to the motion model change slowly, so frame-to-frame stereo
     noise is not fitted —; the second differences of G as in :class:`SequenceProblem`; and, with
-    ``hinge_weight`` w > 0, w·(R(θ_t) h − h) for each hinge joint of the model (the knees:
-    :mod:`tracking.hinges`), linearised at Θ_t, so that the corrections turn them about their axis only. The
-    normal equations are sparse (each frame's data block is (6 + ndof)², the priors couple neighbours only)
-    and are solved as such (:func:`tracking.solver.levenberg_marquardt`).
+    ``hinge_weight`` w > 0, w·(R(θ_t) h − h) for each of ``hinges`` (the model's hinge joints, the knees:
+    :func:`tracking.hinges.model_hinges`), linearised at Θ_t, so that the corrections turn them about their
+    axis only. The normal equations are sparse (each frame's data block is (6 + ndof)², the priors couple
+    neighbours only) and are solved as such (:func:`tracking.solver.levenberg_marquardt`).
     """
 
     def __init__(self, body: BodyModel, model: MotionModel, clouds: list[np.ndarray], theta_model: np.ndarray,
@@ -458,14 +458,14 @@ class SequenceRefineProblem(_HeldFrames):
                  frame_weights: np.ndarray | None = None, pool: FramePool | None = None,
                  source: SequenceSlice | None = None, outlines: Outlines | None = None,
                  sight_origin: np.ndarray | None = None, range_noise_m: np.ndarray | None = None,
-                 hinge_weight: float = 0.0) -> None:
+                 hinges: tuple[Hinge, ...] = (), hinge_weight: float = 0.0) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
         self.clouds = [np.asarray(c, dtype=float) for c in clouds]
         self.n_frames = len(clouds)
         self.theta_model = np.asarray(theta_model, dtype=float)
-        self.hinge_weight = hinge_weight
+        self.hinges, self.hinge_weight = hinges, hinge_weight
         self.n_dofs = self.theta_model.shape[1]
         self.dofs = model_dofs(model, body.skeleton)
         self.max_distance_m = max_distance_m
@@ -514,9 +514,8 @@ class SequenceRefineProblem(_HeldFrames):
             blocks.append(sp.hstack([_root_acceleration_rows(pw, t, self._sight_directions, self.range_noise_m),
                                      sp.csr_matrix((6 * (t - 2), t * k))]))
             offsets.append(np.zeros(6 * (t - 2)))
-        if self.hinge_weight > 0 and t:
-            rows, offset = hinge_rows(model_hinges(self.model, self.body.skeleton), self.theta_model,
-                                      self.hinge_weight)
+        if self.hinges and self.hinge_weight > 0 and t:
+            rows, offset = hinge_rows(self.hinges, self.theta_model, self.hinge_weight)
             blocks.append(sp.hstack([sp.csr_matrix((rows.shape[0], 6 * t)), rows]))
             offsets.append(offset)
         return sp.vstack(blocks).tocsr(), np.concatenate(offsets)

@@ -28,7 +28,6 @@ from tracking.body import BodyModel, BodyShape
 from tracking.frame_terms import OutlinePoints, Outlines
 from tracking.hinges import Hinge
 from tracking.parallel import FramePool, split_frames
-from tracking.rotations import euler_to_matrix
 from tracking.skeleton import Skeleton, forward_kinematics
 from tracking.solver import levenberg_marquardt
 
@@ -233,8 +232,7 @@ class ProportionTerms:
         # (tracking.hinges; as the refinement keeps them)
         for hinge in self.hinges:
             j = self.skeleton.index(hinge.joint)
-            parts.append(rows.hinge_weight * (euler_to_matrix(angles[:, j], hinge.order) @ hinge.axis
-                                              - hinge.axis).ravel())
+            parts.append(rows.hinge_weight * hinge.off_axis(angles[:, j]).ravel())
         hinge_frames = np.tile(np.repeat(np.arange(len(g)), 3), len(self.hinges))
         # the free poses held near the batch fit's (σ angle_sigma, position_sigma), as weakly as the shape's prior
         n_prior = 0

@@ -62,7 +62,7 @@ from threadpoolctl import threadpool_limits
 from stereo.errors import InputError
 from tracking.body import BodyModel, BodyShape
 from tracking.frame_terms import Outlines, SequenceSlice
-from tracking.hinges import model_hinges
+from tracking.hinges import Hinge, model_hinges
 from tracking.motion_model import MotionModel
 from tracking.parallel import FramePool, LocalOnly
 from tracking.phase_search import PhasePath, best_phase_path, phase_cost_table
@@ -732,6 +732,9 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     prior_alpha = alpha.copy()
     one_activity = len(set(model.classify(alpha))) == 1
     fit_shape = options.fit_proportions and options.skeleton is None
+    # the knees (tracking.hinges), held on their axis in the proportions fit and the refinement: found once, they
+    # depend on the skeleton's joints and Euler orders, not on the lengths the proportions fit changes
+    hinges = _hinges(model, body.skeleton, options)
     if one_activity:
         g, mu, alpha = _batch_pass(body, model, clouds, g, mu, alpha, "steady", options, iterations,
                                    prior_coefficients=prior_alpha, progress=progress, pool=pool, outlines=outlines,
@@ -752,8 +755,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
                                                           subsample(clouds, PROPORTION_POINTS, options.seed + 5),
                                                           g, angles, max_distance_m=options.max_distance_m,
                                                           pool=pool, outlines=outlines, sight_origin=sight,
-                                                          hinges=(model_hinges(model, body.skeleton)
-                                                                  if options.hinge_weight > 0 else ()))
+                                                          hinges=hinges)
         body = BodyModel(skeleton, shape)
         g = g.copy()
         g[:, 2] += dz[0]
@@ -778,7 +780,7 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
         # 6 m away 56.4 → 53.9, 320×240 60.8 → 57.1, the capsule run 52.0 → 50.7, walk → run 45.7 → 43.6)
         body = body.resized(body.skeleton, replace(body.shape, field_sharpness_per_m=BodyShape().field_sharpness_per_m))
         g, theta, iterations["refine"] = refine_frames(body, model, clouds, g, theta, init.lost, options, progress,
-                                                       pool, outlines, sight, noise)
+                                                       pool, outlines, sight, noise, hinges)
         timings["refine"] = time.perf_counter() - clock
     angles = model.joint_angles(theta, body.skeleton)
     activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
@@ -897,11 +899,16 @@ def _batch_pass(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g
     return g, mu, alpha
 
 
+def _hinges(model: MotionModel, skeleton: Skeleton, options: TrackerOptions) -> tuple[Hinge, ...]:
+    """The model's hinge joints (tracking.hinges) when ``options.hinge_weight`` holds them, else none."""
+    return model_hinges(model, skeleton) if options.hinge_weight > 0 else ()
+
+
 def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray], g: np.ndarray, theta: np.ndarray,
                   lost: np.ndarray, options: TrackerOptions, progress: ProgressCallback = _no_progress,
                   pool: FramePool | None = None, outlines: Outlines | None = None,
-                  sight_origin: np.ndarray | None = None, range_noise: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, int]:
+                  sight_origin: np.ndarray | None = None, range_noise: np.ndarray | None = None,
+                  hinges: tuple[Hinge, ...] | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
     Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
@@ -910,8 +917,10 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     accuracy (e.g. ankle flexion, style details) while the motion model still holds the legs where the data
     is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
     the largest iteration count. ``pool``, ``outlines``, ``sight_origin``, ``range_noise``: as in
-    :func:`_batch_pass` (the same result without the pool).
+    :func:`_batch_pass` (the same result without the pool). ``hinges``: the joints held on their axis at
+    ``options.hinge_weight`` (None: the model's, :func:`_hinges`).
     """
+    hinges = _hinges(model, body.skeleton, options) if hinges is None else hinges
     progress("refinement", 0, len(clouds))
     g, theta = g.copy(), theta.copy()
     sequence = clouds
@@ -921,7 +930,7 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         sl = slice(start, stop)
         with SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
                                    smoothness=options.refine_smoothness, priors=options.priors,
-                                   hinge_weight=options.hinge_weight,
+                                   hinges=hinges, hinge_weight=options.hinge_weight,
                                    max_distance_m=options.max_distance_m,
                                    frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
                                    source=SequenceSlice(sequence, start, outlines),

@@ -16,7 +16,7 @@ VIEWPOINT = np.array([2.0, -3.5, 1.3])
 
 def _off_axis(hinge, theta: np.ndarray) -> np.ndarray:
     """|R h − h| (n,) of the hinge joint at θ (n, ndof): the angle off its axis, radians (to first order)."""
-    return np.linalg.norm(euler_to_matrix(theta[:, hinge.columns], hinge.order) @ hinge.axis - hinge.axis, axis=1)
+    return np.linalg.norm(hinge.off_axis(theta[:, hinge.columns]), axis=1)
 
 
 def test_the_model_knees_are_its_hinges():
