@@ -7,7 +7,8 @@ For each synthetic sequence (sample_data/ folders written by ``strider synth``, 
 1. **The stereo clouds' range error**: each point of every third frame against the true skin along its ray
    from camera 0 (``stereo_bias``: median and mean of the offset, positive = behind the skin, seen from the
    camera; the spread as IQR/1.35; the correlation of two points' offsets 2 cm and 4 cm apart: stereo's
-   range errors come in patches, not point by point).
+   range errors come in patches, not point by point; and the median and spread by the skin's obliquity to
+   the ray, printed).
 2. **Tracking the stereo clouds** as ``strider track`` does (variable style, the findings of the stereo
    applied): lower-body MPJPE, knee RMSE, and the mean offset along the line of sight of the hips, knees
    and ankles (``ray_offset``: negative = the tracked joints are nearer the camera than the true ones).
@@ -54,33 +55,55 @@ def _scene(mesh: SkinMesh) -> o3d.t.geometry.RaycastingScene:
 
 def _hits(scene: o3d.t.geometry.RaycastingScene, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Distance (n,) along each unit ray from ``origin`` to the mesh (inf where it misses)."""
+    return _hits_and_cosines(scene, origin, directions)[0]
+
+
+def _hits_and_cosines(scene: o3d.t.geometry.RaycastingScene, origin: np.ndarray, directions: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (n,) along each unit ray from ``origin`` to the mesh (inf where it misses) and |cos| (n,) of
+    the angle between the ray and the hit triangle's normal (1: the skin faces the camera, 0: grazing)."""
     rays = np.concatenate([np.broadcast_to(origin, directions.shape), directions], axis=1).astype(np.float32)
-    return scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
+    answer = scene.cast_rays(o3d.core.Tensor(rays))
+    normals = answer["primitive_normals"].numpy().astype(float)
+    return answer["t_hit"].numpy().astype(float), np.abs(np.sum(normals * directions, axis=1))
+
+
+# |cos| bins of the skin's obliquity to the line of sight for stereo_bias
+OBLIQUITY_BINS = (0.0, 0.3, 0.6, 0.8, 1.0)
 
 
 def stereo_bias(truth, clouds: list[np.ndarray], origin: np.ndarray) -> dict[str, float]:
     """The range offset of the stereo points from the true skin along their rays (metres; frames 0, 3, 6 …;
-    points whose ray misses the skin or lies more than 0.15 m off are left out)."""
-    offsets, corr2, corr4 = [], [], []
+    points whose ray misses the skin or lies more than 0.15 m off are left out); also by the skin's obliquity
+    to the ray (``by_obliquity``: per bin of :data:`OBLIQUITY_BINS`, the share of points, the median offset
+    and the spread)."""
+    offsets, cosines, corr2, corr4 = [], [], [], []
     for t in range(0, len(clouds), 3):
         points = clouds[t]
         if len(points) < 10:
             continue
         ray = points - origin
         dist = np.linalg.norm(ray, axis=1)
-        hit = _hits(_scene(truth.skin(t)), origin, ray / dist[:, None])
+        hit, cosine = _hits_and_cosines(_scene(truth.skin(t)), origin, ray / dist[:, None])
         ok = np.isfinite(hit) & (np.abs(dist - hit) < 0.15)
         off, where = (dist - hit)[ok], points[ok]
         offsets.append(off)
+        cosines.append(cosine[ok])
         tree = cKDTree(where)
         for radius, out in ((0.02, corr2), (0.04, corr4)):
             pairs = tree.query_pairs(radius, output_type="ndarray")
             if len(pairs) > 10:
                 out.append(np.corrcoef(off[pairs[:, 0]], off[pairs[:, 1]])[0, 1])
-    off = np.concatenate(offsets)
+    off, cosine = np.concatenate(offsets), np.concatenate(cosines)
     q75, q25 = np.percentile(off, [75, 25])
+    bins = []
+    for lo, hi in zip(OBLIQUITY_BINS[:-1], OBLIQUITY_BINS[1:], strict=True):
+        sel = off[(cosine >= lo) & ((cosine < hi) | (hi == OBLIQUITY_BINS[-1]))]
+        if len(sel) >= 20:
+            b75, b25 = np.percentile(sel, [75, 25])
+            bins.append((lo, hi, len(sel) / len(off), float(np.median(sel)), float((b75 - b25) / 1.35)))
     return {"median": float(np.median(off)), "mean": float(off.mean()), "spread": float((q75 - q25) / 1.35),
-            "corr_2cm": float(np.mean(corr2)), "corr_4cm": float(np.mean(corr4))}
+            "corr_2cm": float(np.mean(corr2)), "corr_4cm": float(np.mean(corr4)), "by_obliquity": bins}
 
 
 def ray_cast_clouds(truth, camera, sigma: float, seed: int = 0, step: int = 2,
@@ -136,6 +159,9 @@ def main() -> int:
         print(f"{name}: stereo range offset median {bias['median'] * 1000:+.1f} mm, mean {bias['mean'] * 1000:+.1f}, "
               f"spread {bias['spread'] * 1000:.1f} mm, correlation {bias['corr_2cm']:.2f} at 2 cm, "
               f"{bias['corr_4cm']:.2f} at 4 cm", flush=True)
+        for lo, hi, share, median, spread in bias["by_obliquity"]:
+            print(f"    skin at |cos| {lo:.1f}–{hi:.1f} to the ray: {share * 100:4.1f} % of the points, median offset "
+                  f"{median * 1000:+5.1f} mm, spread {spread * 1000:4.1f} mm", flush=True)
         base = replace(TrackerOptions(style="variable"), viewpoint=tuple(origin))
         inputs = [("stereo", clouds, with_stereo_findings(base, len(clouds), report))]
         for sigma in args.sigmas:
