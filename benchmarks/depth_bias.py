@@ -72,7 +72,7 @@ def _hits_and_cosines(scene: o3d.t.geometry.RaycastingScene, origin: np.ndarray,
 OBLIQUITY_BINS = (0.0, 0.3, 0.6, 0.8, 1.0)
 
 
-def stereo_bias(truth, clouds: list[np.ndarray], origin: np.ndarray) -> dict[str, float]:
+def stereo_bias(truth, clouds: list[np.ndarray], origin: np.ndarray) -> dict[str, object]:
     """The range offset of the stereo points from the true skin along their rays (metres; frames 0, 3, 6 …;
     points whose ray misses the skin or lies more than 0.15 m off are left out); also by the skin's obliquity
     to the ray (``by_obliquity``: per bin of :data:`OBLIQUITY_BINS`, the share of points, the median offset
