@@ -38,6 +38,12 @@ bounded both ways. Such points are attached to the part they lie inside when the
 highest field, ``prefer_inside`` of :meth:`BodyModel.attach_frames`; outside, that is the part nearest C, as
 Eq. 3), and their residual stays bounded however deep. A point whose ray misses its part or grazes it (cos
 < :data:`RAY_MIN_COSINE` against the skin's normal) keeps f − C, bounded alike (:meth:`BodyModel._bounded`).
+A body may also carry a range bias by obliquity (``BodyModel.sight_bias``, :func:`fit_sight_bias`): where a
+stereo rig ranges skin seen obliquely too far (or too near), Δ is measured from the skin moved back by the
+bias b(cos) at the crossing's obliquity, Δ − b. Each point's b is fixed when it is attached
+(:meth:`BodyModel.sight_offsets_frames`, and :meth:`BodyModel.attached_costs` at the poses it attaches at)
+and held until the next attachment, as the attachment is, so the residual's derivative stays exact; a
+``sight`` argument (origin, mask) may carry those offsets (N,) as a third element.
 
 Jacobian
 --------
@@ -95,6 +101,9 @@ _FRAMES_PASS_POINTS = 1 << 15  # frame-batched kernels: whole segments up to abo
 RAY_SATURATION = 1.0  # the residual along the ray saturates at this many 1/sharpness (BodyModel._ray_terms)
 RAY_MIN_COSINE = 0.3  # rays more grazing than this keep f − C
 RAY_NEWTON_STEPS = 4  # from the dominant ellipsoid's crossing onto the part's skin
+# fit_sight_bias: the obliquity bins (cos at the crossing) and the fewest points a bin needs
+SIGHT_BIAS_BINS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+SIGHT_BIAS_MIN_POINTS = 200
 
 
 def _thin_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -128,6 +137,35 @@ def robust_weights(residuals: np.ndarray, scale: float, kind: str = "geman_mcclu
     raise InputError(f"robust_weights: kind must be 'geman_mcclure' or 'huber', found {kind!r}")
 
 
+def fit_sight_bias(deltas: np.ndarray, cosines: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The range bias by obliquity of a sequence's clouds (module docstring, "Residual along the line of
+    sight"): from the residuals Δ (n,) (metres behind the skin along the ray) of points whose ray crosses their
+    part cleanly and the cosines (n,) of the skin's normal to the ray there, the median Δ of each bin of
+    :data:`SIGHT_BIAS_BINS` (at its points' median cosine) less that of the frontal bin (a common offset is
+    the body's position, not a bias). Returns (cosines (K,), offsets (K,)) to interpolate, or None when fewer
+    than two bins have :data:`SIGHT_BIAS_MIN_POINTS` points."""
+    knots, values = [], []
+    for lo, hi in zip(SIGHT_BIAS_BINS[:-1], SIGHT_BIAS_BINS[1:], strict=True):
+        sel = (cosines >= lo) & ((cosines < hi) | (hi == SIGHT_BIAS_BINS[-1]))
+        if np.count_nonzero(sel) >= SIGHT_BIAS_MIN_POINTS:
+            knots.append(float(np.median(cosines[sel])))
+            values.append(float(np.median(deltas[sel])))
+    if len(knots) < 2:
+        return None
+    values = np.asarray(values)
+    return np.asarray(knots), values - values[-1]
+
+
+def _sight_rows(sight: tuple | None, rows) -> tuple | None:
+    """``sight`` (origin, mask (N,)[, offsets (N,)]) for the points ``rows`` of its N."""
+    return None if sight is None else (sight[0],) + tuple(None if v is None else v[rows] for v in sight[1:])
+
+
+def _sight_offsets(sight: tuple | None) -> np.ndarray | None:
+    """The held offsets (N,) a ``sight`` argument carries, or None."""
+    return sight[2] if sight is not None and len(sight) > 2 and sight[2] is not None else None
+
+
 @functools.cache
 def _float32_points() -> int | float:
     """The segment size from which the attachment runs in float32: ``_FLOAT32_POINTS`` where this machine's
@@ -159,6 +197,8 @@ class BodyModel:
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape | None = None) -> None:
         self.level = 1.0
+        # the clouds' range bias by obliquity (cosines (K,), metres (K,), fit_sight_bias), or None
+        self.sight_bias: tuple[np.ndarray, np.ndarray] | None = None
         self._fk_cache_size = 256
         self.part_names = PART_NAMES
         self.part_joint = np.array([skeleton.index(PART_JOINT_NAMES[b]) for b in PART_NAMES])
@@ -245,6 +285,13 @@ class BodyModel:
         self._fk_template[:, 3, 3] = 1.0
         self._fk_template[n_needed, :3, :3] = np.eye(3)
         self._fk_template[:n_needed, :3, 3] = skeleton.offsets[self._needed_joints]
+
+    def with_sight_bias(self, bias: tuple[np.ndarray, np.ndarray] | None) -> BodyModel:
+        """This body (its geometry shared) measuring the points along their lines of sight against the skin moved
+        back by ``bias`` (:func:`fit_sight_bias`; None: none)."""
+        out = copy.copy(self)
+        out.sight_bias = bias
+        return out
 
     def with_empty_caches(self, poses: int | None = None) -> BodyModel:
         """This body (its geometry shared, not copied) with empty caches, its kinematics cache holding at most
@@ -793,23 +840,65 @@ class BodyModel:
 
     def attached_costs(self, global_poses: np.ndarray, joint_angles: np.ndarray,
                        clouds: list[np.ndarray] | FramePoints, max_distance_m: float,
-                       sight: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+                       sight: tuple[np.ndarray, np.ndarray] | None = None,
+                       offsets_out: np.ndarray | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         """:meth:`attached_cost` of T poses, G (T, 6) and Θ (T, J, 3), each with its cloud (T × (N_t, 3), or
         the T frames' points as :class:`FramePoints`): the costs (T,) and attachments (T × (N_t,)), all frames
         attached at once (:meth:`_attach_segments`: a sequence's merit evaluates every frame). ``sight``:
         (origin (3,), mask (N,)), the points of the mask measured along their lines of sight from the origin
-        (module docstring, "Residual along the line of sight"; attached with ``prefer_inside``)."""
+        (module docstring, "Residual along the line of sight"; attached with ``prefer_inside``), each against
+        the skin moved back by the body's ``sight_bias`` at these poses (offsets held in ``sight`` are not used:
+        this attaches anew); ``offsets_out`` (N,): filled with those offsets (0 for the other points)."""
         frames = clouds if isinstance(clouds, FramePoints) else FramePoints.of(clouds)
         g, a = self._check_frames(global_poses, joint_angles, frames, max_distance_m)
         part, f_part = self._attach_frames(g, a, frames, max_distance_m, False if sight is None else sight[1])
         r = np.where(part >= 0, f_part - self.level, self.level)
+        if offsets_out is not None:
+            offsets_out[:] = 0.0
         if sight is not None:
             sel = np.flatnonzero(sight[1] & (part >= 0))
             if len(sel):
                 rot, pos, _, _ = self._kinematics_frames(g, a)
+                offsets = np.zeros(len(sel))
                 r[sel] = self._along_sight(frames.points[sel], self._prim_columns(part[sel], frames.frame[sel]),
-                                           self._field_table(rot, pos), sight[0], r[sel])
+                                           self._field_table(rot, pos), sight[0], r[sel], offsets_out=offsets)
+                if offsets_out is not None:
+                    offsets_out[sel] = offsets
         return self._segment_costs(part, r + self.level, frames.counts), frames.split(part)
+
+    def sight_offsets_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
+                             attachment: np.ndarray, sight: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """The offsets (N,) of the skin along the points' lines of sight by the body's ``sight_bias`` at these
+        poses (G (T, 6), Θ (T, J, 3)), for their attachment (N,): what :meth:`attached_costs` measures them
+        against when it attaches them there; 0 for the points outside ``sight``'s mask, the outliers, the rays
+        that do not cross cleanly, and without a bias. To be held with the attachment (the third element of a
+        ``sight`` argument)."""
+        g, a = self._check_frames(global_poses, joint_angles, frames)
+        att = self._check_attachment(attachment, len(frames.points))
+        out = np.zeros(len(frames.points))
+        sel = np.flatnonzero(sight[1] & (att >= 0))
+        if len(sel) and self.sight_bias is not None:
+            rot, pos, _, _ = self._kinematics_frames(g, a)
+            offsets = np.zeros(len(sel))
+            self._ray_terms(frames.points[sel], self._prim_columns(att[sel], frames.frame[sel]),
+                            self._field_table(rot, pos), sight[0], False, offsets_out=offsets)
+            out[sel] = offsets
+        return out
+
+    def sight_residuals_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
+                               attachment: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For :func:`fit_sight_bias`: Δ (n,) (metres behind the skin along the ray, from the skin itself, no
+        bias) and the cosine (n,) of the skin's normal to the ray where it crosses, of the attached points whose
+        ray crosses their part cleanly, at these poses (G (T, 6), Θ (T, J, 3))."""
+        g, a = self._check_frames(global_poses, joint_angles, frames)
+        att = self._check_attachment(attachment, len(frames.points))
+        sel = np.flatnonzero(att >= 0)
+        rot, pos, _, _ = self._kinematics_frames(g, a)
+        cosine, delta = np.empty(len(sel)), np.empty(len(sel))
+        hit, _, _ = self._ray_terms(frames.points[sel], self._prim_columns(att[sel], frames.frame[sel]),
+                                    self._field_table(rot, pos), np.asarray(origin, dtype=float), False,
+                                    cosine_out=cosine, delta_out=delta, unbiased=True)
+        return delta[hit], cosine[hit]
 
     def rigidly_attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                               max_distance_m: float) -> tuple[float, np.ndarray]:
@@ -1010,7 +1099,9 @@ class BodyModel:
         r = f - self.level
         if sight is not None and sight[1][mask].any():
             sel = np.flatnonzero(sight[1][mask])
-            r[sel] = self._along_sight(x[sel], idx[:, sel], table, sight[0], r[sel])
+            offsets = _sight_offsets(sight)
+            r[sel] = self._along_sight(x[sel], idx[:, sel], table, sight[0], r[sel],
+                                       None if offsets is None else offsets[mask][sel])
         return r, mask
 
     def _check_attachment(self, attachment: np.ndarray, n: int) -> np.ndarray:
@@ -1069,7 +1160,9 @@ class BodyModel:
         return out
 
     def _ray_terms(self, x: np.ndarray, idx: np.ndarray, table: np.ndarray, origin: np.ndarray,
-                   gradient: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+                   gradient: bool, cosine_out: np.ndarray | None = None, offsets: np.ndarray | None = None,
+                   offsets_out: np.ndarray | None = None, delta_out: np.ndarray | None = None,
+                   unbiased: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Eq. 4's residual measured along each point's line of sight (beyond the paper; module docstring,
         "Residual along the line of sight"), for the attached points x (n, 3) seen from ``origin`` (3,) (their
         primitive columns idx (Pmax, n) of ``table``, :meth:`_field_table`).
@@ -1085,8 +1178,13 @@ class BodyModel:
         Returns hit (n,) (the ray reaches the skin in front of the camera, at least :data:`RAY_MIN_COSINE`
         from grazing), r (n,) (meaningful where hit), and, if ``gradient``, the screws (6, n) [g̃; X* × g̃]
         with g̃ = ∂r/∂Δ · ∇f^b(X*) / (∇f^b(X*) · d), so that ∂r/∂θ_k = screw · twist_k as for f − C (the
-        crossing moves by −∂f/∂θ / (∂f/∂t)). In blocks of ``_FIELD_CHUNK`` points, so that the temporaries
-        stay in cache."""
+        crossing moves by −∂f/∂θ / (∂f/∂t)).
+
+        With a ``sight_bias`` (and not ``unbiased``) Δ is measured from the skin moved back by the offsets (n,)
+        given (held since the attachment), or else by the bias at each crossing's obliquity here (written to
+        ``offsets_out``; 0 where the ray does not cross cleanly). ``cosine_out``, ``delta_out`` (n,): filled with
+        the cosine of the skin's normal to the ray at the crossing and with Δ itself. In blocks of
+        ``_FIELD_CHUNK`` points, so that the temporaries stay in cache."""
         n = len(x)
         hit, r = np.empty(n, dtype=bool), np.empty(n)
         screw = np.empty((6, n)) if gradient else None
@@ -1125,7 +1223,19 @@ class BodyModel:
             cosine = slope / np.maximum(np.sqrt(np.einsum("jn,jn->n", grad, grad)), 1e-12)
             hit[rows] = ((disc > 0.0) & (t_star > 0.0) & (cosine >= RAY_MIN_COSINE)
                          & (np.abs(f - self.level) < 1e-3 * self.level))
-            th = np.tanh((rho - t_star) / sat)
+            if cosine_out is not None:
+                cosine_out[rows] = cosine
+            delta = rho - t_star
+            if delta_out is not None:
+                delta_out[rows] = delta
+            if offsets is not None:
+                delta = delta - offsets[rows]
+            elif self.sight_bias is not None and not unbiased:
+                shift = np.where(hit[rows], np.interp(cosine, *self.sight_bias), 0.0)
+                delta = delta - shift
+                if offsets_out is not None:
+                    offsets_out[rows] = shift
+            th = np.tanh(delta / sat)
             r[rows] = self.level * k * sat * th
             if not gradient:
                 continue
@@ -1138,10 +1248,12 @@ class BodyModel:
         return hit, r, screw
 
     def _along_sight(self, x: np.ndarray, idx: np.ndarray, table: np.ndarray, origin: np.ndarray,
-                     r: np.ndarray) -> np.ndarray:
+                     r: np.ndarray, offsets: np.ndarray | None = None,
+                     offsets_out: np.ndarray | None = None) -> np.ndarray:
         """The residuals (n,) of attached points x (n, 3) seen from ``origin``, their f − C given as r (n,):
-        :meth:`_ray_terms`'s where the ray crosses the part cleanly, r bounded (:meth:`_bounded`) elsewhere."""
-        hit, along, _ = self._ray_terms(x, idx, table, origin, gradient=False)
+        :meth:`_ray_terms`'s where the ray crosses the part cleanly (``offsets``, ``offsets_out`` as there), r
+        bounded (:meth:`_bounded`) elsewhere."""
+        hit, along, _ = self._ray_terms(x, idx, table, origin, False, offsets=offsets, offsets_out=offsets_out)
         return np.where(hit, along, self._bounded(r)[0])
 
     def _bounded(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1157,7 +1269,8 @@ class BodyModel:
         (kinematics of :meth:`_kinematics_frames`): their screws and residuals [g; X × g; f^b − C] (7, n)
         (g = ∇_X f^b), and each pose's DOF twists (T, 6, 3 + K) of :meth:`_dof_twists` (module docstring,
         "Jacobian"). ``sight`` (origin, mask (n,)): the masked points' screws and residuals along their lines
-        of sight instead (:meth:`_ray_terms`; f − C bounded where the ray does not cross cleanly)."""
+        of sight instead (:meth:`_ray_terms`, against the offsets (n,) ``sight`` carries, if any; f − C
+        bounded where the ray does not cross cleanly)."""
         rot, pos, factors, partial = kinematics
         table = self._field_table(rot, pos)
         f, grad = self._attached_field(x, idx, table, gradient=True)
@@ -1171,7 +1284,9 @@ class BodyModel:
         np.subtract(f, self.level, out=screw[6])
         if sight is not None and sight[1].any():
             sel = np.flatnonzero(sight[1])
-            hit, r, s = self._ray_terms(x[sel], idx[:, sel], table, sight[0], True)
+            offsets = _sight_offsets(sight)
+            hit, r, s = self._ray_terms(x[sel], idx[:, sel], table, sight[0], True,
+                                        offsets=None if offsets is None else offsets[sel])
             rows = sel[hit]
             screw[:6, rows] = s[:, hit]
             screw[6, rows] = r[hit]
@@ -1218,7 +1333,7 @@ class BodyModel:
             rot, pos, (rz, rzy), (e0, e01) = kinematics
             part = (rot[t0:t1], pos[t0:t1], (rz[t0:t1], rzy[t0:t1]), (e0[t0:t1], e01[t0:t1]))
             out.append(self._normal_statistics_frames(part, frames.points[rows], frames.frame[rows] - t0, att[rows], d,
-                                                      None if sight is None else (sight[0], sight[1][rows])))
+                                                      _sight_rows(sight, rows)))
         return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
 
     def _normal_statistics_frames(self, kinematics: tuple, x: np.ndarray, frame: np.ndarray | None,
@@ -1241,7 +1356,7 @@ class BodyModel:
                            kind="stable")  # radix sort
         x, att, key = np.take(x, order, axis=0), att[order], key[order]
         if sight is not None:
-            sight = (sight[0], sight[1][mask][order])
+            sight = _sight_rows(_sight_rows(sight, mask), order)
         screw, twists = self._screws(kinematics, x, self._prim_columns(att, None if frame is None else key // n_parts),
                                      d, sight)
         runs = np.bincount(key, minlength=n_runs)

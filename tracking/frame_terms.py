@@ -154,9 +154,12 @@ class FrameTerms:
         self._attached = np.zeros(n_frames, dtype=bool)
         self._counts: np.ndarray | None = None
         self._frame_of_attached: np.ndarray | None = None
-        self._merits: dict[int, np.ndarray] = {}
-        # the clouds' points measured along their lines of sight from sight_origin (BodyModel._ray_terms)
+        self._merits: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        # the clouds' points measured along their lines of sight from sight_origin (BodyModel._ray_terms), each
+        # against the skin moved back by the body's range bias (BodyModel.sight_bias) as found with its
+        # attachment, and held with it
         self._sight = self._outline.sight(sight_origin)
+        self._sight_offsets = None if self._sight is None else np.zeros(len(self.frames.points))
 
     def _pose(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
         """The block's kinematics at these poses, every pose by the one vectorised pass
@@ -185,15 +188,23 @@ class FrameTerms:
         per frame)."""
         return np.bincount(self._attached_frames(), weights=values, minlength=self.n_frames)
 
+    @property
+    def _held_sight(self) -> tuple | None:
+        """The ``sight`` argument of the body's methods with the held offsets (None without a viewpoint)."""
+        return None if self._sight is None else (*self._sight, self._sight_offsets)
+
     def costs(self, global_poses: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
         """F_t/N_t (T_b,) of every frame re-attached at the poses, outliers charged C²
-        (:meth:`BodyModel.attached_costs`); the attachment kept under ``key`` for :meth:`reattach`."""
+        (:meth:`BodyModel.attached_costs`); the attachment (and the sight offsets found with it) kept under
+        ``key`` for :meth:`reattach`."""
         self._pose(global_poses, angles)
+        offsets = None if self._sight is None else np.empty(len(self.frames.points))
         costs, attachments = self.body.attached_costs(global_poses, angles, self.frames, self.max_distance_m,
-                                                          self._sight)
+                                                      self._sight, offsets)
         while len(self._merits) >= MERIT_MEMORY:
             self._merits.pop(next(iter(self._merits)))
-        self._merits[key] = (np.concatenate(attachments) if attachments else np.zeros(0, dtype=int)).astype(np.int8)
+        attachment = np.concatenate(attachments) if attachments else np.zeros(0, dtype=int)
+        self._merits[key] = (attachment.astype(np.int8), offsets)
         return costs
 
     def reattach(self, global_poses: np.ndarray, angles: np.ndarray, key: int | None = None) -> None:
@@ -215,7 +226,9 @@ class FrameTerms:
         rot, pos = self.body.bone_frames_many(global_poses, angles)
         known = self._merits.get(key) if key is not None else None
         if known is not None:
-            self.attachment[:] = known
+            self.attachment[:], offsets = known
+            if offsets is not None:
+                self._sight_offsets[:] = offsets
             self._last_rot[:], self._last_pos[:], self._attached[:] = rot, pos, True
             return
         moved = np.max(np.linalg.norm(pos - self._last_pos, axis=2)
@@ -225,10 +238,13 @@ class FrameTerms:
             return
         counts = self._outline.cloud_counts[todo]  # a frame's cloud comes first, its outline points after
         rows = np.arange(int(counts.sum())) + np.repeat(self.frames.starts[todo] - (np.cumsum(counts) - counts), counts)
-        self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo],
-                                                        FramePoints(self.frames.points[rows], counts),
+        points = FramePoints(self.frames.points[rows], counts)
+        self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo], points,
                                                         max_distance_m=self.max_distance_m,
                                                         prefer_inside=self._sight is not None)
+        if self._sight is not None:  # the clouds' rows: all along their lines of sight
+            self._sight_offsets[rows] = self.body.sight_offsets_frames(
+                global_poses[todo], angles[todo], points, self.attachment[rows], (self._sight[0], self._sight[1][rows]))
         self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
 
     def _attach_outline(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
@@ -246,10 +262,18 @@ class FrameTerms:
         out): what a problem's own point list lines up with."""
         return self.attachment[~self._outline.is_outline] if len(self._outline.rows) else self.attachment
 
+    @property
+    def cloud_sight_offsets(self) -> np.ndarray | None:
+        """The held sight offsets (N_clouds,) of the clouds' points, as :attr:`cloud_attachment`; None without
+        a viewpoint."""
+        if self._sight_offsets is None:
+            return None
+        return self._sight_offsets[~self._outline.is_outline] if len(self._outline.rows) else self._sight_offsets
+
     def sums(self, global_poses: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Σ_i r_i² over each frame's attached points (Eq. 4, unscaled) and n_t, both (T_b,)."""
         self._pose(global_poses, angles)
-        r = self.body.residuals_frames(global_poses, angles, self.frames, self.attachment, self._sight)
+        r = self.body.residuals_frames(global_poses, angles, self.frames, self.attachment, self._held_sight)
         return self._per_frame(r * r), self.attached_counts()
 
     def normal(self, global_poses: np.ndarray, angles: np.ndarray, dtheta: np.ndarray | None = None
@@ -260,7 +284,8 @@ class FrameTerms:
         (T_b, ndof, 1 + m), over (G_t, μ_t, α) by the chain rule of Eq. 9 (q = 7 + m, the batch fit)."""
         self._pose(global_poses, angles)
         r, twists, moments, weighted = self.body.normal_statistics_frames(global_poses, angles, self.frames,
-                                                                          self.attachment, self.dofs, self._sight)
+                                                                          self.attachment, self.dofs,
+                                                                          self._held_sight)
         if dtheta is not None:
             dtheta = np.ascontiguousarray(dtheta)  # the same kernel (and rounding) whoever calls
             chain = np.empty(twists.shape[:3] + (6 + dtheta.shape[2],))  # E_b ∂(G, θ)/∂(G_t, μ_t, α)
@@ -311,6 +336,10 @@ def _normal(block: slice, terms: FrameTerms, g: np.ndarray, angles: np.ndarray, 
 
 def _attachment(block: slice, terms: FrameTerms) -> np.ndarray:
     return terms.cloud_attachment
+
+
+def _sight_offsets(block: slice, terms: FrameTerms) -> np.ndarray | None:
+    return terms.cloud_sight_offsets
 
 
 def _nothing(block: slice, terms: FrameTerms) -> None:
@@ -396,6 +425,16 @@ class FrameBlocks:
             return np.zeros(0, dtype=np.intp)
         attachments = self._run(_attachment)
         return self.here.cloud_attachment if len(self.blocks) == 1 else join_blocks(attachments)
+
+    def sight_offsets(self) -> np.ndarray | None:
+        """The held sight offsets of every cloud point (N,), as :meth:`attachment` (None without a
+        ``sight_origin``)."""
+        if self.sight_origin is None:
+            return None
+        if not self.blocks:
+            return np.zeros(0)
+        offsets = self._run(_sight_offsets)
+        return self.here.cloud_sight_offsets if len(self.blocks) == 1 else join_blocks(offsets)
 
     def close(self) -> None:
         """Free the blocks (here and in the workers)."""

@@ -223,7 +223,7 @@ class _HeldFrames:
         problem has a ``sight_origin``, as the blocks measure it)."""
         g, angles = self._poses(x)
         return _point_residuals(self.body, g, angles, self._points, self._terms.attachment(), self.frame_weights,
-                                self._prior_residuals(x), self._terms.sight_origin)
+                                self._prior_residuals(x), self._terms.sight_origin, self._terms.sight_offsets())
 
     def reduced_residuals(self, x: np.ndarray) -> np.ndarray:
         """A vector of the norm of :meth:`residuals`: per frame √(w_t/n_t · Σ_i r_i²) (T,), then the prior
@@ -604,11 +604,13 @@ def _reduced(squares: np.ndarray, scales: np.ndarray, prior_residuals: np.ndarra
 
 def _point_residuals(body: BodyModel, g: np.ndarray, angles: np.ndarray, points: FramePoints, attachment: np.ndarray,
                      frame_weights: np.ndarray | None, prior_residuals: np.ndarray,
-                     sight_origin: np.ndarray | None = None) -> np.ndarray:
+                     sight_origin: np.ndarray | None = None, sight_offsets: np.ndarray | None = None) -> np.ndarray:
     """[√(w_t/n_t)·(f − C) of every attached point (Eq. 4), frame after frame, prior residuals]; with
-    ``sight_origin``, every point's residual along its line of sight from there instead."""
+    ``sight_origin``, every point's residual along its line of sight from there instead, against its held
+    ``sight_offsets`` (N,) (tracking.body.BodyModel.sight_bias)."""
     counts = np.bincount(points.frame[attachment >= 0], minlength=len(points.counts))
-    sight = None if sight_origin is None else (sight_origin, np.ones(len(points.points), dtype=bool))
+    sight = (None if sight_origin is None
+             else (sight_origin, np.ones(len(points.points), dtype=bool), sight_offsets))
     r = body.residuals_frames(g, angles, points, attachment, sight)
     return np.concatenate([r * np.repeat(_frame_scales(counts, frame_weights), counts), prior_residuals])
 

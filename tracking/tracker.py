@@ -60,7 +60,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from stereo.errors import InputError
-from tracking.body import BodyModel, BodyShape
+from tracking.body import BodyModel, BodyShape, FramePoints, fit_sight_bias
 from tracking.frame_terms import Outlines, SequenceSlice
 from tracking.hinges import Hinge, model_hinges
 from tracking.motion_model import MotionModel
@@ -162,6 +162,14 @@ class TrackerOptions:
     # (robustness) 21.6 → 21.0; p = 4 (the variances' own ratio) 20.88 on average. Held within [1/4, 4] of their
     # mean (RANGE_WEIGHT_SPAN)
     range_weight_power: float = 2.0
+    # the clouds' range bias by the skin's obliquity to the line of sight, found from the batch fit's residuals
+    # along the sight (sight_bias_of) and taken out in the refinement (BodyModel.sight_bias); needs the viewpoint
+    # and residual_along_sight. Nine sequences × seeds 0, 1 (session 14): mean lower-body MPJPE 17.90 / 17.56 →
+    # 17.61 / 17.11 mm, knee 3.19 / 3.28 → 3.21 / 3.28° (the treadmill 15.0 / 14.1 → 13.0 / 12.8 mm, knee 3.36 /
+    # 3.06 → 3.10 / 2.90°); the robustness sweep 13.99 → 13.56 mm, knee 2.60 → 2.58°, 32 rows better, 5 worse
+    # (JPEG 40 16.6 → 17.2 mm). Found after the steady pass and taken out from the proportions fit on, it was
+    # smaller (the treadmill's +8 mm at cos 0.35 against +17) and gave 17.91 / 17.21 mm
+    range_bias_by_obliquity: bool = True
 
 
 @dataclass(frozen=True)
@@ -772,6 +780,11 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
                                    sight_origin=sight, range_noise=noise)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
+    if sight is not None and options.range_bias_by_obliquity:
+        bias = sight_bias_of(body, clouds, g, model.joint_angles(theta, body.skeleton), init.lost, sight, options)
+        body = body.with_sight_bias(bias)
+        if bias is not None:
+            log.info("range bias by obliquity: %s mm at cos %s", np.round(bias[1] * 1000, 1), np.round(bias[0], 2))
     if options.refine_stiffness > 0:
         clock = time.perf_counter()
         # the refinement with the shape's own sharpness: softened for noisy clouds, the batch fit is centred
@@ -786,6 +799,27 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
     activity = tuple(str(a) for a in model.classify(_style_between_windows(alpha, options)))
     return assemble_track(body, clouds, g, mu, alpha, activity, angles, init.lost, "deterministic-" + options.style,
                           iterations, timings, options, fps, init)
+
+
+def sight_bias_of(body: BodyModel, clouds: list[np.ndarray], global_poses: np.ndarray, joint_angles: np.ndarray,
+                  lost: np.ndarray, sight: np.ndarray, options: TrackerOptions) -> tuple[np.ndarray, np.ndarray] | None:
+    """The clouds' range bias by the skin's obliquity to the line of sight (:func:`tracking.body.fit_sight_bias`)
+    from their residuals along the sight from ``sight`` (3,) at a fit's poses (G (T, 6), Θ (T, J, 3)): the
+    frames found, :data:`PROPORTION_POINTS` points of each, attached as the batch fits attach them; None when
+    too few points cross the skin cleanly.
+
+    Beyond the paper. Stereo ranges skin seen obliquely too far: on the sample walk the points on skin at
+    |cos| 0.3–0.6 to the ray lie 10 mm behind it and those facing the camera 3 mm in front
+    (``benchmarks/depth_bias.py``), and the tracked body cannot follow (the treadmill's residuals after the
+    batch fit: +17 mm at cos 0.35, +8 mm at 0.65, against the truth's +19 and +4). Found from the sequence
+    itself, so another rig's or matcher's bias (or none) is found as it is."""
+    found = np.flatnonzero(~np.asarray(lost, dtype=bool) & (np.array([len(c) for c in clouds]) > 0))
+    if not len(found):
+        return None
+    frames = FramePoints.of(subsample([clouds[t] for t in found], PROPORTION_POINTS, options.seed + 9, found))
+    g, angles = global_poses[found], joint_angles[found]
+    attachment = body.attach_frames(g, angles, frames, max_distance_m=options.max_distance_m, prefer_inside=True)
+    return fit_sight_bias(*body.sight_residuals_frames(g, angles, frames, attachment, sight))
 
 
 def _style_between_windows(alpha: np.ndarray, options: TrackerOptions) -> np.ndarray:
@@ -1016,6 +1050,10 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
     settings["skeleton"] = "given" if options.skeleton is not None else "generic, scaled to the stature"
     settings["priors"] = dict(options.priors.__dict__)
     settings["field_sharpness_per_m"] = round(field_sharpness_for(options.range_noise_m), 3)  # the batch fit's
+    # the range bias by obliquity the refinement took out (sight_bias_of), or None
+    settings["range_bias_by_obliquity"] = (None if body.sight_bias is None else
+                                           {"cosine": [round(float(c), 3) for c in body.sight_bias[0]],
+                                            "offset_mm": [round(float(v) * 1000, 1) for v in body.sight_bias[1]]})
     if init is not None:
         settings["initialisation"] = {
             "stature_m": round(float(init.height_m), 4),

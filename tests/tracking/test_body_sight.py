@@ -5,7 +5,7 @@ points inside a part (``prefer_inside``)."""
 import numpy as np
 import pytest
 
-from tracking.body import RAY_MIN_COSINE, RAY_SATURATION, BodyModel, FramePoints
+from tracking.body import RAY_MIN_COSINE, RAY_SATURATION, BodyModel, FramePoints, fit_sight_bias
 from tracking.bvh import read_bvh
 from tracking.frame_terms import moment_normal
 from tracking.model_files import MOCAP_DIR
@@ -93,9 +93,16 @@ def test_normal_equations_match_finite_differences(posed):
     frames = FramePoints.of(clouds)
     along = np.ones(len(frames.points), dtype=bool)
     along[::5] = False   # some points keep f − C (outline points do)
-    rays = (origin, along)
-    costs, attachments = body.attached_costs(g, a, frames, 0.1, rays)   # as a merit evaluation attaches
+    # a range bias by obliquity (tracking.body.fit_sight_bias): the oblique skin's points measured from the
+    # skin moved back by up to 2 cm, each point's offset found with its attachment and held with it
+    body = body.with_sight_bias((np.array([0.35, 0.6, 0.95]), np.array([0.02, 0.008, 0.0])))
+    offsets = np.empty(len(frames.points))
+    costs, attachments = body.attached_costs(g, a, frames, 0.1, (origin, along), offsets)  # as a merit attaches
     att = np.concatenate(attachments)
+    np.testing.assert_array_equal(offsets, body.sight_offsets_frames(g, a, frames, att, (origin, along)))
+    assert np.all(offsets[~along] == 0.0) and np.all((offsets >= 0.0) & (offsets <= 0.02))
+    assert np.mean(offsets > 0.005) > 0.1   # skin seen obliquely is moved back
+    rays = (origin, along, offsets)
     dofs = body.relevant_dofs()
     r, twists, moments, weighted = body.normal_statistics_frames(g, a, frames, att, dofs, rays)
     np.testing.assert_array_equal(r, body.residuals_frames(g, a, frames, att, rays))
@@ -116,7 +123,7 @@ def test_normal_equations_match_finite_differences(posed):
         step[1, joint, axis] = eps
         fd = (half_cost(g, a + step) - half_cost(g, a - step)) / (2 * eps)
         assert fd == pytest.approx(jtr[1, 6 + j], rel=2e-3, abs=1e-3)
-    # the merit's costs are the same residuals (outliers charged C²)
+    # the merit's costs are the same residuals, against the same offsets (outliers charged C²)
     per_frame = np.bincount(frames.frame[att >= 0], weights=r * r, minlength=2)
     outliers = np.bincount(frames.frame[att < 0], minlength=2) * body.level ** 2
     np.testing.assert_allclose(costs, (per_frame + outliers) / frames.counts, rtol=1e-5)
@@ -161,3 +168,53 @@ def test_the_fallback_residual_is_bounded_like_the_ray_residual(posed):
     scale = body.level * RAY_SATURATION
     np.testing.assert_allclose(bounded, scale * np.tanh(np.array([-0.5, 0.0, 3.0, 50.0]) / scale))
     assert factor[1] == 1.0 and factor[3] < 1e-6
+
+
+def test_the_range_bias_is_found_from_the_residuals_and_moves_the_skin_back(posed):
+    # fit_sight_bias: the median residual by obliquity, less the frontal one; None without enough points
+    rng = np.random.default_rng(11)
+    cosines = rng.uniform(0.3, 1.0, 20000)
+    true_bias = 0.03 * (1.0 - cosines)            # oblique skin ranged too far, up to 2 cm
+    deltas = 0.004 + true_bias + rng.normal(0.0, 0.03, len(cosines))   # a common offset: the body's position
+    knots, values = fit_sight_bias(deltas, cosines)
+    assert len(knots) == 7 and values[-1] == 0.0
+    np.testing.assert_allclose(values, 0.03 * (1.0 - knots) - 0.03 * (1.0 - knots[-1]), atol=2.5e-3)
+    assert fit_sight_bias(deltas[:300], cosines[:300]) is None
+    # the residual is measured from the skin moved back by the bias at the crossing's obliquity
+    body, g, a, origin = posed
+    ray, t_skin, idx, table = _skin_along_rays(posed, 300, 5)
+    biased = body.with_sight_bias((np.array([0.3, 1.0]), np.array([0.02, 0.0])))
+    k = body.shape.field_sharpness_per_m
+    sat = RAY_SATURATION / k
+    x = origin + (t_skin + 0.01)[:, None] * ray    # 1 cm behind the skin
+    cosine, offsets = np.empty(len(x)), np.empty(len(x))
+    hit, r, _ = biased._ray_terms(x, idx, table, origin, False, cosine_out=cosine, offsets_out=offsets)
+    np.testing.assert_allclose(offsets[hit], np.interp(cosine[hit], [0.3, 1.0], [0.02, 0.0]))
+    expected = body.level * k * sat * np.tanh((0.01 - offsets[hit]) / sat)
+    assert np.mean(np.abs(r[hit] - expected) < 1e-3 * body.level * k * sat) > 0.98
+    # held offsets replace the bias; none, the skin itself
+    held = biased._ray_terms(x, idx, table, origin, False, offsets=np.zeros(len(x)))[1]
+    np.testing.assert_array_equal(held, body._ray_terms(x, idx, table, origin, False)[1])
+
+
+def test_the_tracker_finds_a_range_bias_put_into_the_clouds(posed):
+    # skin seen from a camera, each point moved along its ray by 25 mm·(1 − cos) (oblique skin ranged too far,
+    # as stereo does) and by 1 cm of noise: sight_bias_of finds that bias from the residuals at the true poses,
+    # and finds none in the same clouds without it
+    from tracking.tracker import TrackerOptions, sight_bias_of
+
+    body, g, a, origin = posed
+    rng = np.random.default_rng(12)
+    for injected, expect in ((0.025, True), (0.0, False)):
+        clouds = []
+        for t in range(2):
+            pts, part, ray = _facing_skin(body, g[t], a[t], origin, 3000, rng)
+            _, grad = body.field_and_gradient(g[t], a[t], pts, part)
+            cosine = np.sum(grad * ray, axis=1) / np.linalg.norm(grad, axis=1)
+            shift = injected * (1.0 - cosine) + rng.normal(0.0, 0.01, len(pts))
+            clouds.append(pts + shift[:, None] * ray)
+        bias = sight_bias_of(body, clouds, g, a, np.zeros(2, dtype=bool), origin, TrackerOptions())
+        knots, values = bias
+        truth = injected * (1.0 - knots) - injected * (1.0 - knots[-1])
+        np.testing.assert_allclose(values, truth, atol=2.5e-3)
+        assert (values[0] > 0.005) == expect   # the first bin: skin at cos ≈ 0.55 (_facing_skin keeps > 0.5)
