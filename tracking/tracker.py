@@ -780,13 +780,14 @@ def _track_with_model(clouds: list[np.ndarray], fps: float, model: MotionModel, 
                                    sight_origin=sight, range_noise=noise)
     timings["batch"] = time.perf_counter() - clock
     theta = model.theta(mu, alpha)
-    if sight is not None and options.range_bias_by_obliquity:
-        bias = sight_bias_of(body, clouds, g, model.joint_angles(theta, body.skeleton), init.lost, sight, options)
-        body = body.with_sight_bias(bias)
-        if bias is not None:
-            log.info("range bias by obliquity: %s mm at cos %s", np.round(bias[1] * 1000, 1), np.round(bias[0], 2))
     if options.refine_stiffness > 0:
         clock = time.perf_counter()
+        if sight is not None and options.range_bias_by_obliquity:
+            bias = sight_bias_of(body, clouds, g, model.joint_angles(theta, body.skeleton), init.lost, sight, options)
+            body = body.with_sight_bias(bias)
+            if bias is not None:
+                log.info("range bias by obliquity: %s mm at cos %s", np.round(bias[1] * 1000, 1),
+                         np.round(bias[0], 2))
         # the refinement with the shape's own sharpness: softened for noisy clouds, the batch fit is centred
         # in the noise; from there, the sharp field's pull on each angle (the corrections tied between
         # neighbouring frames) is worth more than its bias (three seeds: the sample run 47.1 → 44.9 mm,
@@ -811,8 +812,8 @@ def sight_bias_of(body: BodyModel, clouds: list[np.ndarray], global_poses: np.nd
     Beyond the paper. Stereo ranges skin seen obliquely too far: on the sample walk the points on skin at
     |cos| 0.3–0.6 to the ray lie 10 mm behind it and those facing the camera 3 mm in front
     (``benchmarks/depth_bias.py``), and the tracked body cannot follow (the treadmill's residuals after the
-    batch fit: +17 mm at cos 0.35, +8 mm at 0.65, against the truth's +19 and +4). Found from the sequence
-    itself, so another rig's or matcher's bias (or none) is found as it is."""
+    batch fit: +17 mm at cos 0.35, +8 mm at 0.65; the truth's +20 at 0.2–0.4, +4 at 0.6–0.8). Found from the
+    sequence itself, so another rig's or matcher's bias (or none) is found as it is."""
     found = np.flatnonzero(~np.asarray(lost, dtype=bool) & (np.array([len(c) for c in clouds]) > 0))
     if not len(found):
         return None
@@ -1050,7 +1051,7 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
     settings["skeleton"] = "given" if options.skeleton is not None else "generic, scaled to the stature"
     settings["priors"] = dict(options.priors.__dict__)
     settings["field_sharpness_per_m"] = round(field_sharpness_for(options.range_noise_m), 3)  # the batch fit's
-    # the range bias by obliquity the refinement took out (sight_bias_of), or None
+    # the range bias by obliquity the refinement took out (sight_bias_of), or None (none found, or no refinement)
     settings["range_bias_by_obliquity"] = (None if body.sight_bias is None else
                                            {"cosine": [round(float(c), 3) for c in body.sight_bias[0]],
                                             "offset_mm": [round(float(v) * 1000, 1) for v in body.sight_bias[1]]})
