@@ -1052,9 +1052,9 @@ def assemble_track(body, clouds, g, mu, alpha, activity, angles, lost, method, i
     settings["priors"] = dict(options.priors.__dict__)
     settings["field_sharpness_per_m"] = round(field_sharpness_for(options.range_noise_m), 3)  # the batch fit's
     # the range bias by obliquity the refinement took out (sight_bias_of), or None (none found, or no refinement)
-    settings["range_bias_by_obliquity"] = (None if body.sight_bias is None else
-                                           {"cosine": [round(float(c), 3) for c in body.sight_bias[0]],
-                                            "offset_mm": [round(float(v) * 1000, 1) for v in body.sight_bias[1]]})
+    settings["range_bias_found"] = (None if body.sight_bias is None else
+                                    {"cosine": [round(float(c), 3) for c in body.sight_bias[0]],
+                                     "offset_mm": [round(float(v) * 1000, 1) for v in body.sight_bias[1]]})
     if init is not None:
         settings["initialisation"] = {
             "stature_m": round(float(init.height_m), 4),

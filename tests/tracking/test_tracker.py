@@ -36,7 +36,7 @@ def test_tracks_a_walk_within_tolerance(walk):
     assert max(track.iterations.values()) <= 15
     assert track.settings["initialisation"]["heading_from"] == "the direction of travel"
     # these clouds' noise does not depend on the skin's obliquity: the range bias found is a few mm at most
-    bias = track.settings["range_bias_by_obliquity"]
+    bias = track.settings["range_bias_found"]
     assert bias is not None and max(abs(v) for v in bias["offset_mm"]) < 5.0, bias
 
 
