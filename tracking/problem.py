@@ -445,7 +445,8 @@ class SequenceRefineProblem(_HeldFrames):
     x = [G (T·6), θ (T·ndof)]. Residuals: each frame's points (Eq. 4, scaled by 1/√n_t as above);
     ``stiffness``·(θ_t − Θ_t) (Θ_t = Θ(μ_t, α_t) from the batch fit, held); ``smoothness``·(δ_{t+1} − δ_t)
     with δ_t = θ_t − Θ_t — the corrections to the motion model change slowly, so frame-to-frame stereo
-    noise is not fitted —; the second differences of G as in :class:`SequenceProblem`; and, with
+    noise is not fitted —, ``hinge_smoothness`` instead for the DOFs of ``hinges`` (None: ``smoothness``);
+    the second differences of G as in :class:`SequenceProblem`; and, with
     ``hinge_weight`` w > 0, w·(R(θ_t) h − h) for each of ``hinges`` (the model's hinge joints, the knees:
     :func:`tracking.hinges.model_hinges`), linearised at Θ_t, so that the corrections turn them about their
     axis only. The normal equations are sparse (each frame's data block is (6 + ndof)², the priors couple
@@ -458,14 +459,15 @@ class SequenceRefineProblem(_HeldFrames):
                  frame_weights: np.ndarray | None = None, pool: FramePool | None = None,
                  source: SequenceSlice | None = None, outlines: Outlines | None = None,
                  sight_origin: np.ndarray | None = None, range_noise_m: np.ndarray | None = None,
-                 hinges: tuple[Hinge, ...] = (), hinge_weight: float = 0.0) -> None:
+                 hinges: tuple[Hinge, ...] = (), hinge_weight: float = 0.0,
+                 hinge_smoothness: float | None = None) -> None:
         self.body = body
         self.frame_weights = None if frame_weights is None else np.asarray(frame_weights, dtype=float)
         self.model = model
         self.clouds = [np.asarray(c, dtype=float) for c in clouds]
         self.n_frames = len(clouds)
         self.theta_model = np.asarray(theta_model, dtype=float)
-        self.hinges, self.hinge_weight = hinges, hinge_weight
+        self.hinges, self.hinge_weight, self.hinge_smoothness = hinges, hinge_weight, hinge_smoothness
         self.n_dofs = self.theta_model.shape[1]
         self.dofs = model_dofs(model, body.skeleton)
         self.max_distance_m = max_distance_m
@@ -507,9 +509,13 @@ class SequenceRefineProblem(_HeldFrames):
         blocks = [sp.hstack([zeros_g, stiffness * sp.eye(t * k)])]
         offsets = [stiffness * self.theta_model.ravel()]
         if t >= 2:
-            d1 = sp.kron(sp.diags([-np.ones(t - 1), np.ones(t - 1)], [0, 1], shape=(t - 1, t)), sp.eye(k))
-            blocks.append(sp.hstack([sp.csr_matrix(((t - 1) * k, 6 * t)), smoothness * d1]))
-            offsets.append(smoothness * (d1 @ self.theta_model.ravel()))
+            weights = np.full(k, float(smoothness))  # per DOF: the hinge joints' at their own
+            if self.hinge_smoothness is not None:
+                for hinge in self.hinges:
+                    weights[np.asarray(hinge.columns)] = self.hinge_smoothness
+            d1 = sp.kron(sp.diags([-np.ones(t - 1), np.ones(t - 1)], [0, 1], shape=(t - 1, t)), sp.diags(weights))
+            blocks.append(sp.hstack([sp.csr_matrix(((t - 1) * k, 6 * t)), d1]))
+            offsets.append(d1 @ self.theta_model.ravel())
         if t >= 3:
             blocks.append(sp.hstack([_root_acceleration_rows(pw, t, self._sight_directions, self.range_noise_m),
                                      sp.csr_matrix((6 * (t - 2), t * k))]))

@@ -122,6 +122,13 @@ class TrackerOptions:
     fit_proportions: bool = True           # fit segment lengths to the sequence (tracking.proportions)
     refine_stiffness: float = 0.1          # final refinement of all angles about Θ(μ_t, α_t); 0 = off
     refine_smoothness: float = 0.5         # … and of the corrections θ_t − Θ_t between neighbouring frames
+    # … and of the hinge joints' corrections (the knees, tracking.hinges): their flexion changes fastest in a
+    # gait cycle, and so do the motion model's errors in it. Nine sequences × seeds 0, 1 (session 14): mean
+    # lower-body MPJPE 17.61 / 17.11 → 17.53 / 16.99 mm, knee 3.21 / 3.28 → 3.00 / 3.11° (the treadmill's knee
+    # 3.10 / 2.90 → 3.00 / 2.68°, the capsule walk's 3.23 / 3.18 → 2.99 / 3.13°); the robustness sweep 13.56 →
+    # 13.35 mm, knee 2.58 → 2.19°, 34 rows better, 5 worse. 0.1: 17.56 mm, knee 3.11°; 0: 17.50 mm, 3.17°; 0.35:
+    # 17.49 mm, 3.08° (seed 0); all DOFs at 0.25: 17.99 mm, 3.04°, at 1: 17.94 mm, 3.66°
+    refine_hinge_smoothness: float = 0.25
     # … and the refinement's pull (per radian off the axis) keeping the knees turning about their axis
     # (tracking.hinges); 0 = off, also in the proportions fit (which holds its free poses there at its own
     # weight, tracking.proportions). Without it the corrections turned the knees 2–5° RMS off their axis. Nine
@@ -947,7 +954,8 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
     """Step 4 (beyond the paper): every frame's G_t and every model DOF refined about the motion model's pose.
 
     Minimises Σ_t F_t + κ‖θ_t − Θ_t‖² + λ‖δ_{t+1} − δ_t‖² (δ_t = θ_t − Θ_t, Θ_t = Θ(μ_t, α_t) held; κ =
-    ``refine_stiffness``², λ = ``refine_smoothness``², per radian²) over chunks of frames
+    ``refine_stiffness``², λ = ``refine_smoothness``², ``refine_hinge_smoothness``² for the hinge joints' DOFs,
+    per radian²) over chunks of frames
     (:class:`SequenceRefineProblem`), started from the batch solution, so the PCA space no longer caps the
     accuracy (e.g. ankle flexion, style details) while the motion model still holds the legs where the data
     is ambiguous and the corrections change smoothly from frame to frame. Returns G (T, 6), θ (T, ndof),
@@ -966,6 +974,7 @@ def refine_frames(body: BodyModel, model: MotionModel, clouds: list[np.ndarray],
         with SequenceRefineProblem(body, model, clouds[sl], theta[sl], stiffness=options.refine_stiffness,
                                    smoothness=options.refine_smoothness, priors=options.priors,
                                    hinges=hinges, hinge_weight=options.hinge_weight,
+                                   hinge_smoothness=options.refine_hinge_smoothness,
                                    max_distance_m=options.max_distance_m,
                                    frame_weights=_frame_weights(options, len(clouds), sl), pool=pool,
                                    source=SequenceSlice(sequence, start, outlines),

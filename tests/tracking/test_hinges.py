@@ -80,3 +80,32 @@ def test_refinement_keeps_the_knees_on_their_axis():
         lower[weight] = evaluate(track.joint_positions, track.skeleton.names, truth, names).mpjpe_lower
     assert off[3.0] < 0.5 < off[0.0], off          # 0.14° against 3.16° when written
     assert lower[3.0] < lower[0.0] + 0.002, lower  # 12.7 against 12.5 mm
+
+
+def test_the_refinement_smooths_the_hinges_corrections_at_their_own_weight():
+    # the knees' corrections θ_t − Θ_t are tied between neighbouring frames at hinge_smoothness, the others at
+    # smoothness: the prior matrix's entries in a knee column and in a hip column of an inner frame
+    from tracking.body import BodyModel
+    from tracking.problem import SequenceRefineProblem
+
+    model = load_motion_model("multi")
+    skeleton = generic_skeleton(1.75)
+    hinges = model_hinges(model, skeleton)
+    t = 4
+    theta = model.theta(np.linspace(0.0, 0.3, t), np.zeros((t, model.n_components)))
+    clouds = [np.zeros((0, 3))] * t
+    problem = SequenceRefineProblem(BodyModel(skeleton), model, clouds, theta, stiffness=0.1, smoothness=0.5,
+                                    hinges=hinges, hinge_weight=3.0, hinge_smoothness=0.2)
+    knee = int(hinges[0].columns[0])
+    hip = next(i for i, j in enumerate(model.dof_joints) if j == "LeftUpLeg")
+    k = model.n_dofs
+    prior = problem._prior_matrix.tocsc()
+
+    def smoothness_entries(column):
+        # the smoothness rows follow the stiffness rows (t·k of them); frame 1 has two neighbours
+        values = prior[t * k:t * k + (t - 1) * k, 6 * t + k + column].toarray().ravel()
+        return sorted(float(v) for v in np.round(values[values != 0.0], 9))
+
+    assert smoothness_entries(knee) == [-0.2, 0.2]
+    assert smoothness_entries(hip) == [-0.5, 0.5]
+    problem.close()
