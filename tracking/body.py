@@ -859,7 +859,7 @@ class BodyModel:
             sel = np.flatnonzero(sight[1] & (part >= 0))
             if len(sel):
                 rot, pos, _, _ = self._kinematics_frames(g, a)
-                offsets = np.zeros(len(sel))
+                offsets = None if offsets_out is None else np.zeros(len(sel))
                 r[sel] = self._along_sight(frames.points[sel], self._prim_columns(part[sel], frames.frame[sel]),
                                            self._field_table(rot, pos), sight[0], r[sel], offsets_out=offsets)
                 if offsets_out is not None:

@@ -157,9 +157,10 @@ class FrameTerms:
         self._merits: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
         # the clouds' points measured along their lines of sight from sight_origin (BodyModel._ray_terms), each
         # against the skin moved back by the body's range bias (BodyModel.sight_bias) as found with its
-        # attachment, and held with it
+        # attachment, and held with it (None without a bias: nothing to hold)
         self._sight = self._outline.sight(sight_origin)
-        self._sight_offsets = None if self._sight is None else np.zeros(len(self.frames.points))
+        self._sight_offsets = (None if self._sight is None or body.sight_bias is None
+                               else np.zeros(len(self.frames.points)))
 
     def _pose(self, global_poses: np.ndarray, angles: np.ndarray) -> None:
         """The block's kinematics at these poses, every pose by the one vectorised pass
@@ -190,7 +191,8 @@ class FrameTerms:
 
     @property
     def _held_sight(self) -> tuple | None:
-        """The ``sight`` argument of the body's methods with the held offsets (None without a viewpoint)."""
+        """The ``sight`` argument of the body's methods with the held offsets, if any (None without a
+        viewpoint)."""
         return None if self._sight is None else (*self._sight, self._sight_offsets)
 
     def costs(self, global_poses: np.ndarray, angles: np.ndarray, key: int) -> np.ndarray:
@@ -198,7 +200,7 @@ class FrameTerms:
         (:meth:`BodyModel.attached_costs`); the attachment (and the sight offsets found with it) kept under
         ``key`` for :meth:`reattach`."""
         self._pose(global_poses, angles)
-        offsets = None if self._sight is None else np.empty(len(self.frames.points))
+        offsets = None if self._sight_offsets is None else np.empty(len(self.frames.points))
         costs, attachments = self.body.attached_costs(global_poses, angles, self.frames, self.max_distance_m,
                                                       self._sight, offsets)
         while len(self._merits) >= MERIT_MEMORY:
@@ -242,7 +244,7 @@ class FrameTerms:
         self.attachment[rows] = self.body.attach_frames(global_poses[todo], angles[todo], points,
                                                         max_distance_m=self.max_distance_m,
                                                         prefer_inside=self._sight is not None)
-        if self._sight is not None:  # the clouds' rows: all along their lines of sight
+        if self._sight_offsets is not None:  # the clouds' rows: all along their lines of sight
             self._sight_offsets[rows] = self.body.sight_offsets_frames(
                 global_poses[todo], angles[todo], points, self.attachment[rows], (self._sight[0], self._sight[1][rows]))
         self._last_rot[todo], self._last_pos[todo], self._attached[todo] = rot[todo], pos[todo], True
@@ -265,7 +267,7 @@ class FrameTerms:
     @property
     def cloud_sight_offsets(self) -> np.ndarray | None:
         """The held sight offsets (N_clouds,) of the clouds' points, as :attr:`cloud_attachment`; None without
-        a viewpoint."""
+        a viewpoint or a range bias."""
         if self._sight_offsets is None:
             return None
         return self._sight_offsets[~self._outline.is_outline] if len(self._outline.rows) else self._sight_offsets
@@ -368,6 +370,7 @@ class FrameBlocks:
         self.pool = pool if pool is not None else FramePool(workers=0)
         self.counts = np.array([len(c) for c in clouds], dtype=np.intp)
         self.sight_origin = None if sight_origin is None else np.asarray(sight_origin, dtype=float).reshape(3)
+        self._biased = body.sight_bias is not None  # its blocks hold sight offsets (FrameTerms)
         self.blocks = split_frames(self.counts, self.pool.parts)
         self._open = True
         self._pending: tuple | None = None  # a re-attachment not yet sent (reattach)
@@ -428,8 +431,8 @@ class FrameBlocks:
 
     def sight_offsets(self) -> np.ndarray | None:
         """The held sight offsets of every cloud point (N,), as :meth:`attachment` (None without a
-        ``sight_origin``)."""
-        if self.sight_origin is None:
+        ``sight_origin`` or without a range bias on the body)."""
+        if self.sight_origin is None or not self._biased:
             return None
         if not self.blocks:
             return np.zeros(0)

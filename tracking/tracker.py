@@ -821,7 +821,7 @@ def sight_bias_of(body: BodyModel, clouds: list[np.ndarray], global_poses: np.nd
     (``benchmarks/depth_bias.py``), and the tracked body cannot follow (the treadmill's residuals after the
     batch fit: +17 mm at cos 0.35, +8 mm at 0.65; the truth's +20 at 0.2–0.4, +4 at 0.6–0.8). Found from the
     sequence itself, so another rig's or matcher's bias (or none) is found as it is."""
-    found = np.flatnonzero(~np.asarray(lost, dtype=bool) & (np.array([len(c) for c in clouds]) > 0))
+    found = np.flatnonzero(_found(clouds, lost))
     if not len(found):
         return None
     frames = FramePoints.of(subsample([clouds[t] for t in found], PROPORTION_POINTS, options.seed + 9, found))
