@@ -127,7 +127,8 @@ class TrackerOptions:
     # lower-body MPJPE 17.61 / 17.11 → 17.53 / 16.99 mm, knee 3.21 / 3.28 → 3.00 / 3.11° (the treadmill's knee
     # 3.10 / 2.90 → 3.00 / 2.68°, the capsule walk's 3.23 / 3.18 → 2.99 / 3.13°); the robustness sweep 13.56 →
     # 13.35 mm, knee 2.58 → 2.19°, 34 rows better, 5 worse. 0.1: 17.56 mm, knee 3.11°; 0: 17.50 mm, 3.17°; 0.35:
-    # 17.49 mm, 3.08° (seed 0); all DOFs at 0.25: 17.99 mm, 3.04°, at 1: 17.94 mm, 3.66°
+    # 17.49 mm, 3.08° (seed 0); all DOFs at 0.25: 17.99 mm, 3.04°, at 1: 17.94 mm, 3.66°. The hinges are found
+    # only while hinge_weight > 0 (_hinges), so hinge_weight 0 ties the knees at refine_smoothness too
     refine_hinge_smoothness: float = 0.25
     # … and the refinement's pull (per radian off the axis) keeping the knees turning about their axis
     # (tracking.hinges); 0 = off, also in the proportions fit (which holds its free poses there at its own
