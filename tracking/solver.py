@@ -13,12 +13,16 @@ attachment of data points to body parts (Eq. 3) changes with the pose, an option
 hook re-attaches after every accepted step; the next cost is then measured with the new attachment.
 Converged when the relative decrease of the cost or the relative step is below tolerance.
 
-With a ``merit(x)`` (the problem's true objective, its points re-attached at ``x``), an accepted step is
-then lengthened (2δ, 4δ, … up to ``max_extrapolation``·δ, starting from the previous step's lengthening,
-see ``_lengthen``) while the merit keeps decreasing: the
+With a ``merit(x)`` (the problem's true objective, its points re-attached at ``x``), the merit decides
+instead: the step is lengthened (2δ, 4δ, … up to ``max_extrapolation``·δ, starting from the previous
+step's lengthening, see ``_lengthen``) while the merit keeps decreasing, and accepted when the merit there
+is below the merit at x (else λ ← 4λ); the convergence test takes the merit's relative decrease. The
 attachment moves with the pose, and the Gauss–Newton step of the fixed-attachment residuals undershoots —
-points far outside the skin sit where the field has flattened (f ≈ 0), barely pull, and without it the
-pose creeps towards them by one or two per cent of the cost per iteration.
+points far outside the skin sit where the field has flattened (f ≈ 0), barely pull, and without the
+lengthening the pose creeps towards them by one or two per cent of the cost per iteration. (Accepting by
+the fixed-attachment cost first, then lengthening by the merit, evaluated the data terms once more a step:
+over the nine sequences of ``benchmarks/tracking.py``, 139–143 → 112–113 ms a frame with the same accuracy,
+benchmarks/README.md, session 15.) ``residuals`` is then not called.
 """
 
 from __future__ import annotations
@@ -136,11 +140,12 @@ def levenberg_marquardt(
     extrapolate_from_last: bool = False,
     band_order: np.ndarray | None = None,
 ) -> Result:
-    """Minimise ½‖r(x)‖² from ``x0`` (n,). See the module docstring for the method.
+    """Minimise ½‖r(x)‖² from ``x0`` (n,); given ``merit(x)``, the merit, with r its surrogate of fixed
+    attachment (the module docstring).
 
     ``normal_equations(x) -> (r, JᵀJ, Jᵀr)`` may replace ``residuals_and_jacobian`` for problems that
-    assemble the normal equations block by block without forming J. ``merit(x)``: see the module
-    docstring; ``extrapolate_from_last``: start each lengthening from the previous step's (else from 1),
+    assemble the normal equations block by block without forming J. ``merit``: evaluated at x0 first, then
+    at each trial step; ``extrapolate_from_last``: start each lengthening from the previous step's (else from 1),
     and try doubling it only every other step or after a step whose lengthening grew.
     ``band_order``: a permutation of the unknowns that makes a sparse JᵀJ banded (e.g. frame by frame):
     the steps are then solved by a banded Cholesky instead of a general sparse LU.
@@ -172,13 +177,23 @@ def levenberg_marquardt(
             status, message = -1, "non-finite gradient"
             break
         accepted = False
+        if merit is not None and merit_x is None:
+            merit_x = merit(x)
+            nfev += 1
+        grow = not extrapolate_from_last or iteration % 2 == 1 or grew
         for _ in range(max_retries):
             step = _solve(jtj, g, damping, band_order)
-            x_new = x + step
-            r_new = residuals(x_new)
-            nfev += 1
-            cost_new = 0.5 * float(r_new @ r_new)
-            if np.isfinite(cost_new) and cost_new < cost:
+            if merit is None:
+                x_new = x + step
+                r_new = residuals(x_new)
+                nfev += 1
+                reference, value = cost, 0.5 * float(r_new @ r_new)
+            else:
+                reference = merit_x
+                x_new, scale_new, value, nfev = _lengthen(merit, x, step, max_extrapolation,
+                                                          scale if extrapolate_from_last else 1.0, merit_x, nfev,
+                                                          grow)
+            if np.isfinite(value) and value < reference:
                 accepted = True
                 break
             damping *= 4.0
@@ -186,12 +201,9 @@ def levenberg_marquardt(
             status, message = 2, "no decrease along the damped step (at a minimum)"
             break
         if merit is not None:
-            previous = scale
-            grow = not extrapolate_from_last or iteration % 2 == 1 or grew
-            x_new, scale, merit_x, nfev = _lengthen(merit, x, step, max_extrapolation,
-                                                    scale if extrapolate_from_last else 1.0, merit_x, nfev, grow)
-            grew = scale > previous
-        decrease = (cost - cost_new) / max(cost, 1e-300)
+            grew = scale_new > scale
+            scale, merit_x = scale_new, value
+        decrease = (reference - value) / max(reference, 1e-300)
         small_step = np.linalg.norm(x_new - x) <= xtol * (np.linalg.norm(x) + xtol)
         x = x_new
         damping = max(damping / 4.0, 1e-9)

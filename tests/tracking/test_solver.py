@@ -66,9 +66,35 @@ def test_merit_lengthens_a_short_step_while_it_keeps_decreasing():
     plain = levenberg_marquardt(residuals, both, np.zeros(1), max_iterations=1)
     longer = levenberg_marquardt(residuals, both, np.zeros(1), max_iterations=1, merit=merit)
     assert plain.x[0] == pytest.approx(0.5, rel=1e-2)
-    # 1δ, 2δ, 4δ, 8δ all decrease (x = 0.5, 1, 2, 4); 16δ is beyond max_extrapolation = 8
+    # the merit at x0, then 1δ, 2δ, 4δ, 8δ all decrease (x = 0.5, 1, 2, 4); 16δ is beyond max_extrapolation = 8
     assert longer.x[0] == pytest.approx(4.0, rel=1e-2)
-    assert calls == pytest.approx([0.5, 1.0, 2.0, 4.0], rel=1e-2)
+    assert calls == pytest.approx([0.0, 0.5, 1.0, 2.0, 4.0], rel=1e-2)
+
+
+def test_the_merit_decides_whether_a_step_is_taken():
+    # the surrogate residuals fall towards 5, the merit rises that way (its minimum is at −1): no step is
+    # taken, however damped, and the residuals are never evaluated
+    def residuals(x):
+        raise AssertionError("the residuals are not evaluated when a merit is given")
+
+    def both(x):
+        return 0.1 * (x - 5.0), np.array([[1.0]])
+
+    result = levenberg_marquardt(residuals, both, np.zeros(1), max_iterations=5,
+                                 merit=lambda x: float((x[0] + 1.0) ** 2))
+    assert result.x[0] == 0.0
+    assert result.status == 2
+
+
+def test_a_merit_step_converges_where_the_merit_stops_decreasing():
+    # surrogate and merit agree on the minimum at 1; the merit's relative decrease ends the fit
+    def both(x):
+        return x - 1.0, np.array([[1.0]])
+
+    result = levenberg_marquardt(lambda x: x - 1.0, both, np.zeros(1), max_iterations=20, ftol=1e-6,
+                                 merit=lambda x: float((x[0] - 1.0) ** 2) + 0.5)
+    assert result.x[0] == pytest.approx(1.0, abs=1e-3)
+    assert result.success
 
 
 def test_merit_stops_lengthening_where_it_rises():
