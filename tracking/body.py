@@ -1135,6 +1135,34 @@ class BodyModel:
             r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
         return r, j_global, j_dofs
 
+    def residuals_and_jacobian_frames(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
+                                      attachment: np.ndarray, dofs: list[tuple[int, int]],
+                                      sight: tuple[np.ndarray, np.ndarray] | None = None
+                                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`residuals_and_jacobian` of T frames at once (G (T, 6), Θ (T, J, 3), the points of ``frames``
+        with their attachment (N,)): r (n,) as :meth:`residuals_frames`, and each attached point's row of
+        J_global (n, 6) and J_dofs (n, K) with respect to its own frame's G_t and Θ_t[j, slot] for each (j,
+        slot) in ``dofs`` (analytic, Eq. 4 through forward kinematics); ``sight`` as in :meth:`attached_costs`
+        (the rows of the points measured along their lines of sight are those of :meth:`_ray_terms`)."""
+        g, a = self._check_frames(global_poses, joint_angles, frames)
+        att = self._check_attachment(attachment, len(frames.points))
+        d = self._check_dofs(dofs)
+        x, att, mask = self._select_attached(frames.points, att)
+        frame = frames.frame[mask] if len(g) > 1 else np.zeros(len(x), dtype=np.intp)
+        screw, twists = self._screws(self._kinematics_frames(g, a), x,
+                                     self._prim_columns(att, frame if len(g) > 1 else None), d,
+                                     _sight_rows(sight, mask))
+        j_global = np.empty((len(x), 6))
+        j_global[:, :3] = -screw[:3].T
+        j_dofs = np.empty((len(x), len(d)))
+        part_mask = self._dof_part_mask(d)
+        starts = np.searchsorted(frame, np.arange(len(g) + 1))  # the points come frame after frame
+        for t in range(len(g)):  # one product per frame (T small), none per point
+            rows = slice(starts[t], starts[t + 1])
+            j_global[rows, 3:] = _thin_matmul(screw[:6, rows].T, twists[t, :, :3])
+            j_dofs[rows] = self._masked_dof_jacobian(screw[:6, rows].T, twists[t, :, 3:], att[rows], part_mask)
+        return screw[6].copy(), j_global, j_dofs
+
     def _check_dofs(self, dofs: list[tuple[int, int]]) -> np.ndarray:
         d = np.asarray(dofs, dtype=int).reshape(-1, 2)
         if len(d) and (d[:, 0].min() < 0 or d[:, 0].max() >= self.skeleton.n_joints

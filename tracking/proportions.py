@@ -6,8 +6,9 @@ a first batch fit, we fit s = (log-scales of segment groups, a common vertical o
 Eq. 7 by Levenberg–Marquardt, with each picked frame's leg angles and root position free about the batch
 fit's (``free_poses``). The few (ten) shape parameters each change the whole body, so their
 Jacobian columns are taken by forward differences of the exact residuals (one evaluation of Eq. 7 per
-parameter and iteration, on :meth:`BodyModel.resized` bodies); so are the free poses', one evaluation per
-kind of DOF for every frame at once (a frame's rows depend on its own pose alone). A Gaussian prior on the
+parameter and iteration, on :meth:`BodyModel.resized` bodies). The free poses' are analytic for the points
+(:meth:`BodyModel.residuals_and_jacobian_frames`) and differences for the few rows without points, every
+frame's DOF of a kind at once (a frame's rows depend on its own pose alone). A Gaussian prior on the
 log-scales (σ = 0.08, i.e. ±8 %) keeps unobserved segments at the generic proportions, and one on the thigh's
 against the shank's (σ = 0.05) keeps the knee from sliding along the leg.
 
@@ -143,9 +144,8 @@ class ProportionTerms:
     ``free_poses`` also each picked frame's leg angles and root position about the held ones, type after type:
     x[n_shape + c·F + t] is DOF type c of frame t), the picked frames' points held, with their attachment and
     the body of the last x: one in each process of a pool (:meth:`tracking.parallel.FramePool.build`), each
-    taking some of the forward-difference column groups of the Jacobian (:meth:`columns`: one evaluation per
-    shape unknown, one per DOF type for all frames at once; most of the fit's time), which :meth:`jacobian`
-    assembles."""
+    taking some of the column groups of the Jacobian (:meth:`columns`: one evaluation per shape unknown, most
+    of the fit's time, and the poses' group, :meth:`pose_columns`), which :meth:`jacobian` assembles."""
 
     def __init__(self, skeleton: Skeleton, shape: BodyShape, clouds: list[np.ndarray], global_poses: np.ndarray,
                  joint_angles: np.ndarray, max_distance_m: float, rows: _Rows, outlines: Outlines | None = None,
@@ -213,13 +213,29 @@ class ProportionTerms:
         key = x.tobytes()
         if key in self._last:
             return self._last[key]
-        thigh, shank = list(SEGMENT_GROUPS).index("thigh"), list(SEGMENT_GROUPS).index("shank")
         body, g, angles = self._posed(x)
-        points, attachment, rows = self.points, self.attachment, self.rows
-        attached = np.bincount(points.frame[attachment >= 0], minlength=len(g))  # n_k per frame
+        points, attachment = self.points, self.attachment
         r = body.residuals_frames(g, angles, points, attachment, self._sight)
-        parts = [r / np.repeat(np.sqrt(np.maximum(attached, 1)), attached)]
-        parts.append(x[:self.n_groups] / rows.prior_sigma * 0.1)
+        others, lowest, hinge_frames, n_prior = self._soft_rows(x, body, g, angles)
+        self._row_frame = np.concatenate([points.frame[attachment >= 0], np.full(self.n_groups + 1, -1), lowest,
+                                          hinge_frames, np.full(n_prior, -1)])
+        self._last.clear()
+        self._last[key] = np.concatenate([r * self._point_scales(), others])
+        return self._last[key]
+
+    def _point_scales(self) -> np.ndarray:
+        """(n,) 1/√n_k of each attached point's frame k (n_k its attached points)."""
+        attached = np.bincount(self.points.frame[self.attachment >= 0], minlength=self.n_frames)
+        return np.repeat(1.0 / np.sqrt(np.maximum(attached, 1)), attached)
+
+    def _soft_rows(self, x: np.ndarray, body: BodyModel, g: np.ndarray, angles: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """The rows after the points' (:class:`_Rows`) at x (``body``, G, Θ of :meth:`_posed`): the shape's
+        prior, thigh against shank, the floor, the hinges, the free poses' prior; with the frames of the floor's
+        and the hinges' rows and the count of the poses' prior rows."""
+        thigh, shank = list(SEGMENT_GROUPS).index("thigh"), list(SEGMENT_GROUPS).index("shank")
+        rows = self.rows
+        parts = [x[:self.n_groups] / rows.prior_sigma * 0.1]
         # thigh against shank: the surface barely says where the knee sits along the leg, so their ratio
         # keeps near the generic one (log-ratio σ = ratio_sigma)
         parts.append(np.array([(x[thigh] - x[shank]) / rows.ratio_sigma * 0.1]))
@@ -239,32 +255,54 @@ class ProportionTerms:
         if self.n_types:
             parts.append((self._pose_deltas(x) / self._pose_sigma[:, None] * 0.1).ravel())
             n_prior = self.n_types * self.n_frames
-        self._row_frame = np.concatenate([points.frame[attachment >= 0], np.full(self.n_groups + 1, -1), lowest,
-                                          hinge_frames, np.full(n_prior, -1)])
-        self._last.clear()
-        self._last[key] = np.concatenate(parts)
-        return self._last[key]
+        return np.concatenate(parts), lowest, hinge_frames, n_prior
 
     @property
     def n_column_groups(self) -> int:
-        """Column groups of :meth:`columns`: each shape unknown, then each DOF type of the free poses."""
-        return self.n_shape + self.n_types
+        """Column groups of :meth:`columns`: each shape unknown, then (with free poses) all DOF types at once."""
+        return self.n_shape + (1 if self.n_types else 0)
 
     def columns(self, x: np.ndarray, groups: slice, step: float) -> np.ndarray:
-        """Forward differences (r(x + step·e) − r(x))/step (rows, len(groups)) for the column groups ``groups``.
-        A shape unknown's is its Jacobian column (one evaluation). A DOF type's is that of every frame's
-        unknown of the type stepped at once (one evaluation): a frame's rows depend on its own pose alone, and
-        its attachment is held, so :meth:`jacobian` spreads it over the type's F columns by the rows' frames."""
+        """The Jacobian's columns of the column groups ``groups`` at x (rows, one per shape unknown and
+        :attr:`n_types` for the poses' group). A shape unknown's: the forward difference (r(x + step·e) −
+        r(x))/step (one evaluation; it changes the whole body). The poses' group: :meth:`pose_columns`."""
         r = self.residuals(x)
-        out = np.empty((len(r), len(range(*groups.indices(self.n_column_groups)))))
-        for column, i in enumerate(range(*groups.indices(self.n_column_groups))):
+        chosen = range(*groups.indices(self.n_column_groups))
+        out = np.empty((len(r), sum(self.n_types if i == self.n_shape else 1 for i in chosen)))
+        column = 0
+        for i in chosen:
+            if i == self.n_shape:
+                out[:, column:column + self.n_types] = self.pose_columns(x, step)
+                column += self.n_types
+                continue
             xp = x.copy()
-            if i < self.n_shape:
-                xp[i] += step
-            else:
-                c = i - self.n_shape
-                xp[self.n_shape + c * self.n_frames:self.n_shape + (c + 1) * self.n_frames] += step
+            xp[i] += step
             out[:, column] = (self.residuals(xp) - r) / step
+            column += 1
+        return out
+
+    def pose_columns(self, x: np.ndarray, step: float) -> np.ndarray:
+        """(rows, n_types): each row's derivative with respect to DOF type c of its own frame (a frame's rows
+        depend on its own pose alone, and its attachment is held, so :meth:`jacobian` spreads column c over
+        the type's F columns by the rows' frames). The points' rows analytic (Eq. 4 through forward kinematics,
+        :meth:`BodyModel.residuals_and_jacobian_frames`); the floor's and the hinges' by forward differences
+        of their rows alone, every frame's unknown of a type stepped at once; the rest (the shape's prior and
+        the poses' own, which :meth:`jacobian` fills in exactly) zero. The differences of the points' rows, one
+        evaluation of every point per type, had taken most of the fit's time (21 of its 32 evaluations a step)."""
+        r = self.residuals(x)
+        body, g, angles = self._posed(x)
+        _, j_global, j_dofs = body.residuals_and_jacobian_frames(g, angles, self.points, self.attachment,
+                                                                 self.pose_dofs, self._sight)
+        scales = self._point_scales()[:, None]
+        n_points, n_dofs = len(scales), len(self.pose_dofs)
+        out = np.zeros((len(r), self.n_types))
+        out[:n_points, :n_dofs] = j_dofs * scales
+        out[:n_points, n_dofs:] = j_global[:, :3] * scales
+        soft = r[n_points:]
+        for c in range(self.n_types):
+            xp = x.copy()
+            xp[self.n_shape + c * self.n_frames:self.n_shape + (c + 1) * self.n_frames] += step
+            out[n_points:, c] = (self._soft_rows(xp, *self._posed(xp))[0] - soft) / step
         return out
 
     def jacobian(self, differences: np.ndarray, row_frame: np.ndarray) -> sp.csr_matrix:
@@ -286,6 +324,9 @@ class ProportionTerms:
                                  np.repeat(0.1 / self._pose_sigma, self.n_frames)])
         pose = sp.csr_matrix((values, (row_index, col_index)), shape=(rows, n_pose))
         return sp.hstack([shape, pose], format="csr")
+
+
+POSE_COLUMNS_COST = 3.0  # ProportionTerms.pose_columns against one shape column (an evaluation of the points)
 
 
 def _proportion_terms(groups: slice, *args) -> ProportionTerms:
@@ -349,7 +390,8 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     the picked frames (:class:`ProportionTerms`). One difference vector per group crosses the pipe (a DOF
     type's, not its F columns: about 5 MB for 12 frames of 1 000 points and their outlines, where the spread
     columns took 45 MB), and the Jacobian is assembled sparse here (:meth:`ProportionTerms.jacobian`): the sample walk's
-    fit 2.5–2.7 → 1.9–2.0 s with one worker. The result is the same without it. ``outlines``,
+    fit 2.5–2.7 → 1.9–2.0 s with one worker (on a machine about 3× slower than session 13's; there, 0.85 →
+    0.64 s once the poses' columns were analytic, session 15). The result is the same without it. ``outlines``,
     ``sight_origin``: as in :class:`tracking.problem.SequenceProblem`.
     """
     usable = [t for t in range(len(clouds)) if len(clouds[t]) > 0]
@@ -362,7 +404,7 @@ def fit_proportions(skeleton: Skeleton, shape, clouds: list[np.ndarray], global_
     pool = pool if pool is not None else FramePool(workers=0)
     # the Jacobian's column groups (ProportionTerms.columns) shared out between the processes, each holding every
     # picked frame
-    shares = split_frames([1.0] * (n_groups + 1 + _pose_types(skeleton, free_poses)), pool.parts)
+    shares = split_frames([1.0] * (n_groups + 1) + ([POSE_COLUMNS_COST] if free_poses else []), pool.parts)
     picked_outlines = None if outlines is None else Outlines(outlines.origin, tuple(outlines.rays[t] for t in pick))
     handle = pool.build(_proportion_terms, shares, skeleton, shape, picked, global_poses[pick], joint_angles[pick],
                         max_distance_m, rows, picked_outlines, sight_origin, free_poses, hinges)

@@ -129,6 +129,52 @@ def test_normal_equations_match_finite_differences(posed):
     np.testing.assert_allclose(costs, (per_frame + outliers) / frames.counts, rtol=1e-5)
 
 
+def test_point_jacobian_of_frames_matches_finite_differences(posed):
+    # residuals_and_jacobian_frames: every point's row with respect to its own frame's G_t and joint angles,
+    # the points along their lines of sight and those of f − C alike, against central differences of
+    # residuals_frames (the attachment held); with one frame and f − C, the one-frame residuals_and_jacobian
+    body, g, a, origin = posed
+    rng = np.random.default_rng(11)
+    clouds = []
+    for t in range(2):
+        skin, _ = body.sample_skin(g[t], a[t], 400, rng)
+        clouds.append(skin + rng.normal(scale=0.01, size=skin.shape))
+    frames = FramePoints.of(clouds)
+    along = np.ones(len(frames.points), dtype=bool)
+    along[::4] = False
+    sight = (origin, along)
+    att = body.attach_frames(g, a, frames, prefer_inside=True)
+    dofs = body.relevant_dofs()[:12]
+    r, j_global, j_dofs = body.residuals_and_jacobian_frames(g, a, frames, att, dofs, sight)
+    np.testing.assert_array_equal(r, body.residuals_frames(g, a, frames, att, sight))
+    assert j_global.shape == (len(r), 6) and j_dofs.shape == (len(r), len(dofs))
+    row_frame = frames.frame[att >= 0]
+    eps = 1e-6
+    for t in range(2):
+        for k in range(6):
+            step = np.zeros_like(g)
+            step[t, k] = eps
+            fd = (body.residuals_frames(g + step, a, frames, att, sight)
+                  - body.residuals_frames(g - step, a, frames, att, sight)) / (2 * eps)
+            np.testing.assert_allclose(j_global[row_frame == t, k], fd[row_frame == t], rtol=0,
+                                       atol=2e-4 * np.abs(fd).max())
+            assert not fd[row_frame != t].any()   # a frame's pose moves its own points alone
+        for k, (joint, slot) in enumerate(dofs):
+            step = np.zeros_like(a)
+            step[t, joint, slot] = eps
+            fd = (body.residuals_frames(g, a + step, frames, att, sight)
+                  - body.residuals_frames(g, a - step, frames, att, sight)) / (2 * eps)
+            np.testing.assert_allclose(j_dofs[row_frame == t, k], fd[row_frame == t], rtol=0,
+                                       atol=2e-4 * max(np.abs(fd).max(), 1e-9))
+    one = FramePoints.of(clouds[:1])
+    att0 = att[:len(clouds[0])]
+    r1, jg1, jd1 = body.residuals_and_jacobian_frames(g[:1], a[:1], one, att0, dofs)
+    r0, jg0, jd0 = body.residuals_and_jacobian(g[0], a[0], clouds[0], att0, dofs)
+    np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jg1, jg0, rtol=0, atol=1e-9 * np.abs(jg0).max())
+    np.testing.assert_allclose(jd1, jd0, rtol=0, atol=1e-9 * np.abs(jd0).max())
+
+
 def test_points_inside_a_part_stay_on_it(posed):
     # Eq. 3 hands a point deep inside a thigh to some part whose field is near zero (|0 − C| < |f − C|);
     # prefer_inside keeps it on the thigh, and outside the body both rules agree

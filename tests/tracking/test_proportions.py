@@ -123,11 +123,12 @@ def test_free_poses_undo_poses_adapted_to_other_lengths():
     assert errors["freed"] < 0.6 * errors["held"]
 
 
-@pytest.mark.parametrize("with_hinges", [False, True])
-def test_free_pose_jacobian_matches_a_difference_per_unknown(with_hinges):
-    # the pose columns are evaluated one DOF type at a time for every frame at once, and spread over the
-    # frames by the rows' frames (ProportionTerms.jacobian): they equal stepping each unknown on its own, also
-    # with the knees' hinge rows (tracking.hinges), each of its own frame
+@pytest.mark.parametrize(("with_hinges", "with_sight"), [(False, False), (True, False), (True, True)])
+def test_free_pose_jacobian_matches_a_difference_per_unknown(with_hinges, with_sight):
+    # the pose columns (the points' rows analytic, the floor's and the hinges' by differences, one DOF type at a
+    # time for every frame at once) are spread over the frames by the rows' frames (ProportionTerms.jacobian):
+    # they equal stepping each unknown on its own, also with the knees' hinge rows (tracking.hinges), each of
+    # its own frame
     from tracking.hinges import model_hinges
     from tracking.motion_model import load_motion_model
     from tracking.proportions import ProportionTerms, _Rows
@@ -135,8 +136,10 @@ def test_free_pose_jacobian_matches_a_difference_per_unknown(with_hinges):
     t_count = 3
     generic, _, g, angles, clouds = _longer_thigh(np.random.default_rng(3), BodyShape.default(), t_count)
     hinges = model_hinges(load_motion_model("multi"), generic) if with_hinges else ()
+    # with_sight: the points' residuals along their lines of sight from a camera 4 m in front
+    sight = g[0, :3] + np.array([0.5, -4.0, 0.3]) if with_sight else None
     terms = ProportionTerms(generic, BodyShape.default(), clouds, g, angles, 0.1, _Rows(0.08, 0.03, 10.0, 1),
-                            free_poses=True, hinges=hinges)
+                            free_poses=True, hinges=hinges, sight_origin=sight)
     assert len(terms.residuals(np.zeros(terms.n_unknowns))) == (
         len(ProportionTerms(generic, BodyShape.default(), clouds, g, angles, 0.1, _Rows(0.08, 0.03, 10.0, 1),
                             free_poses=True).residuals(np.zeros(terms.n_unknowns))) + 3 * t_count * len(hinges))
@@ -148,11 +151,14 @@ def test_free_pose_jacobian_matches_a_difference_per_unknown(with_hinges):
     jac = terms.jacobian(terms.columns(x, slice(0, terms.n_column_groups), step), row_frame).toarray()
     assert jac.shape == (len(r), terms.n_unknowns)
     plain = np.empty_like(jac)
-    for i in range(terms.n_unknowns):
-        xp = x.copy()
+    for i in range(terms.n_unknowns):  # the shape's columns are forward differences, the poses' analytic
+        xp, xm = x.copy(), x.copy()
         xp[i] += step
-        plain[:, i] = (terms.residuals(xp) - r) / step
-    np.testing.assert_allclose(jac, plain, rtol=0, atol=1e-6 * np.abs(plain).max())
+        xm[i] -= step if i >= terms.n_shape else 0.0
+        plain[:, i] = (terms.residuals(xp) - terms.residuals(xm)) / (xp[i] - xm[i])
+    off = np.abs(jac - plain) > 1e-5 * np.abs(plain).max()
+    # along the sight, a ray that grazes its part is not smooth where its crossing jumps: a row or two there
+    assert off.sum() == 0 if not with_sight else np.flatnonzero(off.any(axis=1)).size <= 2
     # a frame's pose columns touch its own rows and its prior rows alone
     pose = jac[:, terms.n_shape:].reshape(len(r), terms.n_types, t_count)
     frame_rows = row_frame >= 0
