@@ -181,8 +181,11 @@ def levenberg_marquardt(
             merit_x = merit(x)
             nfev += 1
         grow = not extrapolate_from_last or iteration % 2 == 1 or grew
-        for _ in range(max_retries):
+        first = scale if extrapolate_from_last else 1.0
+        for retry in range(max_retries):
             step = _solve(jtj, g, damping, band_order)
+            if retry and -(g @ step + 0.5 * step @ (jtj @ step)) < ftol * cost:
+                break  # a retry that the linear model says gains too little to pass the test below: at a minimum
             if merit is None:
                 x_new = x + step
                 r_new = residuals(x_new)
@@ -190,13 +193,13 @@ def levenberg_marquardt(
                 reference, value = cost, 0.5 * float(r_new @ r_new)
             else:
                 reference = merit_x
-                x_new, scale_new, value, nfev = _lengthen(merit, x, step, max_extrapolation,
-                                                          scale if extrapolate_from_last else 1.0, merit_x, nfev,
+                x_new, scale_new, value, nfev = _lengthen(merit, x, step, max_extrapolation, first, merit_x, nfev,
                                                           grow)
             if np.isfinite(value) and value < reference:
                 accepted = True
                 break
             damping *= 4.0
+            first, grow = 1.0, False  # the damped retry from δ itself
         if not accepted:
             status, message = 2, "no decrease along the damped step (at a minimum)"
             break

@@ -126,3 +126,20 @@ def test_banded_solve_matches_sparse_lu():
     inverse = np.argsort(order)
     rhs = rng.normal(size=n_frames * k)
     np.testing.assert_allclose(_banded_solve(a, rhs, inverse), spla.spsolve(a.tocsc(), rhs), rtol=1e-9, atol=1e-12)
+
+
+def test_no_damped_retries_once_the_linear_model_gains_nothing():
+    # started at the minimum: the first step is tried and fails; a retry that the linear model says gains less
+    # than ftol of the cost is not evaluated (each would have cost a merit, a re-attachment of every frame)
+    calls = []
+
+    def merit(x):
+        calls.append(float(x[0]))
+        return float((x[0] - 1.0) ** 2) + 1.0
+
+    def both(x):
+        return np.array([x[0] - 1.0, 1.0]), np.array([[1.0], [0.0]])
+
+    result = levenberg_marquardt(lambda x: both(x)[0], both, np.ones(1), max_iterations=5, merit=merit)
+    assert result.status == 2 and result.x[0] == 1.0
+    assert len(calls) == 3  # the merit at x0, then the first step and its doubling; no retry (8 before)
