@@ -8,7 +8,8 @@ return any vector of that norm (the sequence problems' reduced residuals: one en
 
     (JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀ r                                                      (LM step)
 
-and accepts ``x + δ`` when the cost ½‖r‖² decreases (λ ← λ/4), else retries with λ ← 4λ. Because the
+and accepts ``x + δ`` when the cost ½‖r‖² decreases (λ ← λ/4), else retries with λ ← 4λ, unless the linear
+model's decrease −(Jᵀr·δ + ½ δᵀJᵀJ δ) of that retry is below ``ftol`` of the cost (at a minimum). Because the
 attachment of data points to body parts (Eq. 3) changes with the pose, an optional ``on_accept(x)``
 hook re-attaches after every accepted step; the next cost is then measured with the new attachment.
 Converged when the relative decrease of the cost or the relative step is below tolerance.
