@@ -326,7 +326,7 @@ class ProportionTerms:
         return sp.hstack([shape, pose], format="csr")
 
 
-POSE_COLUMNS_COST = 3.0  # ProportionTerms.pose_columns against one shape column (an evaluation of the points)
+POSE_COLUMNS_COST = 4.5  # ProportionTerms.pose_columns against one shape column (measured: 19 against 4.2 ms)
 
 
 def _proportion_terms(groups: slice, *args) -> ProportionTerms:
