@@ -1122,15 +1122,9 @@ class BodyModel:
         and J_dofs (n, K) with respect to ``joint_angles[j, slot]`` for each (j, slot) in ``dofs``
         (analytic, through forward kinematics; the root's own angles get zero columns)."""
         g, a, x, att = self._check(global_pose, joint_angles, points, attachment)
-        d = self._check_dofs(dofs)
-        x, att, mask = self._select_attached(x, att)
-        screw, twists = self._screws(self._kinematics_frames(g[None], a[None]), x, self._prim_columns(att), d)
-        r, twists = screw[6].copy(), twists[0]
-        j_global = np.empty((len(x), 6))
-        j_global[:, :3] = -screw[:3].T
-        j_global[:, 3:] = _thin_matmul(screw[:6].T, twists[:, :3])
-        j_dofs = self._masked_dof_jacobian(screw[:6].T, twists[:, 3:], att, self._dof_part_mask(d))
-        w = self._weights(weights, mask, len(x))
+        r, j_global, j_dofs, mask = self._point_jacobian(self._kinematics_frames(g[None], a[None]), x, None, att,
+                                                         self._check_dofs(dofs))
+        w = self._weights(weights, mask, len(r))
         if w is not None:
             r, j_global, j_dofs = r * w, j_global * w[:, None], j_dofs * w[:, None]
         return r, j_global, j_dofs
@@ -1146,22 +1140,32 @@ class BodyModel:
         (the rows of the points measured along their lines of sight are those of :meth:`_ray_terms`)."""
         g, a = self._check_frames(global_poses, joint_angles, frames)
         att = self._check_attachment(attachment, len(frames.points))
-        d = self._check_dofs(dofs)
-        x, att, mask = self._select_attached(frames.points, att)
-        frame = frames.frame[mask] if len(g) > 1 else np.zeros(len(x), dtype=np.intp)
-        screw, twists = self._screws(self._kinematics_frames(g, a), x,
-                                     self._prim_columns(att, frame if len(g) > 1 else None), d,
-                                     _sight_rows(sight, mask))
+        r, j_global, j_dofs, _ = self._point_jacobian(self._kinematics_frames(g, a), frames.points,
+                                                      frames.frame if len(g) > 1 else None, att,
+                                                      self._check_dofs(dofs), sight)
+        return r, j_global, j_dofs
+
+    def _point_jacobian(self, kinematics: tuple, x: np.ndarray, frame: np.ndarray | None, att: np.ndarray,
+                        d: np.ndarray, sight: tuple | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The residuals and Jacobian rows of :meth:`residuals_and_jacobian_frames` on checked arrays: the T
+        poses' stacked kinematics (:meth:`_kinematics_frames`), the points x (N, 3), frame (N,) each point's
+        pose (None: one pose), their attachment (N,); also the mask (N,) of the attached points."""
+        x, att, mask = self._select_attached(x, att)
+        if frame is not None:
+            frame = frame[mask]
+        screw, twists = self._screws(kinematics, x, self._prim_columns(att, frame), d, _sight_rows(sight, mask))
         j_global = np.empty((len(x), 6))
         j_global[:, :3] = -screw[:3].T
         j_dofs = np.empty((len(x), len(d)))
         part_mask = self._dof_part_mask(d)
-        starts = np.searchsorted(frame, np.arange(len(g) + 1))  # the points come frame after frame
-        for t in range(len(g)):  # one product per frame (T small), none per point
+        # the points come frame after frame: one product per frame (T small), none per point
+        starts = [0, len(x)] if frame is None else np.searchsorted(frame, np.arange(len(twists) + 1))
+        for t in range(len(twists)):
             rows = slice(starts[t], starts[t + 1])
             j_global[rows, 3:] = _thin_matmul(screw[:6, rows].T, twists[t, :, :3])
             j_dofs[rows] = self._masked_dof_jacobian(screw[:6, rows].T, twists[t, :, 3:], att[rows], part_mask)
-        return screw[6].copy(), j_global, j_dofs
+        return screw[6].copy(), j_global, j_dofs, mask
 
     def _check_dofs(self, dofs: list[tuple[int, int]]) -> np.ndarray:
         d = np.asarray(dofs, dtype=int).reshape(-1, 2)
