@@ -873,15 +873,13 @@ class BodyModel:
         against when it attaches them there; 0 for the points outside ``sight``'s mask, the outliers, the rays
         that do not cross cleanly, and without a bias. To be held with the attachment (the third element of a
         ``sight`` argument)."""
-        g, a = self._check_frames(global_poses, joint_angles, frames)
+        self._check_frames(global_poses, joint_angles, frames)
         att = self._check_attachment(attachment, len(frames.points))
         out = np.zeros(len(frames.points))
         sel = np.flatnonzero(sight[1] & (att >= 0))
         if len(sel) and self.sight_bias is not None:
-            rot, pos, _, _ = self._kinematics_frames(g, a)
             offsets = np.zeros(len(sel))
-            self._ray_terms(frames.points[sel], self._prim_columns(att[sel], frames.frame[sel]),
-                            self._field_table(rot, pos), sight[0], False, offsets_out=offsets)
+            self._attached_ray_terms(global_poses, joint_angles, frames, att, sel, sight[0], offsets_out=offsets)
             out[sel] = offsets
         return out
 
@@ -890,15 +888,23 @@ class BodyModel:
         """For :func:`fit_sight_bias`: Δ (n,) (metres behind the skin along the ray, from the skin itself, no
         bias) and the cosine (n,) of the skin's normal to the ray where it crosses, of the attached points whose
         ray crosses their part cleanly, at these poses (G (T, 6), Θ (T, J, 3))."""
-        g, a = self._check_frames(global_poses, joint_angles, frames)
         att = self._check_attachment(attachment, len(frames.points))
         sel = np.flatnonzero(att >= 0)
-        rot, pos, _, _ = self._kinematics_frames(g, a)
         cosine, delta = np.empty(len(sel)), np.empty(len(sel))
-        hit, _, _ = self._ray_terms(frames.points[sel], self._prim_columns(att[sel], frames.frame[sel]),
-                                    self._field_table(rot, pos), np.asarray(origin, dtype=float), False,
-                                    cosine_out=cosine, delta_out=delta, unbiased=True)
+        hit = self._attached_ray_terms(global_poses, joint_angles, frames, att, sel, np.asarray(origin, dtype=float),
+                                       cosine_out=cosine, delta_out=delta, unbiased=True)
         return delta[hit], cosine[hit]
+
+    def _attached_ray_terms(self, global_poses: np.ndarray, joint_angles: np.ndarray, frames: FramePoints,
+                            att: np.ndarray, rows: np.ndarray, origin: np.ndarray, **outputs) -> np.ndarray:
+        """:meth:`_ray_terms` (without the gradient) of the points ``rows`` of ``frames``, attached by ``att``
+        (N,), at the T poses G (T, 6), Θ (T, J, 3) seen from ``origin``; ``outputs`` its ``*_out`` arrays and
+        ``unbiased``. Returns hit (len(rows),)."""
+        g, a = self._check_frames(global_poses, joint_angles, frames)
+        rot, pos, _, _ = self._kinematics_frames(g, a)
+        hit, _, _ = self._ray_terms(frames.points[rows], self._prim_columns(att[rows], frames.frame[rows]),
+                                    self._field_table(rot, pos), origin, False, **outputs)
+        return hit
 
     def rigidly_attached_cost(self, global_pose: np.ndarray, joint_angles: np.ndarray, points: np.ndarray,
                               max_distance_m: float) -> tuple[float, np.ndarray]:
