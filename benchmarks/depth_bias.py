@@ -1,8 +1,10 @@
 """Where the tracked body sits along the cameras' line of sight, against the truth: stereo and ray-cast clouds.
 
-    .venv/bin/python -P benchmarks/depth_bias.py [--sequences walk run] [--sigmas 0 0.02 0.04] [--no-readme]
+    .venv/bin/python -P benchmarks/depth_bias.py [--sequences walk run | all] [--sigmas 0 0.02 0.04 stereo]
+        [--no-readme]
 
-For each synthetic sequence (sample_data/ folders written by ``strider synth``, with their truth/):
+For each synthetic sequence (sample_data/ folders written by ``strider synth``, with their truth/, or any of
+``benchmarks/tracking.py``'s; ``all``: every one of those, rendered and cached there as that script does):
 
 1. **The stereo clouds' range error**: each point of every third frame against the true skin along its ray
    from camera 0 (``stereo_bias``: median and mean of the offset, positive = behind the skin, seen from the
@@ -14,11 +16,15 @@ For each synthetic sequence (sample_data/ folders written by ``strider synth``, 
    and ankles (``ray_offset``: negative = the tracked joints are nearer the camera than the true ones).
 3. **Tracking clouds ray-cast onto the true skin** from camera 0 (every second pixel, at most 3 000 points
    a frame, the visible surface only), first exact, then with independent Gaussian noise of σ metres along
-   each ray (the tracker told σ as ``range_noise_m``, as the stereo's estimate tells it): how much of the
-   error is the range noise itself, and whether the fit stays centred in it.
+   each ray (the tracker told σ as ``range_noise_m``, as the stereo's estimate tells it; ``stereo``: the σ
+   the stereo stage reports for the sequence, ``person_range_noise_m``): how much of the error is the range
+   noise itself, and whether the fit stays centred in it. These runs are told the rest of what the stereo
+   stage found as the stereo run is (camera 0's outline rays, the frames at the image edge:
+   :func:`app.pipeline.with_stereo_findings`), so only the points differ.
 
-Prints one line per (sequence, clouds) and writes the table into benchmarks/README.md between the markers
-``<!-- depth-bias-table -->``.
+Prints one line per (sequence, clouds), with the knees' mean signed flexion error (left / right), and writes
+the table into benchmarks/README.md between the markers ``<!-- depth-bias-table -->`` (``<!-- depth-bias-all-table
+-->`` for ``--sequences all``).
 """
 
 from __future__ import annotations
@@ -40,13 +46,15 @@ from app.pipeline import compute_clouds, with_stereo_findings  # noqa: E402
 from app.synth_scene import body_scene, camera_rays  # noqa: E402
 from app.synth_truth import load_truth  # noqa: E402
 from benchmarks.readme_table import write_table  # noqa: E402
+from benchmarks.tracking import sequences  # noqa: E402
 from tracking.body_mesh import SkinMesh  # noqa: E402
-from tracking.metrics import evaluate  # noqa: E402
+from tracking.metrics import evaluate, knee_flexion  # noqa: E402
 from tracking.motion_model import load_motion_model  # noqa: E402
 from tracking.tracker import TrackerOptions, track_sequence  # noqa: E402
 
 LOWER = ("LeftUpLeg", "RightUpLeg", "LeftLeg", "RightLeg", "LeftFoot", "RightFoot")
 MARKER = "<!-- depth-bias-table -->"
+MARKER_ALL = "<!-- depth-bias-all-table -->"
 
 
 def _scene(mesh: SkinMesh) -> o3d.t.geometry.RaycastingScene:
@@ -135,21 +143,39 @@ def track_and_measure(clouds, fps, model, options, truth_names, truth_joints, or
     true = np.stack([truth_joints[:, list(truth_names).index(j)] for j in LOWER], axis=1)
     sight = true - origin
     sight /= np.linalg.norm(sight, axis=2, keepdims=True)
+    knee_bias = [float(np.rad2deg(np.nanmean(knee_flexion(track.joint_positions, names, side)
+                                             - knee_flexion(truth_joints, list(truth_names), side))))
+                 for side in ("Left", "Right")]
     return {"mpjpe": ev.mpjpe_lower, "knee": float(np.rad2deg(ev.knee_rmse)),
-            "ray_offset": float(np.mean(np.sum((tracked - true) * sight, axis=2)))}
+            "ray_offset": float(np.mean(np.sum((tracked - true) * sight, axis=2))), "knee_bias": knee_bias}
+
+
+def _sigma(text: str) -> float | str:
+    """A ``--sigmas`` entry: metres, or "stereo" (the σ the stereo stage reports)."""
+    if text == "stereo":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a σ in metres or 'stereo', found {text!r}") from None
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sequences", nargs="+", default=["walk", "run"], help="folders under sample_data/")
-    parser.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.02, 0.04],
-                        help="range noise σ (m) added to the ray-cast clouds")
+    parser.add_argument("--sequences", nargs="+", default=["walk", "run"],
+                        help="folders under sample_data/ or benchmarks/tracking.py's sequences; 'all': all of those")
+    parser.add_argument("--sigmas", nargs="+", type=_sigma, default=[0.0, 0.02, 0.04],
+                        help="range noise σ (m) added to the ray-cast clouds, or 'stereo': the stereo's own")
     parser.add_argument("--no-readme", action="store_true", help="do not rewrite benchmarks/README.md")
     args = parser.parse_args()
     model = load_motion_model("multi")
     rows = []
-    for name in args.sequences:
-        folder = ROOT / "sample_data" / name
+    every = args.sequences == ["all"]
+    known = sequences(False) if every or any(not (ROOT / "sample_data" / n).is_dir() for n in args.sequences) else {}
+    for name in known if every else args.sequences:
+        folder = ROOT / "sample_data" / name if (ROOT / "sample_data" / name).is_dir() else known.get(name)
+        if folder is None:
+            parser.error(f"--sequences: unknown sequence {name!r}; expected one of {', '.join(known)} or 'all'")
         truth = load_truth(folder)
         truth_names, _, truth_joints = read_joints_csv(folder / "truth/joints.csv")
         clouds, rig, report = compute_clouds(folder, quiet=True)
@@ -162,27 +188,33 @@ def main() -> int:
         for lo, hi, share, median, spread in bias["by_obliquity"]:
             print(f"    skin at |cos| {lo:.1f}–{hi:.1f} to the ray: {share * 100:4.1f} % of the points, median offset "
                   f"{median * 1000:+5.1f} mm, spread {spread * 1000:4.1f} mm", flush=True)
-        base = replace(TrackerOptions(style="variable"), viewpoint=tuple(origin))
-        inputs = [("stereo", clouds, with_stereo_findings(base, len(clouds), report))]
+        found = with_stereo_findings(replace(TrackerOptions(style="variable"), viewpoint=tuple(origin)),
+                                     len(clouds), report)
+        inputs = [("stereo", clouds, found)]
         for sigma in args.sigmas:
-            label = "ray-cast, exact" if sigma == 0 else f"ray-cast, σ {sigma * 100:g} cm"
+            own = sigma == "stereo"
+            sigma = float(report.get("person_range_noise_m") or 0.0) if own else sigma
+            label = ("ray-cast, exact" if sigma == 0 else f"ray-cast, σ {sigma * 100:.3g} cm"
+                     + (" (the stereo's)" if own else ""))
             inputs.append((label, ray_cast_clouds(truth, camera, sigma),
-                           replace(base, range_noise_m=sigma if sigma > 0 else None)))
+                           replace(found, range_noise_m=sigma if sigma > 0 else None)))
         for label, used, options in inputs:
             m = track_and_measure(used, rig.fps, model, options, truth_names, truth_joints, origin)
             rows.append((name, label, m, bias if label == "stereo" else None))
             print(f"{name:6s} {label:18s} MPJPE-lower {m['mpjpe'] * 1000:6.1f} mm  knee-RMSE {m['knee']:5.2f} deg  "
-                  f"offset along the sight {m['ray_offset'] * 1000:+6.1f} mm", flush=True)
-    table = ["| sequence | clouds | MPJPE-lower (mm) | knee RMSE (°) | lower joints along the sight (mm) | "
-             "clouds' range offset: median / spread (mm) |", "|---|---|---:|---:|---:|---|"]
+                  f"offset along the sight {m['ray_offset'] * 1000:+6.1f} mm  knee bias L {m['knee_bias'][0]:+.2f} "
+                  f"R {m['knee_bias'][1]:+.2f} deg", flush=True)
+    table = ["| sequence | clouds | MPJPE-lower (mm) | knee RMSE (°) | knee bias L / R (°) | lower joints along the "
+             "sight (mm) | clouds' range offset: median / spread (mm) |", "|---|---|---:|---:|---|---:|---|"]
     for name, label, m, bias in rows:
         cloud = f"{bias['median'] * 1000:+.1f} / {bias['spread'] * 1000:.0f}" if bias else ""
         table.append(f"| {name} | {label} | {m['mpjpe'] * 1000:.1f} | {m['knee']:.2f} | "
-                     f"{m['ray_offset'] * 1000:+.0f} | {cloud} |")
+                     f"{m['knee_bias'][0]:+.1f} / {m['knee_bias'][1]:+.1f} | {m['ray_offset'] * 1000:+.0f} | {cloud} |")
     text = "\n".join(table)
     print(text)
     if not args.no_readme:
-        write_table(MARKER, text, "## Depth bias\n\n`.venv/bin/python -P benchmarks/depth_bias.py`")
+        write_table(MARKER_ALL if every else MARKER, text,
+                    "## Depth bias\n\n`.venv/bin/python -P benchmarks/depth_bias.py`")
     return 0
 
 
