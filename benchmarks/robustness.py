@@ -1,6 +1,7 @@
 """Robustness sweep: the end-to-end pipeline on captures unlike sample_data/ (other rigs, people, imaging).
 
     .venv/bin/python -P benchmarks/robustness.py [--quick] [--only NAME,...] [--no-stereo-eval] [--no-readme]
+                                                 [--model walk|run|multi|PATH]
 
 Every variation is a ``strider synth`` sequence (cached under ``benchmarks/.cache/robust-<name>``, rendered
 only when missing), most of them the reference walk (CMU 07_03, 24 frames at 14 fps, 3.5 m, heading −30°)
@@ -385,6 +386,7 @@ def main() -> int:
     parser.add_argument("--no-stereo-eval", action="store_true", help="skip the cloud-to-skin accuracy columns")
     parser.add_argument("--no-readme", action="store_true", help="do not rewrite benchmarks/README.md")
     parser.add_argument("--list", action="store_true", help="list the variations and exit")
+    parser.add_argument("--model", default="multi", help="motion model: walk, run, multi (default) or a .npz path")
     args = parser.parse_args()
     chosen = list(VARIATIONS)
     if args.list:
@@ -399,7 +401,7 @@ def main() -> int:
         if unknown:
             parser.error(f"unknown variations: {', '.join(sorted(unknown))}")
         chosen = [v for v in chosen if v.name in names]
-    model = load_motion_model("multi")
+    model = load_motion_model(args.model)
     rows = []
     start = time.perf_counter()
     for v in chosen:
@@ -409,7 +411,7 @@ def main() -> int:
     bad = [r for r in rows if not r.mpjpe_mm <= FAIL_MM or r.swaps or r.note.startswith("crash")]
     print(f"{len(rows)} variations in {time.perf_counter() - start:.0f} s; {len(bad)} fail "
           f"(> {FAIL_MM:.0f} mm, swaps or crash): {', '.join(r.name for r in bad) or 'none'}")
-    if not args.no_readme and not args.quick and not args.only:
+    if not args.no_readme and not args.quick and not args.only and args.model == "multi":
         write_readme(rows, "python -P benchmarks/robustness.py")
     return 0
 

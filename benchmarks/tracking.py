@@ -79,11 +79,13 @@ def subject_of(meta: dict) -> str:
 
 
 def model_without(subject: str):
-    """The multi-activity motion model learnt from every shipped clip except ``subject``'s (cached)."""
-    path = CACHE / f"multi-without-{subject}.npz"
+    """The multi-activity motion model learnt from every shipped clip except ``subject``'s, at the shipped multi
+    model's σ (Eq. 5; cached)."""
+    sigma = load_motion_model("multi").sigma
+    path = CACHE / f"multi-without-{subject}-sigma{sigma:g}.npz"
     if not path.exists():
         clips = [(clip, activity) for clip, activity in shipped_clips() if clip.parent.name != subject]
-        model = build_motion_model(all_cycles(cycles_from_clips(clips)))
+        model = build_motion_model(all_cycles(cycles_from_clips(clips)), sigma=sigma)
         CACHE.mkdir(parents=True, exist_ok=True)
         save_motion_model(path, model)
     return load_motion_model(str(path))

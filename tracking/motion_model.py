@@ -5,9 +5,10 @@ at N phases μ_k = k/N, k = 0…N−1, each sample holding the ndof joint angles
 the n training cycles as rows of X (n, N·ndof) and subtracting their mean Θ0, the SVD
 ``X − Θ0 = U S Vᵀ`` gives the eigenvectors Θ_i (rows of Vᵀ, unit norm, reshaped to (N, ndof)) and the
 eigenvalues λ_i = S_i² / (n − 1), descending. The model keeps the smallest m with
-``Σ_{i≤m} λ_i / Σ_i λ_i ≥ σ`` (Eq. 5, σ = 0.9 by default). A cycle's coefficients are its projection
-``α_i = ⟨x − Θ0, Θ_i⟩`` (:meth:`MotionModel.project`), each eigenvector's sign chosen so that its
-largest entry is positive.
+``Σ_{i≤m} λ_i / Σ_i λ_i ≥ σ`` (Eq. 5; σ = 0.9 by default, the paper's; the shipped multi-activity
+model is built at σ = 0.965, with which the tracker measured better, README "Motion models"). A cycle's
+coefficients are its projection ``α_i = ⟨x − Θ0, Θ_i⟩`` (:meth:`MotionModel.project`), each
+eigenvector's sign chosen so that its largest entry is positive.
 
 Evaluation at any phase (Eq. 1 / 6)
 -----------------------------------

@@ -369,7 +369,8 @@ def _search_phases(body: BodyModel, model: MotionModel, clouds: list[np.ndarray]
     each activity's mean style at ``PHASE_SAMPLES`` phases (200 points a frame, G_t from the cloud), the
     cadence range of training cycles of similar leg-normalised speed (−25 % … +35 %), and the local
     walking speed as a cue to the activity (its leg-normalised value against the activity's training
-    cycles). ``speed`` None (in place): no speed cue, and each activity's whole training cadence range."""
+    cycles, before and after each frame apart, :func:`_local_velocity`'s ``side``). ``speed`` None (in
+    place): no speed cue, and each activity's whole training cadence range."""
     activities = model.activities or ("walk",)
     leg = _leg_length(body.skeleton)
     table = phase_cost_table(body, model, clouds, g, lost, [_activity_mean(model, a) for a in activities],
@@ -380,10 +381,13 @@ def _search_phases(body: BodyModel, model: MotionModel, clouds: list[np.ndarray]
     if speed is None:
         rates = [(0.85 * lo / fps, 1.15 * hi / fps) for lo, hi in (_cadence_range(model, a) for a in activities)]
     else:
-        local = _local_speed(centres, ~lost, fps) / leg
+        # the speed before and after each frame apart (each over the half-window on its side): the frame pays for
+        # an activity only if its speed on both sides is outside that activity's range, so a centred window
+        # straddling a walk ↔ run change does not hold the old activity past it
+        sides = [_local_speed(centres, ~lost, fps, side=side) / leg for side in (-1, 1)]
         ranges = _speed_ranges(model, activities, leg)
         for a, (lo, hi) in enumerate(ranges):
-            outside = np.maximum(0.0, np.maximum(lo - local, local - hi)) / SPEED_SCALE
+            outside = np.min([np.maximum(0.0, np.maximum(lo - v, v - hi)) for v in sides], axis=0) / SPEED_SCALE
             table[a] += spread * outside[:, None] ** 2
         rates = [(0.75 * f / fps, 1.35 * f / fps)
                  for f in (_frequency_prior(model, a, speed, leg) for a in activities)]
@@ -398,18 +402,25 @@ def _cadence_range(model: MotionModel, activity: str) -> tuple[float, float]:
     return float(frequency.min()), float(frequency.max())
 
 
-def _local_velocity(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
+def _local_velocity(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5,
+                    side: int = 0) -> np.ndarray:
     """(T, 2) horizontal velocity (m/s) of the root track (T, 2): :func:`_track_velocity` over
-    ±``half_window_s`` (at least ±2 frames) about each frame."""
+    ±``half_window_s`` (at least ±2 frames) about each frame; ``side`` −1 or +1: over the half-window
+    before or after the frame only (the frame included; the whole window where that side holds fewer than
+    two valid frames, as at the ends of the sequence)."""
     t_count = len(centres)
     half = max(2, int(round(half_window_s * fps)))
-    windows = [slice(max(0, t - half), min(t_count, t + half + 1)) for t in range(t_count)]
+    before, after = (half if side <= 0 else 0), (half if side >= 0 else 0)
+    windows = [slice(max(0, t - before), min(t_count, t + after + 1)) for t in range(t_count)]
+    windows = [w if np.count_nonzero(valid[w]) >= 2 else slice(max(0, t - half), min(t_count, t + half + 1))
+               for t, w in enumerate(windows)]
     return np.array([_track_velocity(centres[w], valid[w], fps) for w in windows]).reshape(t_count, 2)
 
 
-def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5) -> np.ndarray:
+def _local_speed(centres: np.ndarray, valid: np.ndarray, fps: float, half_window_s: float = 0.5,
+                 side: int = 0) -> np.ndarray:
     """(T,) horizontal speed (m/s) of the root track (T, 2), from :func:`_local_velocity`."""
-    return np.linalg.norm(_local_velocity(centres, valid, fps, half_window_s), axis=1)
+    return np.linalg.norm(_local_velocity(centres, valid, fps, half_window_s, side), axis=1)
 
 
 def local_headings(centres: np.ndarray, valid: np.ndarray, fps: float, heading: float) -> np.ndarray:

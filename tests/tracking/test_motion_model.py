@@ -190,14 +190,21 @@ def test_wrong_version_and_non_models_raise_input_errors(tmp_path):
 
 
 def test_shipped_models_load_and_are_small():
-    expected = {"walk": ("walk",), "run": ("run",), "multi": ("walk", "run")}
-    for name, activities in expected.items():
+    # the walk and run models at the paper's σ = 0.9 (Eq. 5), the multi model at 0.965 (README "Motion models")
+    expected = {"walk": (("walk",), 0.9), "run": (("run",), 0.9), "multi": (("walk", "run"), 0.965)}
+    for name, (activities, sigma) in expected.items():
         model = load_motion_model(name)
         assert model.activities == activities
         assert shipped_model_path(name).stat().st_size < 2_000_000
-        assert model.explained()[model.n_components - 1] >= model.sigma == 0.9
+        assert model.explained()[model.n_components - 1] >= model.sigma == sigma
+        assert model.explained()[model.n_components - 2] < sigma  # the fewest components reaching σ
         assert model.samples == 64 and model.n_dofs == 48
-    assert load_motion_model("multi").n_components == multi().n_components
+    # the shipped multi model is what the README's rebuild command makes from the shipped clips; its leading
+    # components are the σ = 0.9 model's (PCA is nested)
+    shipped, rebuilt = load_motion_model("multi"), build_motion_model(cycles(), sigma=0.965)
+    assert shipped.n_components == rebuilt.n_components == 12
+    np.testing.assert_allclose(shipped.components, rebuilt.components, atol=1e-9)
+    np.testing.assert_allclose(shipped.components[: multi().n_components], multi().components, atol=1e-9)
 
 
 def test_leave_one_subject_out_beats_the_mean_motion():

@@ -63,3 +63,20 @@ def test_dynamic_programme_ignores_lost_frames_and_honours_a_given_first_phase()
     assert np.abs((path.phases - phases + 0.5) % 1.0 - 0.5).max() < 0.03
     forced = best_phase_path(table, [(0.05, 0.1)], rate_penalty=0.01, switch_penalty=1.0, first_phase=0.3)
     assert abs(forced.phases[0] % 1.0 - 0.3) < 1e-9
+
+
+def test_one_sided_speeds_do_not_straddle_a_change_of_pace():
+    # a root track running at 3.5 m/s for 9 frames, then walking at 1.5 m/s (14 fps): the centred window mixes
+    # the two paces about the change; the half-windows before and after each frame see each pace alone
+    from tracking.tracker import _local_speed
+
+    fps, t = 14.0, np.arange(18)
+    x = np.where(t < 9, 3.5 * t / fps, 3.5 * 8 / fps + 1.5 * (t - 8) / fps)
+    centres, valid = np.stack([x, np.zeros_like(x)], axis=1), np.ones(18, bool)
+    centred = _local_speed(centres, valid, fps)
+    before, after = (_local_speed(centres, valid, fps, side=s) for s in (-1, 1))
+    assert 1.8 < centred[9] < 3.2                      # a pace of neither activity
+    np.testing.assert_allclose(before[1:9], 3.5, atol=1e-9)  # frames 1–8: only running frames behind them
+    np.testing.assert_allclose(after[8:17], 1.5, atol=1e-9)  # frames 8–16: only walking ahead of them
+    assert before[0] == centred[0] and after[17] == centred[17]  # one frame on that side: the whole window
+    np.testing.assert_allclose(centred[:2], 3.5, atol=1e-9)  # far from the change the windows agree

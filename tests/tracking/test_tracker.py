@@ -182,8 +182,10 @@ def test_noisy_clouds_track_better_with_the_field_softened(walk):
     # 6 cm of range noise along the sensor's rays (a 10 cm baseline at about 6 m): told the noise, the tracker
     # softens the field (tracking.tracker.field_sharpness_for) and is centred in the noise, not pulled by the
     # few points inside the skin. The residual f − C, whose fall-off the softening sets (the residual along the
-    # line of sight has its own test below; here it gives 27.0 mm / 2.70° told and 30.5 mm / 4.62° untold, and
-    # gave 27.5 / 2.94 and 30.5 / 6.66 before session 10's looser prior on the root's rotation)
+    # line of sight has its own test below; here it gives 27.0 mm / 2.23° told and 32.7 mm / 2.15° untold with
+    # the 12-component multi model of session 16; 27.0 / 2.70 and 30.5 / 4.62 with the 5-component one, and
+    # 27.5 / 2.94 and 30.5 / 6.66 before session 10's looser prior on the root's rotation). With 12 components
+    # the untold knee no longer fails, so the knee is held to a bound and the gain is the MPJPE's
     clouds, truth, names, _ = walk
     noisy = _ray_noise(clouds, 0.06, seed=3)
     results = {}
@@ -195,9 +197,8 @@ def test_noisy_clouds_track_better_with_the_field_softened(walk):
         assert track.settings["field_sharpness_per_m"] == pytest.approx(60.0 if noise is None else 25.0)
     told, untold = results[0.06], results[None]
     # when written (session 5): 30.6 mm / 6.45° with the shape's field, 28.6 mm / 2.93° softened
-    assert told.mpjpe_lower < min(0.031, untold.mpjpe_lower - 0.001), (told.summary_line(), untold.summary_line())
-    assert np.rad2deg(told.knee_rmse) < min(4.0, np.rad2deg(untold.knee_rmse) - 1.0), (told.summary_line(),
-                                                                                        untold.summary_line())
+    assert told.mpjpe_lower < min(0.031, untold.mpjpe_lower - 0.004), (told.summary_line(), untold.summary_line())
+    assert np.rad2deg(told.knee_rmse) < 3.0, (told.summary_line(), untold.summary_line())
 
 
 def test_outline_rays_hold_the_noisy_walk(walk):
