@@ -8,7 +8,8 @@ Sequences: sample_data/walk and sample_data/run, and two ``strider synth`` seque
 clips (CMU 08_03, a walk of subject 08; CMU 16_35, a run of subject 16) generated into a temporary
 folder (or ``--cache DIR``, which also keeps the clouds for reruns). Each sequence's stereo clouds are
 computed once (``app.pipeline.compute_clouds``); every method then tracks the same clouds with the same
-``TrackerOptions`` (viewpoint = camera 0's centre, its default ``UNIT_POINTS`` points a frame, seed 0).
+``TrackerOptions`` (viewpoint = camera 0's centre, its default ``UNIT_POINTS`` points a frame, seed 0, in
+one process: ``workers=0``).
 Errors are against truth/joints.csv: lower-body MPJPE (hips, knees, ankles) and knee-flexion RMSE
 (tracking.metrics). Beside the tracker as shipped, one row runs it on the motion model alone (``fit_proportions=False``,
 ``refine_stiffness=0``): the state CONDENSATION searches, (G_t, μ_t, α), on the generic skeleton.
@@ -17,7 +18,8 @@ Counting evaluations. ``BodyModel.attach`` (Eq. 3), ``residuals`` (Eq. 4 with th
 ``residuals_and_jacobian`` are wrapped at class level — and the tracker's batched entry points
 (``attach_and_residuals``, ``attached_costs``, ``attach_frames``, ``rigidly_attached_cost``,
 ``attached_cost_table`` as one attach per frame and pose, ``normal_statistics`` and
-``normal_statistics_frames`` as one F+J per frame, ``residuals_frames`` as one residuals per frame) — so every
+``normal_statistics_frames`` and ``residuals_and_jacobian_frames`` as one F+J per frame, ``residuals_frames``,
+``sight_offsets_frames`` and ``sight_residuals_frames`` as one residuals per frame) — so every
 call of every method is recorded with its point count — initialisation (shared by all methods), the
 Levenberg–Marquardt steps, the particles and the final residuals of ``assemble_track`` alike. One
 **evaluation** is what a particle costs: Eq. 4 over one frame's ``UNIT_POINTS`` points with its attachment
@@ -90,7 +92,8 @@ class CallLog:
         saved = {name: getattr(BodyModel, name) for name in (
             "attach", "residuals", "residuals_and_jacobian", "attach_and_residuals", "attached_costs",
             "rigidly_attached_cost", "attached_cost_table", "normal_statistics", "attach_frames", "residuals_frames",
-            "normal_statistics_frames")}
+            "normal_statistics_frames", "residuals_and_jacobian_frames", "sight_offsets_frames",
+            "sight_residuals_frames")}
 
         def attach_w(body, g, a, points, **kw):
             log.append((0, len(points)))
@@ -111,9 +114,9 @@ class CallLog:
             log.append((0, len(points)))
             return saved["attach_and_residuals"](body, g, a, points, **kw)
 
-        def attached_costs_w(body, g, a, clouds, max_distance_m):
+        def attached_costs_w(body, g, a, clouds, max_distance_m, *args, **kw):
             log.extend((0, int(n)) for n in (clouds.counts if isinstance(clouds, FramePoints) else map(len, clouds)))
-            return saved["attached_costs"](body, g, a, clouds, max_distance_m)
+            return saved["attached_costs"](body, g, a, clouds, max_distance_m, *args, **kw)
 
         def rigidly_w(body, g, a, points, max_distance_m):
             log.append((0, len(points)))
@@ -135,20 +138,36 @@ class CallLog:
         def attached_per_frame(frames, attachment):
             return np.bincount(frames.frame[np.asarray(attachment) >= 0], minlength=len(frames.counts))
 
-        def residuals_frames_w(body, g, a, frames, attachment):
+        def residuals_frames_w(body, g, a, frames, attachment, *args, **kw):
             log.extend((1, int(n)) for n in attached_per_frame(frames, attachment))
-            return saved["residuals_frames"](body, g, a, frames, attachment)
+            return saved["residuals_frames"](body, g, a, frames, attachment, *args, **kw)
 
-        def normal_frames_w(body, g, a, frames, attachment, dofs):
+        def normal_frames_w(body, g, a, frames, attachment, dofs, *args, **kw):
             log.extend((3 if len(dofs) else 2, int(n)) for n in attached_per_frame(frames, attachment))
-            return saved["normal_statistics_frames"](body, g, a, frames, attachment, dofs)
+            return saved["normal_statistics_frames"](body, g, a, frames, attachment, dofs, *args, **kw)
+
+        def jac_frames_w(body, g, a, frames, attachment, dofs, *args, **kw):
+            log.extend((3 if len(dofs) else 2, int(n)) for n in attached_per_frame(frames, attachment))
+            return saved["residuals_and_jacobian_frames"](body, g, a, frames, attachment, dofs, *args, **kw)
+
+        # the skin along the points' lines of sight (the residual along the line of sight): one field
+        # evaluation of the attached points, counted as residuals
+        def sight_offsets_w(body, g, a, frames, attachment, *args, **kw):
+            log.extend((1, int(n)) for n in attached_per_frame(frames, attachment))
+            return saved["sight_offsets_frames"](body, g, a, frames, attachment, *args, **kw)
+
+        def sight_residuals_w(body, g, a, frames, attachment, *args, **kw):
+            log.extend((1, int(n)) for n in attached_per_frame(frames, attachment))
+            return saved["sight_residuals_frames"](body, g, a, frames, attachment, *args, **kw)
 
         self._saved = saved
         for name, fn in (("attach", attach_w), ("residuals", residuals_w), ("residuals_and_jacobian", jac_w),
                          ("attach_and_residuals", attach_and_residuals_w), ("attached_costs", attached_costs_w),
                          ("rigidly_attached_cost", rigidly_w), ("attached_cost_table", table_w),
                          ("normal_statistics", normal_w), ("attach_frames", attach_frames_w),
-                         ("residuals_frames", residuals_frames_w), ("normal_statistics_frames", normal_frames_w)):
+                         ("residuals_frames", residuals_frames_w), ("normal_statistics_frames", normal_frames_w),
+                         ("residuals_and_jacobian_frames", jac_frames_w), ("sight_offsets_frames", sight_offsets_w),
+                         ("sight_residuals_frames", sight_residuals_w)):
             setattr(BodyModel, name, fn)
         return self
 
@@ -287,7 +306,9 @@ class Run:
 
 def run_method(method: str, particles: int, layers: int, seq: Sequence, model: MotionModel,
                cost: CostModel | None) -> tuple[Run, Track, CallLog]:
-    options = TrackerOptions(viewpoint=seq.viewpoint, seed=0)
+    # in this process alone (workers=0): the calls made in worker processes would not reach the log, and the
+    # filters run on one core too (the tracker's poses do not depend on it, tracking.parallel)
+    options = TrackerOptions(viewpoint=seq.viewpoint, seed=0, workers=0)
     with CallLog() as log:
         clock, cpu = time.perf_counter(), time.process_time()
         if method == "deterministic":
