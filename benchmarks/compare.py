@@ -138,36 +138,26 @@ class CallLog:
         def attached_per_frame(frames, attachment):
             return np.bincount(frames.frame[np.asarray(attachment) >= 0], minlength=len(frames.counts))
 
-        def residuals_frames_w(body, g, a, frames, attachment, *args, **kw):
-            log.extend((1, int(n)) for n in attached_per_frame(frames, attachment))
-            return saved["residuals_frames"](body, g, a, frames, attachment, *args, **kw)
-
-        def normal_frames_w(body, g, a, frames, attachment, dofs, *args, **kw):
-            log.extend((3 if len(dofs) else 2, int(n)) for n in attached_per_frame(frames, attachment))
-            return saved["normal_statistics_frames"](body, g, a, frames, attachment, dofs, *args, **kw)
-
-        def jac_frames_w(body, g, a, frames, attachment, dofs, *args, **kw):
-            log.extend((3 if len(dofs) else 2, int(n)) for n in attached_per_frame(frames, attachment))
-            return saved["residuals_and_jacobian_frames"](body, g, a, frames, attachment, dofs, *args, **kw)
-
-        # the skin along the points' lines of sight (the residual along the line of sight): one field
-        # evaluation of the attached points, counted as residuals
-        def sight_offsets_w(body, g, a, frames, attachment, *args, **kw):
-            log.extend((1, int(n)) for n in attached_per_frame(frames, attachment))
-            return saved["sight_offsets_frames"](body, g, a, frames, attachment, *args, **kw)
-
-        def sight_residuals_w(body, g, a, frames, attachment, *args, **kw):
-            log.extend((1, int(n)) for n in attached_per_frame(frames, attachment))
-            return saved["sight_residuals_frames"](body, g, a, frames, attachment, *args, **kw)
+        def per_frame(name, jacobian):
+            """``name`` (arguments G, Θ, frames, attachment, …) counted as one call a frame over its attached
+            points: residuals, or with ``jacobian`` an F+J over G alone or with joint DOFs (the next argument)."""
+            def wrapper(body, g, a, frames, attachment, *args, **kw):
+                kind = (3 if len(args[0]) else 2) if jacobian else 1
+                log.extend((kind, int(n)) for n in attached_per_frame(frames, attachment))
+                return saved[name](body, g, a, frames, attachment, *args, **kw)
+            return wrapper
 
         self._saved = saved
         for name, fn in (("attach", attach_w), ("residuals", residuals_w), ("residuals_and_jacobian", jac_w),
                          ("attach_and_residuals", attach_and_residuals_w), ("attached_costs", attached_costs_w),
                          ("rigidly_attached_cost", rigidly_w), ("attached_cost_table", table_w),
                          ("normal_statistics", normal_w), ("attach_frames", attach_frames_w),
-                         ("residuals_frames", residuals_frames_w), ("normal_statistics_frames", normal_frames_w),
-                         ("residuals_and_jacobian_frames", jac_frames_w), ("sight_offsets_frames", sight_offsets_w),
-                         ("sight_residuals_frames", sight_residuals_w)):
+                         # the skin along the points' lines of sight (the residual along the line of sight): one
+                         # field evaluation of the attached points, counted as residuals
+                         *((name, per_frame(name, jacobian)) for name, jacobian in (
+                             ("residuals_frames", False), ("normal_statistics_frames", True),
+                             ("residuals_and_jacobian_frames", True), ("sight_offsets_frames", False),
+                             ("sight_residuals_frames", False)))):
             setattr(BodyModel, name, fn)
         return self
 
