@@ -160,6 +160,22 @@ def _sigma(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"expected a σ in metres or 'stereo', found {text!r}") from None
 
 
+def _folders(names: list[str], parser: argparse.ArgumentParser) -> dict[str, Path]:
+    """``--sequences`` → {name: folder}, every name checked before any is tracked: a folder under sample_data/,
+    else one of benchmarks/tracking.py's sequences (rendered and cached there only when one is asked for);
+    ["all"]: all of those."""
+    local = {n: ROOT / "sample_data" / n for n in names if (ROOT / "sample_data" / n).is_dir()}
+    if names != ["all"] and len(local) == len(names):
+        return local
+    known = sequences(False)
+    if names == ["all"]:
+        return known
+    for name in names:
+        if name not in local and name not in known:
+            parser.error(f"--sequences: unknown sequence {name!r}; expected one of {', '.join(known)} or 'all'")
+    return {n: local.get(n) or known[n] for n in names}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", nargs="+", default=["walk", "run"],
@@ -171,11 +187,8 @@ def main() -> int:
     model = load_motion_model("multi")
     rows = []
     every = args.sequences == ["all"]
-    known = sequences(False) if every or any(not (ROOT / "sample_data" / n).is_dir() for n in args.sequences) else {}
-    for name in known if every else args.sequences:
-        folder = ROOT / "sample_data" / name if (ROOT / "sample_data" / name).is_dir() else known.get(name)
-        if folder is None:
-            parser.error(f"--sequences: unknown sequence {name!r}; expected one of {', '.join(known)} or 'all'")
+    folders = _folders(args.sequences, parser)
+    for name, folder in folders.items():
         truth = load_truth(folder)
         truth_names, _, truth_joints = read_joints_csv(folder / "truth/joints.csv")
         clouds, rig, report = compute_clouds(folder, quiet=True)
