@@ -78,10 +78,9 @@ def subject_of(meta: dict) -> str:
     return Path(meta["clip"]["path"]).parent.name
 
 
-def model_without(subject: str):
-    """The multi-activity motion model learnt from every shipped clip except ``subject``'s, at the shipped multi
-    model's σ (Eq. 5; cached)."""
-    sigma = load_motion_model("multi").sigma
+def model_without(subject: str, sigma: float):
+    """The multi-activity motion model learnt from every shipped clip except ``subject``'s, at ``sigma`` (Eq. 5;
+    the shipped multi model's; cached)."""
     path = CACHE / f"multi-without-{subject}-sigma{sigma:g}.npz"
     if not path.exists():
         clips = [(clip, activity) for clip, activity in shipped_clips() if clip.parent.name != subject]
@@ -135,7 +134,7 @@ def main() -> int:
         true_switch = switch_frame(meta.get("activity", []))
         viewpoint = tuple(rig.cameras[0].center_world)
         for method, options in METHODS.items():
-            used = model_without(subject_of(meta)) if method == "unseen-subject" else model
+            used = model_without(subject_of(meta), model.sigma) if method == "unseen-subject" else model
             clock, cpu = time.perf_counter(), cpu_seconds()
             # as in `strider track`: frames where stereo found the person at the image edge weigh a tenth, and
             # the field follows the range noise
