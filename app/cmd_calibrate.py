@@ -46,14 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def camera_folders(board_dir: Path, names: str | None) -> list[tuple[str, tuple[Path, ...]]]:
     """(camera name, sorted image paths) per camera folder of ``board_dir``; InputError naming the folder."""
     from stereo.errors import InputError
-    from stereo.frames import IMAGE_SUFFIXES
+    from stereo.frames import list_images as images
 
     if not board_dir.is_dir():
         raise InputError(f"{board_dir}: no such folder of board images")
-
-    def images(folder: Path) -> tuple[Path, ...]:
-        return tuple(sorted((q for q in folder.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES),
-                            key=lambda q: q.name))
 
     if names is not None:
         wanted = [n.strip() for n in names.split(",") if n.strip()]
@@ -93,7 +89,7 @@ def detect_all(cameras, spec, *, quiet: bool, min_views: int = 5):
             for path in paths:
                 image = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
                 if image is None:
-                    raise InputError(f"{path}: not a readable PNG or JPEG image")
+                    raise InputError(f"{path}: not a readable image")
                 here = (image.shape[1], image.shape[0])
                 if size is not None and here != size:
                     raise InputError(f"{path}: image is {here[0]}×{here[1]} but camera {name}'s first image is "

@@ -3,8 +3,9 @@
 Layout::
 
     DIR/rig.yaml                     the rig (stereo.rig); camera 0 is the reference
-    DIR/<camera name>/*.png|jpg      one image per frame, sorted by file name; equal counts for all cameras
-    DIR/background/<camera>.png      optional: the empty scene seen by each camera
+    DIR/<camera name>/*.png|jpg|…    one image per frame, in natural order of file name (frame2 before frame10);
+                                     equal counts for all cameras
+    DIR/background/<camera>.png|jpg|…  optional: the empty scene seen by each camera
     DIR/truth/joints.csv             optional: ground truth (frame,time_s,joint,x,y,z), not read here
 
 :func:`open_input_folder` validates everything that is cheap (the folders, the counts, the rig, the first
@@ -18,6 +19,7 @@ Images are returned as ``(H, W, 3) uint8`` BGR arrays (OpenCV order); grey image
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +30,8 @@ import numpy as np
 from stereo.errors import InputError
 from stereo.rig import Camera, Rig, read_rig_yaml
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+# what OpenCV decodes (PNG and JPEG are what renderers and cameras write; the rest occur in lab pipelines)
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 @dataclass(frozen=True)
@@ -52,9 +55,26 @@ class InputFolder:
         return index / self.rig.fps
 
 
-def _list_images(folder: Path) -> tuple[Path, ...]:
+def frame_order(name: str) -> tuple:
+    """The sort key of an image file name: its runs of digits compared as numbers, the rest as text, so
+    that unpadded frame numbers keep their order (``frame2.png`` before ``frame10.png``; zero-padded names
+    sort as they would as text)."""
+    return tuple((0, int(part), part) if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", name))
+
+
+def list_images(folder: Path) -> tuple[Path, ...]:
+    """The image files (:data:`IMAGE_SUFFIXES`, any case) of ``folder`` in frame order (:func:`frame_order`)."""
     return tuple(sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
-                        key=lambda p: p.name))
+                        key=lambda p: frame_order(p.name)))
+
+
+def _background_image(folder: Path, camera: str) -> Path | None:
+    """``folder/<camera>.<suffix>`` for the first image suffix that exists, or None."""
+    for suffix in IMAGE_SUFFIXES:
+        for path in (folder / f"{camera}{suffix}", folder / f"{camera}{suffix.upper()}"):
+            if path.is_file():
+                return path
+    return None
 
 
 def open_input_folder(path: str | os.PathLike[str]) -> InputFolder:
@@ -73,9 +93,9 @@ def open_input_folder(path: str | os.PathLike[str]) -> InputFolder:
         folder = root / cam.name
         if not folder.is_dir():
             raise InputError(f"{folder}: missing camera folder for camera '{cam.name}' of {root / 'rig.yaml'}")
-        images = _list_images(folder)
+        images = list_images(folder)
         if not images:
-            raise InputError(f"{folder}: no PNG or JPEG images")
+            raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
         image_paths[cam.name] = images
     counts = {name: len(paths) for name, paths in image_paths.items()}
     if len(set(counts.values())) > 1:
@@ -86,8 +106,8 @@ def open_input_folder(path: str | os.PathLike[str]) -> InputFolder:
     background = None
     bg_dir = root / "background"
     if bg_dir.is_dir():
-        background = {c.name: bg_dir / f"{c.name}.png" for c in rig.cameras if (bg_dir / f"{c.name}.png").is_file()}
-        background = background or None
+        found = {c.name: _background_image(bg_dir, c.name) for c in rig.cameras}
+        background = {name: path for name, path in found.items() if path is not None} or None
     truth = root / "truth" / "joints.csv"
     return InputFolder(root=root, rig=rig, image_paths=image_paths, n_frames=next(iter(counts.values())),
                        background_paths=background, truth_joints_path=truth if truth.is_file() else None)
@@ -97,7 +117,9 @@ def _looks_truncated(data: bytes, suffix: str) -> bool:
     """True when a PNG lacks its IEND chunk or a JPEG its end-of-image marker (decoders may not complain)."""
     if suffix == ".png":
         return b"IEND" not in data[-16:]
-    return not data.rstrip(b"\x00").endswith(b"\xff\xd9")
+    if suffix in (".jpg", ".jpeg"):
+        return not data.rstrip(b"\x00").endswith(b"\xff\xd9")
+    return False  # other formats: the decoder's own checks
 
 
 def read_image(path: Path, camera: Camera) -> np.ndarray:
@@ -110,7 +132,7 @@ def read_image(path: Path, camera: Camera) -> np.ndarray:
         raise InputError(f"{path}: truncated or empty image file")
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if image is None:
-        raise InputError(f"{path}: not a readable PNG or JPEG image")
+        raise InputError(f"{path}: not a readable image")
     h, w = image.shape[:2]
     if (w, h) != (camera.width, camera.height):
         raise InputError(f"{path}: image is {w}×{h} but the rig says camera '{camera.name}' is "

@@ -78,7 +78,7 @@ def test_missing_camera_folder(work, capfd):
 def test_empty_camera_folder(work, capfd):
     for p in (work / "in" / "cam1").iterdir():
         p.unlink()
-    fails_cleanly(track(work), capfd, work, str(work / "in" / "cam1"), "no PNG or JPEG images")
+    fails_cleanly(track(work), capfd, work, str(work / "in" / "cam1"), "no images (")
 
 
 def test_unequal_image_counts(work, capfd):
@@ -95,7 +95,7 @@ def test_missing_rig_file(work, capfd):
 def test_unreadable_image(work, capfd, frame):
     bad = work / "in" / "cam1" / f"{frame:06d}.jpg"
     bad.write_bytes(b"\xff\xd8 this is not a JPEG at all \xff\xd9")
-    fails_cleanly(track(work), capfd, work, str(bad), "not a readable PNG or JPEG image")
+    fails_cleanly(track(work), capfd, work, str(bad), "not a readable image")
 
 
 @pytest.mark.parametrize("frame", [0, 2])

@@ -11,7 +11,7 @@ import pytest
 from stereo_scenes import trinocular_rig
 
 from stereo.errors import InputError
-from stereo.frames import iter_frames, open_input_folder, read_background, read_frame
+from stereo.frames import frame_order, iter_frames, open_input_folder, read_background, read_frame
 from stereo.rig import write_rig_yaml
 
 W, H = 64, 48
@@ -101,7 +101,7 @@ def test_empty_camera_folder(tmp_path: Path) -> None:
     root = make_folder(tmp_path)
     for p in (root / "cam0").iterdir():
         p.unlink()
-    with pytest.raises(InputError, match=r"cam0: no PNG or JPEG images"):
+    with pytest.raises(InputError, match=r"cam0: no images \("):
         open_input_folder(root)
 
 
@@ -116,7 +116,7 @@ def test_unreadable_image(tmp_path: Path) -> None:
     root = make_folder(tmp_path)
     data = (root / "cam0" / "000000.png").read_bytes()
     (root / "cam0" / "000000.png").write_bytes(data[:40] + bytes(200) + data[-12:])  # IEND kept, body broken
-    with pytest.raises(InputError, match=r"cam0/000000\.png: not a readable PNG or JPEG image"):
+    with pytest.raises(InputError, match=r"cam0/000000\.png: not a readable image"):
         open_input_folder(root)
 
 
@@ -143,3 +143,26 @@ def test_bad_background_image_size(tmp_path: Path) -> None:
     cv2.imwrite(str(root / "background" / "cam0.png"), np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(InputError, match=r"background/cam0\.png: image is 10×10"):
         read_background(open_input_folder(root))
+
+
+def test_unpadded_frame_numbers_keep_their_order_and_other_formats_read(tmp_path: Path) -> None:
+    """Renderers that write frame1.bmp … frame12.bmp: read in frame order (text order would put frame10–12
+    between frame1 and frame2), and a JPEG background is found."""
+    rig = trinocular_rig(f=60.0, size=(W, H))
+    write_rig_yaml(tmp_path / "rig.yaml", rig)
+    (tmp_path / "background").mkdir()
+    for cam in rig.cameras:
+        (tmp_path / cam.name).mkdir()
+        for i in range(1, 13):  # each image's value is its frame number
+            cv2.imwrite(str(tmp_path / cam.name / f"frame{i}.bmp"), np.full((H, W, 3), 10 * i, np.uint8))
+        cv2.imwrite(str(tmp_path / "background" / f"{cam.name}.jpg"), np.full((H, W, 3), 7, np.uint8))
+    folder = open_input_folder(tmp_path)
+    assert [p.name for p in folder.image_paths["cam0"]] == [f"frame{i}.bmp" for i in range(1, 13)]
+    assert [int(images["cam2"][0, 0, 0]) for _, images in iter_frames(folder)] == [10 * i for i in range(1, 13)]
+    assert folder.background_paths == {c.name: tmp_path / "background" / f"{c.name}.jpg" for c in rig.cameras}
+
+
+def test_frame_order_matches_text_order_on_padded_names() -> None:
+    names = [f"{i:06d}.png" for i in range(0, 1200, 7)] + ["a.png", "b10.png", "b9.png"]
+    assert sorted(names[:-3], key=frame_order) == sorted(names[:-3])
+    assert sorted(names[-3:], key=frame_order) == ["a.png", "b9.png", "b10.png"]
