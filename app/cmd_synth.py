@@ -16,6 +16,14 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _point(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, z = (float(v) for v in text.split(","))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres such as 0,4,3, found {text!r}") from e
+    return x, y, z
+
+
 D = SynthOptions  # the defaults live on the options record (class attributes of its fields)
 
 
@@ -86,6 +94,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="exposure factor (%(default)s: a dark image, §4.1)")
     g.add_argument("--noise", type=float, default=D.noise,
                    help="sensor noise factor (%(default)s: read + shot noise; 0: none)")
+    g.add_argument("--shadows", action="store_true",
+                   help="the body casts its shadow on the floor and the wall (off: the room is lit everywhere)")
+    g.add_argument("--light", type=_point, default=None, metavar="X,Y,Z",
+                   help="the point light's world position in metres (default: 1.4 m above camera 0, behind it)")
     g.add_argument("--format", choices=("jpg", "png"), default=D.image_format, help="image format (%(default)s)")
     g.add_argument("--jpeg-quality", type=int, default=D.jpeg_quality, help="JPEG quality (%(default)s)")
     g.add_argument("--voxel", type=float, default=D.voxel_m, metavar="M", help="skin mesh voxel (%(default)s m)")
@@ -106,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         height_m=args.height, body_shape=args.body_shape, body_model=args.body_model, rig_yaml=args.rig_yaml,
         camera_height_m=args.camera_height, baseline_m=args.baseline,
         width=args.size[0], height=args.size[1], hfov_deg=args.hfov, blend=args.blend, blend_at=args.blend_at,
-        blend_frames=args.blend_frames, exposure=args.exposure, noise=args.noise, image_format=args.format,
+        blend_frames=args.blend_frames, exposure=args.exposure, noise=args.noise, shadows=args.shadows,
+        light_m=args.light, image_format=args.format,
         jpeg_quality=args.jpeg_quality, voxel_m=args.voxel, overwrite=args.overwrite, quiet=args.quiet,
     )
     result = synthesize(opts)

@@ -45,6 +45,7 @@ from app.synth_scene import (
     render_room,
     room_for,
     shade_body,
+    shadow_mask,
     skin_albedo,
 )
 from app.synth_truth import joints_csv_text, write_json
@@ -90,6 +91,8 @@ class SynthOptions:
     blend_frames: int = 6
     exposure: float = 1.3
     noise: float = 1.0
+    shadows: bool = False  # the body casts its shadow on the room (app.synth_scene.shadow_mask)
+    light_m: tuple[float, float, float] | None = None  # the point light (world m); None: behind the rig
     image_format: str = "jpg"
     jpeg_quality: int = 92
     voxel_m: float = 0.01
@@ -234,15 +237,19 @@ def encode_image(image_rgb: np.ndarray, fmt: str, quality: int) -> bytes:
     return buf.tobytes()
 
 
-def render_frame(views: list[CameraView], room: Room, skin, albedo: np.ndarray, reference_m: float
-                 ) -> list[np.ndarray]:
-    """Linear radiance (H, W, 3) float32 of each camera for one posed skin (before the sensor)."""
+def render_frame(views: list[CameraView], room: Room, skin, albedo: np.ndarray, reference_m: float,
+                 shadows: bool = False) -> list[np.ndarray]:
+    """Linear radiance (H, W, 3) float32 of each camera for one posed skin (before the sensor); ``shadows``:
+    the room keeps only its ambient light where the body hides the light (:func:`shadow_mask`)."""
     scene = body_scene(skin.vertices, skin.triangles)
     images = []
     for view in views:
         hits = cast_body(view.camera, view.rays, scene, skin.vertices, skin.triangles, skin.vertex_part,
                          view.room_depth_m)
         img = view.room_radiance.copy()
+        if shadows:
+            dark = shadow_mask(view, room, scene)
+            img[dark] = view.room_ambient[dark]
         if hits.rows.size:
             rad = shade_body(hits, view.camera, view.rays, skin.triangles, skin.normals, albedo, room, reference_m)
             img[hits.rows, hits.cols] = (rad * view.vignette[hits.rows, hits.cols, None]).astype(np.float32)
@@ -306,7 +313,8 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
     motion = read_bvh(truth / "poses.bvh")  # render exactly what the truth file says (rounded to its digits)
     write_rig_yaml(tmp / "rig.yaml", rig)
     model = CapsuleBody(motion.skeleton) if opts.body_model == "capsules" else BodyModel(motion.skeleton, shape)
-    room = room_for(rig.cameras[0], motion.root_positions, seed=texture_seed)
+    room = room_for(rig.cameras[0], motion.root_positions, seed=texture_seed,
+                    light_m=None if opts.light_m is None else np.asarray(opts.light_m, dtype=float))
     reference_m = opts.distance_m
     views = [render_room(cam, room, reference_m) for cam in rig.cameras]
     (tmp / "background").mkdir()
@@ -325,7 +333,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
         for f in range(motion.n_frames):
             skin = model.skin_mesh(poses[f], motion.rotations[f], voxel_m=opts.voxel_m)
             albedo = skin_albedo(skin, model.part_names, texture_seed)
-            radiances = render_frame(views, room, skin, albedo, reference_m)
+            radiances = render_frame(views, room, skin, albedo, reference_m, opts.shadows)
             for k, (view, radiance) in enumerate(zip(views, radiances, strict=True)):
                 rng = np.random.default_rng([opts.seed, 1, f, k])
                 image = expose(radiance, rng, exposure=opts.exposure, noise=opts.noise)
@@ -390,7 +398,7 @@ def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_see
         "rig": "rig.yaml" if opts.rig_yaml is None else Path(opts.rig_yaml).as_posix(),
         "cameras": list(rig.names),
         "room": {"wall_point_m": [_r(v) for v in room.wall_point_m], "wall_normal": [_r(v) for v in room.wall_normal],
-                 "light_m": [_r(v) for v in room.light_m], "floor_z_m": 0.0},
+                 "light_m": [_r(v) for v in room.light_m], "floor_z_m": 0.0, "shadows": bool(opts.shadows)},
         "render": {"image_format": opts.image_format, "jpeg_quality": opts.jpeg_quality, "exposure": opts.exposure,
                    "noise": opts.noise, "voxel_m": opts.voxel_m},
         "time_s": [_r(i / rig.fps) for i in range(n)],

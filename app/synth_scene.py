@@ -21,8 +21,11 @@ of the pixel grid), so the images are exactly consistent with K and dist. Rays a
 frame with unit camera-z component, so a ray's hit parameter t is the pixel's depth (camera z, metres).
 The room is intersected analytically once per camera; the body is ray-cast per frame with Open3D's
 ``RaycastingScene`` over the pixels its projected bounding box covers, and wins where it is nearer than
-the room. Shading: Lambert from a point light above and behind the rig, plus ambient, with a mild
-cos⁴ vignette. Sensor (:func:`expose`): optical blur, low exposure, Gaussian shot + read noise, 8 bits.
+the room. Shading: Lambert from a point light above and behind the rig (or where ``--light`` puts it), plus
+ambient, with a mild cos⁴ vignette. With ``shadows`` (:func:`shadow_mask`) the body casts its shadow on the
+room: a room pixel whose point does not see the light keeps the ambient term alone — what a real scene, or a
+renderer that traces shadows, shows a background subtraction. Sensor (:func:`expose`): optical blur, low
+exposure, Gaussian shot + read noise, 8 bits.
 """
 
 from __future__ import annotations
@@ -97,9 +100,11 @@ class Room:
     seed: int
 
 
-def room_for(camera: Camera, track_m: np.ndarray, *, wall_gap_m: float = 2.0, seed: int = 0) -> Room:
+def room_for(camera: Camera, track_m: np.ndarray, *, wall_gap_m: float = 2.0, seed: int = 0,
+             light_m: np.ndarray | None = None) -> Room:
     """The room around a walk (root track ``track_m`` (F, 3), world m) seen by ``camera`` (camera 0): the
-    back wall stands ``wall_gap_m`` behind the track's farthest point along the camera's viewing direction."""
+    back wall stands ``wall_gap_m`` behind the track's farthest point along the camera's viewing direction.
+    ``light_m`` (3,): the point light (world m); None: 1.4 m above camera 0, 0.6 m behind it, 0.3 m right."""
     forward = camera.R[2].copy()
     forward[2] = 0.0
     forward /= np.linalg.norm(forward)
@@ -109,6 +114,8 @@ def room_for(camera: Camera, track_m: np.ndarray, *, wall_gap_m: float = 2.0, se
     far = float(np.max((np.atleast_2d(track_m) - centre) @ forward))
     wall_point = centre + (far + wall_gap_m) * forward
     wall_point[2] = 0.0
+    if light_m is not None:
+        light = np.asarray(light_m, dtype=float).reshape(3)
     return Room(wall_point_m=wall_point, wall_normal=-forward, light_m=light, seed=int(seed))
 
 
@@ -132,7 +139,8 @@ class CameraView:
     """Per-camera quantities that do not change over a sequence.
 
     rays: (H, W, 3) float32 world directions (unit camera-z); room_radiance: (H, W, 3) float32 linear RGB
-    of the empty room (vignetted); room_depth_m: (H, W) float32 camera-z depth of the room.
+    of the empty room (vignetted); room_depth_m: (H, W) float32 camera-z depth of the room; room_ambient:
+    (H, W, 3) float32 the room's radiance from the ambient term alone (where the body shadows it).
     """
 
     camera: Camera
@@ -140,6 +148,7 @@ class CameraView:
     room_radiance: np.ndarray
     room_depth_m: np.ndarray
     vignette: np.ndarray
+    room_ambient: np.ndarray | None = None
 
 
 def _room_hits(origin: np.ndarray, rays: np.ndarray, room: Room) -> tuple[np.ndarray, np.ndarray]:
@@ -176,12 +185,31 @@ def render_room(camera: Camera, room: Room, reference_m: float) -> CameraView:
     normals = np.where(floor[:, None], np.array([0.0, 0.0, 1.0]), room.wall_normal[None, :])
     radiance = albedo * _light(points, normals, room, reference_m)[:, None]
     radiance[~hit] = 0.02
+    ambient = albedo * AMBIENT
+    ambient[~hit] = 0.02
     rays_cam = (rays @ camera.R.T).reshape(camera.height, camera.width, 3)
     vignette = _vignette(camera, rays_cam).astype(np.float32)
-    radiance = radiance.reshape(camera.height, camera.width, 3).astype(np.float32) * vignette[..., None]
+    shape = (camera.height, camera.width, 3)
+    radiance = radiance.reshape(shape).astype(np.float32) * vignette[..., None]
+    ambient = ambient.reshape(shape).astype(np.float32) * vignette[..., None]
     depth = np.where(hit, t, np.inf).reshape(camera.height, camera.width).astype(np.float32)
-    return CameraView(camera, rays.reshape(camera.height, camera.width, 3).astype(np.float32), radiance, depth,
-                      vignette)
+    return CameraView(camera, rays.reshape(shape).astype(np.float32), radiance, depth, vignette, ambient)
+
+
+def shadow_mask(view: CameraView, room: Room, scene: o3d.t.geometry.RaycastingScene) -> np.ndarray:
+    """(H, W) bool: the room pixels of ``view`` whose surface point does not see ``room.light_m`` past the
+    body in ``scene`` (one Open3D ray from each point towards the light, stopped at the light)."""
+    seen = np.isfinite(view.room_depth_m)
+    rays = view.rays[seen].astype(np.float64)
+    points = view.camera.center_world[None, :] + view.room_depth_m[seen][:, None].astype(np.float64) * rays
+    to_light = room.light_m[None, :] - points
+    dist = np.linalg.norm(to_light, axis=1)
+    direction = to_light / dist[:, None]
+    start = points + 1e-3 * direction  # off the room's surface
+    result = scene.cast_rays(o3d.core.Tensor(np.concatenate([start, direction], axis=1).astype(np.float32)))
+    out = np.zeros(view.room_depth_m.shape, dtype=bool)
+    out[seen] = result["t_hit"].numpy() < dist - 1e-3
+    return out
 
 
 @dataclass(frozen=True)

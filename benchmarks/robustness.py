@@ -123,6 +123,11 @@ VARIATIONS = (
     Variation("exposure-flicker", _walk(), derive="exposure-flicker"),
     Variation("grey-images", _walk(), derive="grey-images"),
     Variation("two-cameras", _walk(), derive="two-cameras"),
+    # the body's cast shadow on the room (a renderer that traces shadows, a real scene): from the default light
+    # behind the rig, and from a lamp 3 m above the middle of the walk, whose shadow lies around the feet
+    Variation("shadows", _walk("--shadows")),
+    Variation("shadows-overhead", _walk("--shadows", "--light", "0,3.5,3")),
+    Variation("shadows-overhead-no-background", _walk("--shadows", "--light", "0,3.5,3"), derive="no-background"),
 )
 QUICK = ("reference", "heading-toward", "no-background")
 

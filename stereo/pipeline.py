@@ -46,6 +46,7 @@ from stereo.segment import (
     blur_for_mask,
     clean_cloud,
     depth_gate,
+    drop_floor_patch,
     foreground_mask,
     foreground_outline,
     mask_roi,
@@ -59,6 +60,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["STAGES", "Cloud", "StereoConfig", "StereoProcessor", "background_for_folder", "iter_clouds",
            "write_cloud_ply"]
+
+FLOOR_CAMERA_HEIGHT_M = 0.3  # cameras lower than this above z = 0: the rig's world has no floor at z = 0
 
 STAGES = ("rectify", "mask", "sgbm_h", "sgbm_v", "sgbm", "fuse", "filter", "total")
 
@@ -129,6 +132,12 @@ class StereoProcessor:
         # where each rectified-left pixel of pair 0 comes from in camera 0's image (for the points' colours)
         self._source_xy = cv2.convertMaps(*self.pairs[0].maps_left, cv2.CV_32FC1)
         self._pool = ThreadPoolExecutor(max_workers=2) if config.parallel and len(self.pairs) > 1 else None
+        # the floor at z = 0 (CleanParams.floor_m) only where the rig has one: every camera above it
+        heights = [float(c.center_world[2]) for c in rig.cameras[:3]]
+        self._floor_m = config.clean.floor_m if min(heights) >= FLOOR_CAMERA_HEIGHT_M else None
+        if config.clean.floor_m is not None and self._floor_m is None:
+            log.info("%s: camera at z = %.2f m: no floor at z = 0, points near it kept", rig.source or "rig",
+                     min(heights))
 
     @classmethod
     def for_folder(cls, folder: InputFolder, config: StereoConfig = StereoConfig()) -> StereoProcessor:
@@ -239,6 +248,8 @@ class StereoProcessor:
         rows, cols = np.nonzero(keep)
         points = points_at(pairs[0], fused[rows, cols], rows + y0, cols + x0)
         colours = self._colours(ref_img, rows + y0, cols + x0) if cfg.colors else None
+        if self._floor_m is not None:
+            points, colours = drop_floor_patch(points, colours, self._floor_m)
         lap("fuse")
 
         cleaned, cleaned_colours = clean_cloud(points, colours, cfg.clean)

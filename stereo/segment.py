@@ -50,7 +50,13 @@ class CleanParams:
     """Cloud clean-up (metres): voxel size, statistical outlier removal, DBSCAN, and the depth gate.
 
     gate_m: points farther than this from the median range of the foreground are dropped (the person is
-    well under a metre deep). ``voxel_m = 0`` keeps every point. ``dbscan_eps_m = 0`` skips clustering.
+    well under a metre deep). floor_m: where the points lower than this (world z, the floor at z = 0 as
+    ``rig.yaml`` has it) are a patch of floor (:func:`drop_floor_patch`), they are dropped before the clean-up:
+    the floor differs from the background image where the person's shadow falls on it (or a reflection, a
+    change of light), stereo sees it as well as the person, and it joins the feet (a lamp 3 m above the
+    robustness benchmark's walk: 22.0 mm against 11.2 with the floor dropped). None: keep them (the stereo
+    stage sets it so when the rig's cameras are not above z = 0: its world has no floor there).
+    ``voxel_m = 0`` keeps every point. ``dbscan_eps_m = 0`` skips clustering.
     cluster: how the largest cluster is found —
     ``"dbscan"`` (default): Open3D's DBSCAN (eps ``dbscan_eps_m``, ``dbscan_min_points``) on the centroids
     of ``dbscan_eps_m / 2`` cells, each point taking its cell's label (:func:`coarse_dbscan`; ~10× cheaper
@@ -67,6 +73,7 @@ class CleanParams:
     dbscan_min_points: int = 6
     gate_m: float = 0.8
     cluster: str = "dbscan"
+    floor_m: float | None = 0.02
 
 
 def median_background(images: Sequence[np.ndarray]) -> np.ndarray:
@@ -233,6 +240,23 @@ def depth_gate(range_m: np.ndarray, mask: np.ndarray, *, min_m: float, max_m: fl
     median = float(np.median(range_m[keep]))
     with np.errstate(invalid="ignore"):
         return keep & (np.abs(range_m - median) <= gate_m)
+
+
+# a frame's points below CleanParams.floor_m are a patch of floor (dropped) when more than this share of them:
+# the soles alone make at most 1.2 % of a cloud on the nine sequences of benchmarks/tracking.py (so those
+# frames' clouds are as before), the shadow of a lamp 3 m above the walk 15–30 %
+FLOOR_PATCH_FRACTION = 0.03
+
+
+def drop_floor_patch(points: np.ndarray, colors: np.ndarray | None, floor_m: float,
+                     fraction: float = FLOOR_PATCH_FRACTION) -> tuple[np.ndarray, np.ndarray | None]:
+    """The points (N, 3) world m (and their colours (N, 3) or None) without those below z = ``floor_m``, when
+    they are more than ``fraction`` of them: a patch of the floor at z = 0 (where the person's shadow makes it
+    differ from the background image; :class:`CleanParams`), not the lowest edge of the soles."""
+    below = points[:, 2] < floor_m
+    if np.count_nonzero(below) <= fraction * len(points):
+        return points, colors
+    return points[~below], None if colors is None else colors[~below]
 
 
 def clean_cloud(points: np.ndarray, colors: np.ndarray | None,

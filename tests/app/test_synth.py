@@ -296,6 +296,34 @@ def test_transition_truth(small_blend):
     assert len(list((small_blend / "cam2").iterdir())) == 8
 
 
+def test_shadows_darken_the_room_under_a_lamp_and_only_there(tmp_path):
+    """With ``shadows`` and a lamp above the walk, the floor around the feet is darker than without; the rest of
+    the room, the body and the background images are the same; the person's cloud (stereo) holds no patch of
+    that floor."""
+    small = dict(clip=WALK, frames=2, start_s=1.0, width=320, height=240, voxel_m=0.02, light_m=(0.0, 3.5, 3.0),
+                 quiet=True)
+    synthesize(SynthOptions(output=tmp_path / "lit", **small))
+    synthesize(SynthOptions(output=tmp_path / "shadow", shadows=True, **small))
+    assert json.loads((tmp_path / "shadow" / "truth" / "meta.json").read_text())["room"]["shadows"] is True
+    for name in ("cam0.png", "cam1.png", "cam2.png"):
+        assert (tmp_path / "lit" / "background" / name).read_bytes() == (tmp_path / "shadow" / "background" /
+                                                                         name).read_bytes()
+    lit = cv2.imread(str(tmp_path / "lit" / "cam0" / "000000.jpg")).astype(float).mean(axis=2)
+    dark = cv2.imread(str(tmp_path / "shadow" / "cam0" / "000000.jpg")).astype(float).mean(axis=2)
+    body = load_truth(tmp_path / "shadow").labels(0, read_rig_yaml(tmp_path / "shadow" / "rig.yaml").cameras[0]).mask
+    darker = (dark < 0.7 * lit) & ~body
+    assert darker.sum() > 300  # the shadow: hundreds of pixels at 320×240
+    rows = np.nonzero(darker)[0]
+    feet_row = np.nonzero(body)[0].max()
+    assert np.median(np.abs(rows - feet_row)) < 0.1 * lit.shape[0]  # on the floor around the feet
+    same = ~darker & ~body
+    assert np.mean(np.abs(dark[same] - lit[same]) < 6) > 0.99  # elsewhere only JPEG and noise differ
+    from app.pipeline import compute_clouds
+
+    clouds, _, _ = compute_clouds(tmp_path / "shadow", quiet=True)
+    assert all(np.mean(c[:, 2] < 0.02) < 0.03 for c in clouds)
+
+
 def test_render_through_a_given_rig_and_body(tmp_path):
     rig = digiclops_rig(fps=10.0, width=120, height=90, baseline_m=0.2, camera_height_m=1.6)
     write_rig_yaml(tmp_path / "mine.yaml", rig)

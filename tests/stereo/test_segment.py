@@ -11,6 +11,7 @@ from stereo.segment import (
     ForegroundParams,
     clean_cloud,
     depth_gate,
+    drop_floor_patch,
     effective_threshold,
     exposure_gain,
     foreground_mask,
@@ -141,6 +142,22 @@ def test_depth_gate() -> None:
     keep = depth_gate(r, mask, min_m=1.5, max_m=8.0, gate_m=0.5)
     assert keep.tolist() == [[True, True, True, False, False, False]]
     assert not depth_gate(r, np.zeros_like(mask), min_m=1.5, max_m=8.0, gate_m=0.5).any()
+
+
+def test_a_patch_of_floor_is_dropped_and_the_soles_alone_are_kept() -> None:
+    rng = np.random.default_rng(4)
+    body = rng.uniform([0, 3, 0.005], [0.4, 3.3, 1.7], size=(3000, 3)).astype(np.float32)
+    body[:20, 2] = rng.uniform(0, 0.02, 20)  # the soles' lowest edge: under 1 %
+    colours = rng.uniform(size=body.shape).astype(np.float32)
+    out, out_colours = drop_floor_patch(body, colours, 0.02)
+    assert out is body and out_colours is colours  # unchanged: no patch of floor
+    shadow = np.column_stack([rng.uniform(-0.5, 0.9, 600), rng.uniform(3.0, 3.8, 600),
+                              rng.normal(0.0, 0.006, 600)]).astype(np.float32)  # the floor in the shadow
+    both = np.concatenate([body, shadow])
+    out, out_colours = drop_floor_patch(both, np.concatenate([colours, colours[:600]]), 0.02)
+    assert len(out) == len(out_colours) and out[:, 2].min() >= 0.02
+    assert len(out) == np.count_nonzero(both[:, 2] >= 0.02)  # the body's points above 2 cm all kept
+    assert drop_floor_patch(both, None, 0.02)[1] is None
 
 
 def test_clean_cloud_keeps_the_person() -> None:

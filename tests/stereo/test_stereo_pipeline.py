@@ -18,7 +18,7 @@ from stereo.rig import Rig, write_rig_yaml
 from stereo.segment import CleanParams
 
 DIST = (-0.05, 0.01, 0.0005, -0.0003, 0.0)
-RAW = CleanParams(voxel_m=0.0, sor_neighbors=0, dbscan_eps_m=0.0, gate_m=100.0)
+RAW = CleanParams(voxel_m=0.0, sor_neighbors=0, dbscan_eps_m=0.0, gate_m=100.0, floor_m=None)  # every point kept
 
 
 def room():
