@@ -90,6 +90,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="horizontal field of view (%(default)s°)")
     g.add_argument("--seed", type=int, default=D.seed, help="seed of the sensor noise (and, by default, textures)")
     g.add_argument("--texture-seed", type=int, default=None, help="seed of the body's and room's textures")
+    g.add_argument("--texture-contrast", type=float, default=D.texture_contrast, metavar="C",
+                   help="contrast of the body's texture (%(default)s; 0: plain garments, as untextured renders)")
     g.add_argument("--exposure", type=float, default=D.exposure,
                    help="exposure factor (%(default)s: a dark image, §4.1)")
     g.add_argument("--noise", type=float, default=D.noise,
@@ -114,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     opts = SynthOptions(
         clip=args.clip, output=args.output, fps=args.fps, frames=args.frames, start_s=args.start,
         distance_m=args.distance, heading_deg=args.heading, turn_deg=args.turn, treadmill=args.treadmill,
-        seed=args.seed, texture_seed=args.texture_seed,
+        seed=args.seed, texture_seed=args.texture_seed, texture_contrast=args.texture_contrast,
         height_m=args.height, body_shape=args.body_shape, body_model=args.body_model, rig_yaml=args.rig_yaml,
         camera_height_m=args.camera_height, baseline_m=args.baseline,
         width=args.size[0], height=args.size[1], hfov_deg=args.hfov, blend=args.blend, blend_at=args.blend_at,

@@ -77,6 +77,7 @@ class SynthOptions:
     treadmill: bool = False  # the person walks in place (mean horizontal velocity removed)
     seed: int = 0
     texture_seed: int | None = None  # None: the seed
+    texture_contrast: float = 1.0  # the body texture's contrast (app.synth_texture.body_albedo; 0: plain)
     height_m: float | None = None  # body height (skin, rest pose); None: the clip subject's
     body_shape: Path | None = None  # JSON file of BodyShape parameters (missing ones take the defaults)
     body_model: str = "soft"  # "soft": the tracker's soft-object body; "capsules": app.synth_capsule_body
@@ -124,6 +125,7 @@ def _check(opts: SynthOptions) -> None:
         (16 <= opts.width <= 8192 and 16 <= opts.height <= 8192, "--size", "16 to 8192 px", (opts.width, opts.height)),
         (10 <= opts.hfov_deg <= 150, "--hfov", "10 to 150 degrees", opts.hfov_deg),
         (0 < opts.exposure <= 4, "--exposure", "a factor in (0, 4]", opts.exposure),
+        (0 <= opts.texture_contrast <= 1, "--texture-contrast", "a factor in [0, 1]", opts.texture_contrast),
         (0 <= opts.noise <= 20, "--noise", "a factor in [0, 20]", opts.noise),
         (opts.image_format in ("jpg", "png"), "--format", "jpg or png", opts.image_format),
         (1 <= opts.jpeg_quality <= 100, "--jpeg-quality", "1 to 100", opts.jpeg_quality),
@@ -332,7 +334,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
     with Progress("synth", total=motion.n_frames, quiet=opts.quiet) as progress:
         for f in range(motion.n_frames):
             skin = model.skin_mesh(poses[f], motion.rotations[f], voxel_m=opts.voxel_m)
-            albedo = skin_albedo(skin, model.part_names, texture_seed)
+            albedo = skin_albedo(skin, model.part_names, texture_seed, opts.texture_contrast)
             radiances = render_frame(views, room, skin, albedo, reference_m, opts.shadows)
             for k, (view, radiance) in enumerate(zip(views, radiances, strict=True)):
                 rng = np.random.default_rng([opts.seed, 1, f, k])
@@ -389,7 +391,7 @@ def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_see
         "format": "strider-synth", "version": FORMAT_VERSION,
         "clip": _clip_info(a),
         "blend": None if b is None else {**_clip_info(b), "at_frame": opts.blend_at, "frames": opts.blend_frames},
-        "seed": opts.seed, "texture_seed": texture_seed,
+        "seed": opts.seed, "texture_seed": texture_seed, "texture_contrast": opts.texture_contrast,
         "fps": rig.fps, "frames": n, "start_s": opts.start_s,
         "distance_m": opts.distance_m, "heading_deg": opts.heading_deg,
         "body_height_m": round(height_m, 4), "skeleton_scale": round(scale, 6),

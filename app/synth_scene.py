@@ -324,9 +324,9 @@ def body_labels(camera: Camera, skin, *, rays: np.ndarray | None = None,
     return BodyLabels(part=part, depth_m=depth)
 
 
-def skin_albedo(skin, part_names: tuple[str, ...], seed: int) -> np.ndarray:
+def skin_albedo(skin, part_names: tuple[str, ...], seed: int, contrast: float = 1.0) -> np.ndarray:
     """Vertex albedo (V, 3) of a skin mesh (``vertex_local``, ``vertex_part``), see :func:`body_albedo`."""
-    return body_albedo(skin.vertex_local, skin.vertex_part, part_names, seed)
+    return body_albedo(skin.vertex_local, skin.vertex_part, part_names, seed, contrast)
 
 
 def expose(radiance: np.ndarray, rng: np.random.Generator, *, exposure: float, noise: float,

@@ -101,14 +101,18 @@ def part_family(name: str) -> str:
     return "shirt"
 
 
+TEXTURE_MIDDLE = 0.6  # the body texture's middle shade, about which ``contrast`` scales it
+
+
 def body_albedo(vertex_local: np.ndarray, vertex_part: np.ndarray, part_names: tuple[str, ...],
-                seed: int) -> np.ndarray:
+                seed: int, contrast: float = 1.0) -> np.ndarray:
     """Albedo (V, 3) of skin vertices from their part-frame positions (V, 3) m and part indices (V,).
 
     Each garment's colour is modulated by high-contrast fractal noise (cells 5, 2.5, 1.25 cm of nearly
     equal weight — 1.25 cm is about 2 px at 3.5 m for the default camera, so a stereo window of 7 px sees
     several blobs) and by random 8 cm blotches, both seeded per part, so that stereo finds texture
-    everywhere on the body and neighbouring parts do not share a pattern.
+    everywhere on the body and neighbouring parts do not share a pattern. ``contrast`` scales the pattern's
+    swing about its middle shade (1: as above; 0: each garment one plain colour, which stereo cannot match).
     """
     local = np.asarray(vertex_local, dtype=np.float64)
     parts = np.asarray(vertex_part, dtype=np.int64)
@@ -123,6 +127,7 @@ def body_albedo(vertex_local: np.ndarray, vertex_part: np.ndarray, part_names: t
         fine = _contrast(fractal_noise(pts, 0.05, seed * 1009 + int(p), octaves=3, persistence=0.8), 3.2)
         blot = value_noise(pts, 0.08, seed * 2003 + int(p) + 7) > 0.55
         shade = (0.35 + 0.9 * fine) * np.where(blot, 1.0, 0.6)
+        shade = TEXTURE_MIDDLE + contrast * (shade - TEXTURE_MIDDLE)
         out[sel] = np.clip(base[None, :] * shade[:, None], 0.0, 1.0)
     return out
 

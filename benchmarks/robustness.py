@@ -7,8 +7,9 @@ Every variation is a ``strider synth`` sequence (cached under ``benchmarks/.cach
 only when missing), most of them the reference walk (CMU 07_03, 24 frames at 14 fps, 3.5 m, heading −30°)
 with one thing changed: frame rate, image size, field of view, heading, body height and girths, the
 capsule body, baseline, camera height, a rig file of another layout, sensor noise, JPEG quality, exposure,
-textures, distance; runs of three other clips; and edge inputs — the person walking into view, a folder
-without ``background/``, a background shot at another exposure than the frames. Each is run as
+textures and their contrast, distance, the body's cast shadow; runs of three other clips; and edge inputs —
+the person walking into view, a folder without ``background/``, a background shot at another exposure than
+the frames. Each is run as
 `strider track` runs it (in-process, like benchmarks/tracking.py): ``app.pipeline.compute_clouds``, then
 ``tracking.tracker.track_sequence`` with the CLI's default options (camera 0's centre as the viewpoint,
 the shipped multi model), then ``tracking.metrics.evaluate`` against ``truth/joints.csv``.
@@ -128,6 +129,9 @@ VARIATIONS = (
     Variation("shadows", _walk("--shadows")),
     Variation("shadows-overhead", _walk("--shadows", "--light", "0,3.5,3")),
     Variation("shadows-overhead-no-background", _walk("--shadows", "--light", "0,3.5,3"), derive="no-background"),
+    # garments with little texture (renders with plain materials): the pattern's contrast at 0.3 and 0.1
+    Variation("texture-contrast-0.3", _walk("--texture-contrast", "0.3")),
+    Variation("texture-contrast-0.1", _walk("--texture-contrast", "0.1")),
 )
 QUICK = ("reference", "heading-toward", "no-background")
 

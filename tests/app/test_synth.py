@@ -209,6 +209,10 @@ def test_body_texture_is_fixed_to_the_parts():
     pts = np.stack([np.linspace(0, 0.3, 400), np.zeros(400), np.zeros(400)], axis=1)
     lum = body_albedo(pts, np.zeros(400, int), names, seed=5).mean(axis=1)
     assert np.std(lum) / np.mean(lum) > 0.25
+    # --texture-contrast scales the pattern's swing about its middle shade, down to one plain colour
+    faint = body_albedo(pts, np.zeros(400, int), names, seed=5, contrast=0.1).mean(axis=1)
+    assert 0.05 < np.std(faint) / np.std(lum) < 0.15
+    assert np.ptp(body_albedo(pts, np.zeros(400, int), names, seed=5, contrast=0.0), axis=0).max() < 1e-12
 
 
 # ----------------------------------------------------------------------------------------------- full size
