@@ -24,6 +24,7 @@ from tracking.motion_model import MotionModel, load_motion_model
 from tracking.tracker import Track, TrackerOptions, track_sequence
 
 log = logging.getLogger(__name__)
+UPRIGHT_WARNING_DEG = 60.0  # cameras' image-up this far from +Z: the rig's world is not Z up (stereo.rig)
 
 
 @dataclass(frozen=True)
@@ -68,10 +69,16 @@ def compute_clouds(input_dir: Path, *, quiet: bool = False, clouds_dir: Path | N
     from stereo.cloud import write_cloud_ply
     from stereo.frames import iter_frames, open_input_folder
     from stereo.pipeline import StereoProcessor
+    from stereo.rig import upright_deviation_deg
     from stereo.segment import sample_indices
     from stereo.triangulate import person_range_noise
 
     folder = open_input_folder(input_dir)
+    tilt = upright_deviation_deg(folder.rig)
+    if tilt > UPRIGHT_WARNING_DEG:
+        log.warning("%s: the cameras' image-up points %.0f° away from the world's +Z; the world must be Z up "
+                    "(metres, the floor at z = 0), or the person will not be found upright",
+                    folder.rig.source or input_dir, tilt)
     processor = StereoProcessor.for_folder(folder)
     given = folder.background_paths is not None and folder.rig.cameras[0].name in folder.background_paths
     median_frames = 0 if given else len(sample_indices(folder.n_frames, processor.config.background_frames))

@@ -111,6 +111,14 @@ def validate_camera(cam: Camera, where: str) -> None:
         raise InputError(f"{where}: camera {cam.name}: t must hold 3 finite values")
 
 
+def upright_deviation_deg(rig: Rig) -> float:
+    """The angle (degrees) between the world's +Z and the cameras' mean image-up direction (−y of each camera,
+    in world coordinates): a few to 30 degrees for a rig standing upright in a Z-up world (cameras tilted
+    down at the person), about 90 for a Y-up world, 180 for a Z-down one."""
+    up = -np.mean([cam.R[1] for cam in rig.cameras], axis=0)
+    return float(np.degrees(np.arccos(np.clip(up[2] / max(np.linalg.norm(up), 1e-12), -1.0, 1.0))))
+
+
 def validate_rig(rig: Rig, where: str) -> None:
     """Raise InputError unless the rig has ≥ 2 uniquely named valid cameras and a positive fps."""
     if len(rig.cameras) < 2:

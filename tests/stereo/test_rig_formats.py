@@ -332,3 +332,20 @@ def test_a_parser_that_does_not_finish_is_abandoned(tmp_path: Path) -> None:
                           cwd=Path(__file__).resolve().parents[2])
     assert done.returncode == 2, done.stderr
     assert "YAML parser did not finish within 1 s" in done.stdout
+
+
+def test_upright_deviation_tells_a_z_up_world_from_a_y_up_one() -> None:
+    from dataclasses import replace
+
+    from stereo_scenes import trinocular_rig
+
+    from stereo.rig import upright_deviation_deg
+
+    rig = trinocular_rig()
+    assert upright_deviation_deg(rig) < 5.0  # cameras upright, looking slightly down
+    # the same rig in a world whose Y is up (world' = Q · world, Q turning +Z onto +Y): R' = R Qᵀ
+    q = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    y_up = Rig(tuple(replace(c, R=c.R @ q.T, t=c.t) for c in rig.cameras), rig.fps)
+    assert 85.0 < upright_deviation_deg(y_up) < 95.0
+    z_down = Rig(tuple(replace(c, R=c.R @ np.diag([1.0, -1.0, -1.0]), t=c.t) for c in rig.cameras), rig.fps)
+    assert upright_deviation_deg(z_down) > 170.0
