@@ -96,6 +96,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="exposure factor (%(default)s: a dark image, §4.1)")
     g.add_argument("--noise", type=float, default=D.noise,
                    help="sensor noise factor (%(default)s: read + shot noise; 0: none)")
+    g.add_argument("--motion-blur", type=float, default=D.motion_blur, metavar="S",
+                   help="the shutter stays open for this fraction of the frame interval (%(default)s: none)")
     g.add_argument("--shadows", action="store_true",
                    help="the body casts its shadow on the floor and the wall (off: the room is lit everywhere)")
     g.add_argument("--light", type=_point, default=None, metavar="X,Y,Z",
@@ -121,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         camera_height_m=args.camera_height, baseline_m=args.baseline,
         width=args.size[0], height=args.size[1], hfov_deg=args.hfov, blend=args.blend, blend_at=args.blend_at,
         blend_frames=args.blend_frames, exposure=args.exposure, noise=args.noise, shadows=args.shadows,
-        light_m=args.light, image_format=args.format,
+        motion_blur=args.motion_blur, light_m=args.light, image_format=args.format,
         jpeg_quality=args.jpeg_quality, voxel_m=args.voxel, overwrite=args.overwrite, quiet=args.quiet,
     )
     result = synthesize(opts)

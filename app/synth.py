@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from app.progress import Progress
+from app.synth_blur import carried_skin, joint_frames, joint_frames_at, part_joints, shutter_instants
 from app.synth_capsule_body import CapsuleBody
 from app.synth_motion import Clip, SynthMotion, load_clip, place_motion, shape_path, synth_motion
 from app.synth_scene import (
@@ -54,9 +55,11 @@ from stereo.rig import Rig, read_rig_yaml, write_rig_yaml
 from tracking.body import BodyModel, BodyShape
 from tracking.bvh import read_bvh, write_bvh
 from tracking.proportions import sole_heights
+from tracking.rotations import quaternion_to_matrix
 from tracking.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
+MOTION_BLUR_SAMPLES = 8  # renders averaged over the open shutter (--motion-blur)
 
 FORMAT_VERSION = 1
 BODY_MODELS = ("soft", "capsules")
@@ -92,6 +95,7 @@ class SynthOptions:
     blend_frames: int = 6
     exposure: float = 1.3
     noise: float = 1.0
+    motion_blur: float = 0.0  # the shutter's open time, a fraction of the frame interval (app.synth_blur)
     shadows: bool = False  # the body casts its shadow on the room (app.synth_scene.shadow_mask)
     light_m: tuple[float, float, float] | None = None  # the point light (world m); None: behind the rig
     image_format: str = "jpg"
@@ -125,6 +129,7 @@ def _check(opts: SynthOptions) -> None:
         (16 <= opts.width <= 8192 and 16 <= opts.height <= 8192, "--size", "16 to 8192 px", (opts.width, opts.height)),
         (10 <= opts.hfov_deg <= 150, "--hfov", "10 to 150 degrees", opts.hfov_deg),
         (0 < opts.exposure <= 4, "--exposure", "a factor in (0, 4]", opts.exposure),
+        (0 <= opts.motion_blur <= 1, "--motion-blur", "a fraction of the frame interval in [0, 1]", opts.motion_blur),
         (0 <= opts.texture_contrast <= 1, "--texture-contrast", "a factor in [0, 1]", opts.texture_contrast),
         (0 <= opts.noise <= 20, "--noise", "a factor in [0, 20]", opts.noise),
         (opts.image_format in ("jpg", "png"), "--format", "jpg or png", opts.image_format),
@@ -330,12 +335,23 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
     if np.any(in_view < 1.0):
         log.warning("the person is partly out of view of %s in %d of %d frames (see truth/meta.json in_view)",
                     rig.cameras[0].name, int(np.sum(in_view < 1.0)), motion.n_frames)
+    if opts.motion_blur > 0:
+        quaternions, positions = joint_frames(motion.skeleton, poses, motion.rotations)
+        carriers = part_joints(motion.skeleton, model.part_names)
     start = time.perf_counter()
     with Progress("synth", total=motion.n_frames, quiet=opts.quiet) as progress:
         for f in range(motion.n_frames):
             skin = model.skin_mesh(poses[f], motion.rotations[f], voxel_m=opts.voxel_m)
             albedo = skin_albedo(skin, model.part_names, texture_seed, opts.texture_contrast)
-            radiances = render_frame(views, room, skin, albedo, reference_m, opts.shadows)
+            if opts.motion_blur > 0:  # the mean of renders over the open shutter (app.synth_blur)
+                here = quaternion_to_matrix(quaternions[f]), positions[f]
+                instants = shutter_instants(f, motion.n_frames, opts.motion_blur, MOTION_BLUR_SAMPLES)
+                renders = [render_frame(views, room, carried_skin(skin, carriers, here,
+                                                                  joint_frames_at(quaternions, positions, s)),
+                                        albedo, reference_m, opts.shadows) for s in instants]
+                radiances = [np.mean(images, axis=0, dtype=np.float32) for images in zip(*renders, strict=True)]
+            else:
+                radiances = render_frame(views, room, skin, albedo, reference_m, opts.shadows)
             for k, (view, radiance) in enumerate(zip(views, radiances, strict=True)):
                 rng = np.random.default_rng([opts.seed, 1, f, k])
                 image = expose(radiance, rng, exposure=opts.exposure, noise=opts.noise)
@@ -392,6 +408,7 @@ def _meta(opts: SynthOptions, rig: Rig, seq: SynthMotion, placement, texture_see
         "clip": _clip_info(a),
         "blend": None if b is None else {**_clip_info(b), "at_frame": opts.blend_at, "frames": opts.blend_frames},
         "seed": opts.seed, "texture_seed": texture_seed, "texture_contrast": opts.texture_contrast,
+        "motion_blur": opts.motion_blur,
         "fps": rig.fps, "frames": n, "start_s": opts.start_s,
         "distance_m": opts.distance_m, "heading_deg": opts.heading_deg,
         "body_height_m": round(height_m, 4), "skeleton_scale": round(scale, 6),

@@ -7,7 +7,7 @@ Every variation is a ``strider synth`` sequence (cached under ``benchmarks/.cach
 only when missing), most of them the reference walk (CMU 07_03, 24 frames at 14 fps, 3.5 m, heading −30°)
 with one thing changed: frame rate, image size, field of view, heading, body height and girths, the
 capsule body, baseline, camera height, a rig file of another layout, sensor noise, JPEG quality, exposure,
-textures and their contrast, distance, the body's cast shadow; runs of three other clips; and edge inputs —
+textures and their contrast, distance, the body's cast shadow, motion blur; runs of three other clips; and edge inputs —
 the person walking into view, a folder without ``background/``, a background shot at another exposure than
 the frames. Each is run as
 `strider track` runs it (in-process, like benchmarks/tracking.py): ``app.pipeline.compute_clouds``, then
@@ -132,6 +132,10 @@ VARIATIONS = (
     # garments with little texture (renders with plain materials): the pattern's contrast at 0.3 and 0.1
     Variation("texture-contrast-0.3", _walk("--texture-contrast", "0.3")),
     Variation("texture-contrast-0.1", _walk("--texture-contrast", "0.1")),
+    # the shutter open for half the frame interval (1/28 s at 14 fps; the walk), a quarter (the run)
+    Variation("motion-blur-0.5", _walk("--motion-blur", "0.5")),
+    Variation("run-09_07-motion-blur-0.25", (f"{MOCAP}/09/09_07.bvh", "--seed", "42", "--frames", "16",
+                                             "--motion-blur", "0.25")),
 )
 QUICK = ("reference", "heading-toward", "no-background")
 

@@ -328,6 +328,42 @@ def test_shadows_darken_the_room_under_a_lamp_and_only_there(tmp_path):
     assert all(np.mean(c[:, 2] < 0.02) < 0.03 for c in clouds)
 
 
+def test_motion_blur_sweeps_the_body_over_the_open_shutter(tmp_path):
+    """--motion-blur: the instants are centred on the frame's time and clamped to the sequence; a bone carried
+    to the frame's own instant stays put; a blurred run covers more of the image than a sharp one, and its
+    background is untouched."""
+    from app.synth_blur import carried_skin, joint_frames, joint_frames_at, part_joints, shutter_instants
+    from tracking.body import BodyModel
+    from tracking.rotations import quaternion_to_matrix
+
+    np.testing.assert_allclose(shutter_instants(5, 10, 0.5, 4), 5 + 0.5 * np.array([-0.375, -0.125, 0.125, 0.375]))
+    assert shutter_instants(0, 10, 0.5, 4).min() == 0.0 and shutter_instants(9, 10, 0.5, 4).max() == 9.0
+    motion = read_bvh(RUN)
+    body = BodyModel(motion.skeleton)
+    poses = motion.global_poses()[20:23]
+    q, p = joint_frames(motion.skeleton, poses, motion.rotations[20:23])
+    skin = body.skin_mesh(poses[1], motion.rotations[21], voxel_m=0.03)
+    carriers = part_joints(motion.skeleton, body.part_names)
+    here = (quaternion_to_matrix(q[1]), p[1])
+    same = carried_skin(skin, carriers, here, joint_frames_at(q, p, 1.0))
+    np.testing.assert_allclose(same.vertices, skin.vertices, atol=1e-9)
+    later = carried_skin(skin, carriers, here, joint_frames_at(q, p, 2.0))  # the next frame's bones
+    np.testing.assert_allclose(np.linalg.norm(later.normals, axis=1), 1.0, atol=1e-9)
+    moved = np.linalg.norm(later.vertices - skin.vertices, axis=1)
+    assert 0.005 < np.median(moved) < 0.1  # a run between two 120 Hz mocap frames: about 2 cm
+    small = dict(clip=RUN, frames=3, start_s=1.0, width=200, height=150, voxel_m=0.02, quiet=True)
+    synthesize(SynthOptions(output=tmp_path / "sharp", **small))
+    synthesize(SynthOptions(output=tmp_path / "blur", motion_blur=0.5, **small))
+    assert json.loads((tmp_path / "blur" / "truth" / "meta.json").read_text())["motion_blur"] == 0.5
+    bg = cv2.imread(str(tmp_path / "blur" / "background" / "cam0.png")).astype(float)
+    sharp, blur = (cv2.imread(str(tmp_path / name / "cam0" / "000001.jpg")).astype(float) for name in ("sharp", "blur"))
+    body = np.abs(sharp - bg).max(axis=2) > 25
+    near = cv2.dilate(body.astype(np.uint8), np.ones((41, 41), np.uint8)).astype(bool)
+    change = np.abs(blur - sharp).max(axis=2)
+    assert np.mean(change[near] > 10) > 0.03  # the smear, around the body (about half the body's area)
+    assert np.mean(change[~near] > 10) < 0.001  # the room as it was
+
+
 def test_render_through_a_given_rig_and_body(tmp_path):
     rig = digiclops_rig(fps=10.0, width=120, height=90, baseline_m=0.2, camera_height_m=1.6)
     write_rig_yaml(tmp_path / "mine.yaml", rig)
