@@ -36,10 +36,9 @@ from stereo.disparity import (
     match_window,
     sgbm_params_for,
 )
-from stereo.errors import InputError
 from stereo.frames import InputFolder, iter_frames, read_background, read_frame
 from stereo.rectify import RectifiedPair, grid_transfer_maps, rectify_pair, remap, remap_window
-from stereo.rig import Rig
+from stereo.rig import Rig, resized_camera
 from stereo.segment import (
     CleanParams,
     ForegroundParams,
@@ -110,15 +109,20 @@ class StereoProcessor:
             log.warning("rig has %d cameras; the stereo stage uses the first three", len(rig.cameras))
         self.rig, self.config = rig, config
         ref = rig.cameras[0]
+        # a partner camera of another image size is matched through its images resized to camera 0's (and its K
+        # scaled alike): a rectified pair needs one size; camera 0, the reference, keeps its pixels
+        self._resize = {cam.name: (ref.width, ref.height) for cam in rig.cameras[1:3]
+                        if (cam.width, cam.height) != (ref.width, ref.height)}
+        partners = [resized_camera(cam, ref.width, ref.height) if cam.name in self._resize else cam
+                    for cam in rig.cameras[1:3]]
         for cam in rig.cameras[1:3]:
-            if (cam.width, cam.height) != (ref.width, ref.height):
-                raise InputError(f"{rig.source or 'rig'}: camera {cam.name}: image size {cam.width}×{cam.height} "
-                                 f"differs from {ref.name}'s {ref.width}×{ref.height} (stereo pairs need equal sizes)")
+            if cam.name in self._resize:
+                log.info("%s: camera %s's %d×%d images resized to %s's %d×%d for stereo", rig.source or "rig",
+                         cam.name, cam.width, cam.height, ref.name, ref.width, ref.height)
         self.reference = ref.name
         bg = None if background is None else background.get(ref.name)
         self._background_blurred = None if bg is None else blur_for_mask(bg, config.foreground)
-        self.pairs: list[RectifiedPair] = [rectify_pair(ref, cam, alpha=config.rectify_alpha)
-                                           for cam in rig.cameras[1:3]]
+        self.pairs: list[RectifiedPair] = [rectify_pair(ref, cam, alpha=config.rectify_alpha) for cam in partners]
         self.params: list[SGBMParams] = [
             sgbm_params_for(p.focal_px, p.baseline_m, min_depth_m=config.min_depth_m,
                             max_depth_m=config.max_depth_m, block_size=config.block_size, mode=config.mode,
@@ -211,6 +215,9 @@ class StereoProcessor:
         lap("mask")
 
         grey = {name: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for name, img in images.items()}
+        for name, size in self._resize.items():  # cv2.INTER_AREA to shrink (no aliasing), cubic to enlarge
+            shrink = size[0] < grey[name].shape[1]
+            grey[name] = cv2.resize(grey[name], size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
         windows = [match_window(prm, box, p.size) for prm, box, p in zip(self.params, boxes, pairs, strict=True)]
         rect = [(remap_window(grey[p.left], p.maps_left, win, p.size),
                  remap_window(grey[p.right], p.maps_right, win, p.size)) for p, win in zip(pairs, windows, strict=True)]

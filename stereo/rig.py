@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -109,6 +109,17 @@ def validate_camera(cam: Camera, where: str) -> None:
         raise InputError(f"{where}: camera {cam.name}: R is not a rotation (RRᵀ ≠ I or det < 0)")
     if np.asarray(cam.t).shape != (3,) or not np.all(np.isfinite(cam.t)):
         raise InputError(f"{where}: camera {cam.name}: t must hold 3 finite values")
+
+
+def resized_camera(camera: Camera, width: int, height: int) -> Camera:
+    """The camera whose images are ``camera``'s resized to ``width`` × ``height`` (cv2.resize, which maps pixel
+    centres (u + ½)·s − ½): K scaled per axis, the lens distortion (in normalised coordinates) and the pose
+    unchanged."""
+    sx, sy = width / camera.width, height / camera.height
+    k = camera.K.astype(float).copy()
+    k[0, 0], k[0, 1], k[0, 2] = k[0, 0] * sx, k[0, 1] * sx, (k[0, 2] + 0.5) * sx - 0.5
+    k[1, 1], k[1, 2] = k[1, 1] * sy, (k[1, 2] + 0.5) * sy - 0.5
+    return replace(camera, width=int(width), height=int(height), K=k)
 
 
 def upright_deviation_deg(rig: Rig) -> float:

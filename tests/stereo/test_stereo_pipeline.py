@@ -136,14 +136,25 @@ def test_folder_with_learnt_background_and_ply_round_trip(tmp_path: Path) -> Non
     assert not list(tmp_path.glob(".*partial*"))
 
 
-def test_pairs_need_equal_image_sizes(rig) -> None:
-    from stereo.errors import InputError
-    from stereo.rig import Camera
+def test_partner_cameras_of_other_image_sizes_are_matched_at_camera_0s(rig) -> None:
+    """A rig whose camera 1 has 1.5× camera 0's pixels and camera 2 0.75×: their images are resized to camera
+    0's grid (K scaled alike, stereo.rig.resized_camera) and the box's cloud lies on its faces as with equal
+    sizes."""
+    from stereo.rig import resized_camera
 
-    c = rig.cameras[1]
-    small = Camera(c.name, 320, 240, c.K, c.dist, c.R, c.t)
-    with pytest.raises(InputError, match="camera cam1: image size 320×240 differs from cam0's 640×480"):
-        StereoProcessor(Rig((rig.cameras[0], small, rig.cameras[2]), rig.fps))
+    c0, c1, c2 = rig.cameras
+    mixed = Rig((c0, resized_camera(c1, 960, 720), resized_camera(c2, 480, 360)), rig.fps)
+    far = np.array([[0.3, 0.2, 1.1], [-0.4, 0.1, 0.7]])
+    px = mixed.cameras[1].project(far)
+    np.testing.assert_allclose(px, (c1.project(far) + 0.5) * 1.5 - 0.5, atol=1e-9)  # cv2.resize's pixel centres
+    bx = box((0.2, 0.0, 0.9), (0.4, 0.3, 1.2), yaw=0.5)
+    images, _ = render(mixed, room() + [bx], noise_std=2.0, seed=0)
+    background, _ = render(mixed, room(), noise_std=2.0, seed=5)
+    assert images["cam1"].shape == (720, 960, 3) and images["cam2"].shape == (360, 480, 3)
+    with StereoProcessor(mixed, StereoConfig(), background) as proc:
+        cloud = proc.process(images)
+    d = distance_to(bx, cloud.points)
+    assert len(d) > 500 and np.median(d) < 0.015 and (d < 0.03).mean() > 0.85
 
 
 def test_a_person_partly_out_of_view_is_marked_at_border(rig, box_scene) -> None:
