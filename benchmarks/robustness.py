@@ -115,6 +115,7 @@ VARIATIONS = (
                                     "--distance", "3")),
     Variation("size-320x240", _walk("--size", "320x240")),
     Variation("rig-linear", _walk(), rig="linear"),
+    Variation("rig-mixed-sizes", _walk(), rig="mixed-sizes"),
     Variation("no-background", _walk(), derive="no-background"),
     Variation("background-exposure", _walk(), derive="background-exposure"),
     Variation("turn-45", _walk("--turn", "45")),
@@ -148,6 +149,8 @@ def build_rig(kind: str, path: Path) -> None:
     stronger barrel distortion. ``toed-in``: a general trinocular layout — camera 1 25 cm to the right and
     turned 4° inwards, camera 2 18 cm above and 6 cm to the side, pitched 3° down. ``linear``: three cameras in
     a row (camera 1 12 cm and camera 2 24 cm to the right of camera 0), no vertical baseline at all.
+    ``mixed-sizes``: the L of synth's rig (10 cm baselines, 60° lenses) with cameras of three sensors: camera 0
+    640×480, camera 1 960×720, camera 2 480×360 (stereo resizes the partners' images to camera 0's).
     """
     import cv2
 
@@ -168,6 +171,13 @@ def build_rig(kind: str, path: Path) -> None:
         offsets = [np.zeros(3), 0.25 * R0[0], -0.18 * R0[1] + 0.06 * R0[0]]
         turns = [np.zeros(3), np.array([0.0, np.radians(-4.0), 0.0]), np.array([np.radians(3.0), 0.0, 0.0])]
         dist = np.array([-0.08, 0.02, 0.0, 0.0, 0.0])
+    elif kind == "mixed-sizes":
+        w, h, hfov = 640, 480, 60.0
+        centre0 = np.array([0.0, 0.0, 1.3])
+        R0, _ = look_at(centre0, np.array([0.0, 3.5, 0.9]))
+        offsets = [np.zeros(3), 0.10 * R0[0], -0.10 * R0[1]]
+        turns = [np.zeros(3)] * 3
+        dist = np.array([-0.08, 0.02, 0.0, 0.0, 0.0])
     elif kind == "linear":
         w, h, hfov = 640, 480, 60.0
         centre0 = np.array([0.0, 0.0, 1.3])
@@ -177,14 +187,16 @@ def build_rig(kind: str, path: Path) -> None:
         dist = np.array([-0.08, 0.02, 0.0, 0.0, 0.0])
     else:
         raise ValueError(kind)
-    f = 0.5 * w / np.tan(np.radians(hfov) / 2)
-    K = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    scales = (1.0, 1.5, 0.75) if kind == "mixed-sizes" else (1.0, 1.0, 1.0)
     cameras = []
-    for k, (offset, turn) in enumerate(zip(offsets, turns, strict=True)):
+    for k, (offset, turn, scale) in enumerate(zip(offsets, turns, scales, strict=True)):
+        wk, hk = round(w * scale), round(h * scale)
+        f = 0.5 * wk / np.tan(np.radians(hfov) / 2)
+        K = np.array([[f, 0.0, (wk - 1) / 2], [0.0, f, (hk - 1) / 2], [0.0, 0.0, 1.0]])
         tweak, _ = cv2.Rodrigues(turn)
         R = tweak @ R0
         centre = centre0 + offset
-        cameras.append(Camera(name=f"cam{k}", width=w, height=h, K=K.copy(), dist=dist.copy(), R=R, t=-R @ centre))
+        cameras.append(Camera(name=f"cam{k}", width=wk, height=hk, K=K, dist=dist.copy(), R=R, t=-R @ centre))
     write_rig_yaml(path, Rig(tuple(cameras), 25.0))
 
 
