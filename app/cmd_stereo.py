@@ -23,7 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("input_dir", type=Path, metavar="DIR", help="input folder: rig.yaml and one folder per camera")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="CLOUDS", help="output folder")
     p.add_argument("--min-depth", type=float, default=1.5, metavar="M", help="nearest depth searched (default 1.5 m)")
-    p.add_argument("--max-depth", type=float, default=8.0, metavar="M", help="farthest depth searched (default 8 m)")
+    p.add_argument("--max-depth", type=float, default=None, metavar="M",
+                   help="farthest depth searched (default 8 m, or where the rig's widest pair sees 8 px of disparity "
+                        "if that is farther)")
     p.add_argument("--voxel", type=float, default=0.02, metavar="M", help="cloud spacing (default 0.02 m; 0 = all)")
     p.add_argument("--block", type=int, default=5, help="SGBM block size in pixels, odd (default 5)")
     p.add_argument("--mode", choices=("sgbm_3way", "sgbm", "hh", "hh4"), default="sgbm_3way",
@@ -59,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.block < 1 or args.block % 2 == 0:
         raise InputError(f"--block: expected an odd number of pixels, found {args.block}")
-    if not 0 < args.min_depth < args.max_depth:
+    if not 0 < args.min_depth or (args.max_depth is not None and not args.min_depth < args.max_depth):
         raise InputError(f"--min-depth/--max-depth: need 0 < min < max, found {args.min_depth}, {args.max_depth}")
     if args.voxel < 0:
         raise InputError(f"--voxel: expected a spacing ≥ 0 m, found {args.voxel}")

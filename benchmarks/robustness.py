@@ -107,6 +107,8 @@ VARIATIONS = (
     Variation("texture-seed-9", _walk("--texture-seed", "9")),
     Variation("near-2.5m", _walk("--distance", "2.5")),
     Variation("far-6m", _walk("--distance", "6")),
+    # a rig built for range: 0.3 m baselines behind 40° lenses, the walk 9 m away (29 px of disparity)
+    Variation("far-9m-long-range-rig", _walk("--distance", "9", "--baseline", "0.3", "--hfov", "40")),
     Variation("run-09_07", (f"{MOCAP}/09/09_07.bvh", "--seed", "42", "--frames", "16")),
     Variation("run-02_03", (f"{MOCAP}/02/02_03.bvh", "--seed", "43", "--frames", "20", "--heading", "-60")),
     Variation("run-16_35", (f"{MOCAP}/16/16_35.bvh", "--seed", "44", "--frames", "18", "--heading", "10",

@@ -60,6 +60,8 @@ log = logging.getLogger(__name__)
 __all__ = ["STAGES", "Cloud", "StereoConfig", "StereoProcessor", "background_for_folder", "iter_clouds",
            "write_cloud_ply"]
 
+FAR_DEPTH_M = 8.0  # StereoConfig.max_depth_m None: at least this far …
+FAR_DISPARITY_PX = 8.0  # … and on to where the widest pair's disparity falls to this (under 10 px tracks poorly)
 FLOOR_CAMERA_HEIGHT_M = 0.3  # cameras lower than this above z = 0: the rig's world has no floor at z = 0
 
 STAGES = ("rectify", "mask", "sgbm_h", "sgbm_v", "sgbm", "fuse", "filter", "total")
@@ -69,7 +71,10 @@ STAGES = ("rectify", "mask", "sgbm_h", "sgbm_v", "sgbm", "fuse", "filter", "tota
 class StereoConfig:
     """Options of the stereo stage (depths in metres, sizes in pixels); defaults for 640×480 people at 2–6 m.
 
-    min_depth_m/max_depth_m bound the SGBM search and the depth gate. mode: ``sgbm_3way`` (default),
+    min_depth_m/max_depth_m bound the SGBM search and the depth gate; ``max_depth_m`` None: the farther of
+    :data:`FAR_DEPTH_M` and the depth where the rig's widest pair sees :data:`FAR_DISPARITY_PX` of disparity (a
+    rig with a long lens or a wide baseline is built for people farther away: 9 m from a 0.3 m baseline behind a
+    40° lens, 29 px, was out of an 8 m search and nobody was found). mode: ``sgbm_3way`` (default),
     ``sgbm``, ``hh`` or ``hh4``. use_roi: match only the foreground's bounding box. parallel: run the two
     pairs in two threads. background_frames: frames sampled for the median background when the folder has
     none. rectify_alpha: cv2.stereoRectify's scaling (0 = only valid pixels). refine_window: window of the
@@ -77,7 +82,7 @@ class StereoConfig:
     """
 
     min_depth_m: float = 1.5
-    max_depth_m: float = 8.0
+    max_depth_m: float | None = None
     block_size: int = 5
     mode: str = "sgbm_3way"
     uniqueness_ratio: int = 10
@@ -123,9 +128,11 @@ class StereoProcessor:
         bg = None if background is None else background.get(ref.name)
         self._background_blurred = None if bg is None else blur_for_mask(bg, config.foreground)
         self.pairs: list[RectifiedPair] = [rectify_pair(ref, cam, alpha=config.rectify_alpha) for cam in partners]
+        self.max_depth_m = (config.max_depth_m if config.max_depth_m is not None else
+                            max(FAR_DEPTH_M, max(p.focal_px * p.baseline_m for p in self.pairs) / FAR_DISPARITY_PX))
         self.params: list[SGBMParams] = [
             sgbm_params_for(p.focal_px, p.baseline_m, min_depth_m=config.min_depth_m,
-                            max_depth_m=config.max_depth_m, block_size=config.block_size, mode=config.mode,
+                            max_depth_m=self.max_depth_m, block_size=config.block_size, mode=config.mode,
                             uniqueness_ratio=config.uniqueness_ratio, speckle_window_size=config.speckle_window_size,
                             speckle_range=config.speckle_range, disp12_max_diff=config.disp12_max_diff,
                             refine_window=config.refine_window)
@@ -250,7 +257,7 @@ class StereoProcessor:
             moved = _transfer(stack, maps)
             fused, _source = fuse_ranges(fused, sigma, d_sigma, moved[..., 0], moved[..., 1], moved[..., 2],
                                          cfg.fusion)
-        keep = depth_gate(fused, fg_rect[0][y0:y1, x0:x1], min_m=cfg.min_depth_m, max_m=cfg.max_depth_m,
+        keep = depth_gate(fused, fg_rect[0][y0:y1, x0:x1], min_m=cfg.min_depth_m, max_m=self.max_depth_m,
                           gate_m=cfg.clean.gate_m)
         rows, cols = np.nonzero(keep)
         points = points_at(pairs[0], fused[rows, cols], rows + y0, cols + x0)

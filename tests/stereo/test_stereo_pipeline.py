@@ -54,6 +54,24 @@ def test_fronto_parallel_plane_at_3m(rig) -> None:
     assert abs(float(np.mean(cloud.points[:, 1]))) < 0.005  # no depth bias
 
 
+def test_a_long_range_rig_searches_as_far_as_its_disparity_allows() -> None:
+    """The search's far end: 8 m for a short baseline; where the widest pair sees 8 px for a long-range rig (a
+    0.4 m baseline, f = 500 px: 25 m), so that a plane 10 m away is measured, and a given --max-depth holds."""
+    short = trinocular_rig()
+    with StereoProcessor(short, StereoConfig(clean=RAW)) as proc:
+        assert proc.max_depth_m == 8.0  # f·B / 8 px = 6.25 m
+    wide = trinocular_rig(baseline=0.4, centre=(0.0, -10.0, 1.2), target=(0.0, 0.0, 1.2))
+    images, _ = render(wide, [plane((0, 0, 1.2), (0, -1, 0), size=12)], noise_std=2.0, seed=1)
+    with StereoProcessor(wide, StereoConfig(clean=RAW)) as proc:
+        assert proc.max_depth_m == pytest.approx(proc.pairs[0].focal_px * 0.4 / 8.0, rel=0.02)
+        cloud = proc.process(images)
+    err = np.abs(cloud.points[:, 1])  # the plane y = 0, 10 m from the cameras
+    assert len(cloud.points) > 0.8 * 640 * 480 and np.median(err) < 0.05
+    with StereoProcessor(wide, StereoConfig(clean=RAW, max_depth_m=8.0)) as proc:  # as before: 8 m whatever the rig
+        short_search = proc.process(images).points
+    assert np.median(np.abs(short_search[:, 1])) > 1.0  # the plane matched at wrong disparities, metres off
+
+
 def test_box_cloud_lies_on_the_faces_and_covers_them(rig, box_scene) -> None:
     bx, images, ranges, background = box_scene
     with StereoProcessor(rig, StereoConfig(), background) as proc:
