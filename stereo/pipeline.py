@@ -13,7 +13,8 @@ Per frame (``StereoProcessor.process``), each step a function of its own module:
    grid, statistical outliers, largest DBSCAN cluster (:mod:`stereo.segment`); the outline of camera 0's
    foreground goes with the cloud (``Cloud.outline_px``).
 
-With two cameras the stage runs the one pair; with more than three it uses the first three.
+With two cameras the stage runs the one pair; with more than three it pairs camera 0 with the two others
+nearest to it among those looking the same way (:func:`stereo_partners`).
 """
 
 from __future__ import annotations
@@ -100,6 +101,23 @@ class StereoConfig:
     clean: CleanParams = field(default_factory=CleanParams)
 
 
+PARTNER_MAX_ANGLE_DEG = 45.0  # stereo_partners: a partner's optical axis within this of camera 0's
+
+
+def stereo_partners(rig: Rig) -> tuple:
+    """The cameras camera 0 is paired with (one or two): cameras 1 and 2 of a rig of up to three; of a larger
+    rig, the two nearest camera 0 (by the distance between their centres) among those whose optical axis is
+    within :data:`PARTNER_MAX_ANGLE_DEG` of camera 0's — the others see the person from another side, where
+    rectification and matching fail — or, if fewer qualify, the nearest of all."""
+    ref, others = rig.cameras[0], rig.cameras[1:]
+    if len(others) <= 2:
+        return tuple(others)
+    cos_max = np.cos(np.radians(PARTNER_MAX_ANGLE_DEG))
+    facing = [c for c in others if float(c.R[2] @ ref.R[2]) >= cos_max]
+    pool = facing if len(facing) >= 2 else list(others)
+    return tuple(sorted(pool, key=lambda c: float(np.linalg.norm(c.center_world - ref.center_world)))[:2])
+
+
 class StereoProcessor:
     """Rectification maps, matchers and grids of one rig, computed once; ``process`` turns a triple into a Cloud.
 
@@ -110,17 +128,18 @@ class StereoProcessor:
 
     def __init__(self, rig: Rig, config: StereoConfig = StereoConfig(),
                  background: dict[str, np.ndarray] | None = None) -> None:
-        if len(rig.cameras) > 3:
-            log.warning("rig has %d cameras; the stereo stage uses the first three", len(rig.cameras))
         self.rig, self.config = rig, config
         ref = rig.cameras[0]
+        chosen = stereo_partners(rig)
+        if len(rig.cameras) > 3:
+            log.warning("%s: %d cameras; stereo pairs %s with %s", rig.source or "rig", len(rig.cameras), ref.name,
+                        " and ".join(c.name for c in chosen))
         # a partner camera of another image size is matched through its images resized to camera 0's (and its K
         # scaled alike): a rectified pair needs one size; camera 0, the reference, keeps its pixels
-        self._resize = {cam.name: (ref.width, ref.height) for cam in rig.cameras[1:3]
+        self._resize = {cam.name: (ref.width, ref.height) for cam in chosen
                         if (cam.width, cam.height) != (ref.width, ref.height)}
-        partners = [resized_camera(cam, ref.width, ref.height) if cam.name in self._resize else cam
-                    for cam in rig.cameras[1:3]]
-        for cam in rig.cameras[1:3]:
+        partners = [resized_camera(cam, ref.width, ref.height) if cam.name in self._resize else cam for cam in chosen]
+        for cam in chosen:
             if cam.name in self._resize:
                 log.info("%s: camera %s's %d×%d images resized to %s's %d×%d for stereo", rig.source or "rig",
                          cam.name, cam.width, cam.height, ref.name, ref.width, ref.height)
@@ -144,7 +163,7 @@ class StereoProcessor:
         self._source_xy = cv2.convertMaps(*self.pairs[0].maps_left, cv2.CV_32FC1)
         self._pool = ThreadPoolExecutor(max_workers=2) if config.parallel and len(self.pairs) > 1 else None
         # the floor at z = 0 (CleanParams.floor_m) only where the rig has one: every camera above it
-        heights = [float(c.center_world[2]) for c in rig.cameras[:3]]
+        heights = [float(c.center_world[2]) for c in (ref, *chosen)]
         self._floor_m = config.clean.floor_m if min(heights) >= FLOOR_CAMERA_HEIGHT_M else None
         if config.clean.floor_m is not None and self._floor_m is None:
             log.info("%s: camera at z = %.2f m: no floor at z = 0, points near it kept", rig.source or "rig",

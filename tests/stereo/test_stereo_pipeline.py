@@ -186,3 +186,25 @@ def test_a_person_partly_out_of_view_is_marked_at_border(rig, box_scene) -> None
         inside, cut, empty = proc.process(images), proc.process(edge_images), proc.process(background)
     assert not inside.at_border and not empty.at_border
     assert cut.at_border and len(cut.points) > 0
+
+
+def test_a_larger_rig_pairs_camera_0_with_its_nearest_cameras_facing_the_same_way() -> None:
+    """Cameras 1–2 of a rig of three; of five, the two near camera 0 that look its way, not the first two
+    (here one across the room facing back and one 2 m to the side)."""
+    from dataclasses import replace
+
+    from stereo.pipeline import stereo_partners
+    from stereo.rig import look_at
+
+    trio = trinocular_rig()
+    assert [c.name for c in stereo_partners(trio)] == ["cam1", "cam2"]
+    c0, c1, c2 = trio.cameras
+    centre = np.array([0.0, 6.0, 1.2])  # across the room, looking back at camera 0
+    r, _ = look_at(centre, np.array([0.0, 0.0, 1.0]))
+    back = replace(c0, name="back", R=r, t=-r @ centre)
+    side_centre = c0.center_world + np.array([2.0, 0.0, 0.0])
+    side = replace(c0, name="side", t=-c0.R @ side_centre)
+    five = Rig((c0, back, side, replace(c1, name="near1"), replace(c2, name="near2")), trio.fps)
+    assert sorted(c.name for c in stereo_partners(five)) == ["near1", "near2"]
+    with StereoProcessor(five, StereoConfig(clean=RAW)) as proc:
+        assert {p.right for p in proc.pairs} == {"near1", "near2"}
