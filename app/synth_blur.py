@@ -8,9 +8,9 @@ of the exposure.
 
 The body at an instant between frames is the frame's skin mesh with every vertex carried rigidly by its
 part's bone: each joint's world rotation slerped and its position interpolated linearly between the
-neighbouring frames (:func:`joint_frames_at`). Blending regions at the joints then tear by a fraction of a
-millimetre over one shutter, far below the blur itself; building a mesh per instant would cost a marching-
-cubes pass each.
+neighbouring frames (:func:`joint_frames_at`). Where two bones turn apart, the skin near their joint then
+opens by a few millimetres at the shutter's ends (a running knee turns about 5° in 1/112 s, at 2–3 cm from the
+joint), against centimetres of blur; building a mesh per instant would cost a marching-cubes pass each.
 """
 
 from __future__ import annotations
