@@ -37,6 +37,7 @@ from stereo.disparity import (
     match_window,
     sgbm_params_for,
 )
+from stereo.floor_offset import floor_disparity_offset
 from stereo.frames import InputFolder, iter_frames, read_background, read_frame
 from stereo.rectify import RectifiedPair, grid_transfer_maps, rectify_pair, remap, remap_window
 from stereo.rig import Rig, resized_camera
@@ -63,6 +64,8 @@ __all__ = ["STAGES", "Cloud", "StereoConfig", "StereoProcessor", "background_for
 
 FAR_DEPTH_M = 8.0  # StereoConfig.max_depth_m None: at least this far …
 FAR_DISPARITY_PX = 8.0  # … and on to where the widest pair's disparity falls to this (under 10 px tracks poorly)
+# smaller floor offsets are left: the 116 pairs of the benchmarks' calibrated captures measure 0.06 px at most
+MIN_FLOOR_OFFSET_PX = 0.2
 FLOOR_CAMERA_HEIGHT_M = 0.3  # cameras lower than this above z = 0: the rig's world has no floor at z = 0
 
 STAGES = ("rectify", "mask", "sgbm_h", "sgbm_v", "sgbm", "fuse", "filter", "total")
@@ -84,6 +87,9 @@ class StereoConfig:
 
     min_depth_m: float = 1.5
     max_depth_m: float | None = None
+    # each pair's constant disparity offset (a calibration error) measured on the floor of the background images
+    # and taken out (stereo.floor_offset), where it is at least MIN_FLOOR_OFFSET_PX
+    floor_offset: bool = True
     block_size: int = 5
     mode: str = "sgbm_3way"
     uniqueness_ratio: int = 10
@@ -157,6 +163,21 @@ class StereoProcessor:
                             refine_window=config.refine_window)
             for p in self.pairs]
         self.matchers = [make_matcher(p) for p in self.params]
+        # a calibration error's constant disparity offset of each pair, read off the floor of the empty scene
+        self.disparity_offsets = [0.0] * len(self.pairs)
+        if config.floor_offset and background is not None:
+            for k, (pair, cam) in enumerate(zip(self.pairs, chosen, strict=True)):
+                if ref.name not in background or cam.name not in background:
+                    continue
+                offset, pixels = floor_disparity_offset(pair, self.params[k], self.matchers[k],
+                                                        self._grey(ref.name, background[ref.name]),
+                                                        self._grey(cam.name, background[cam.name]))
+                if offset is not None and abs(offset) >= MIN_FLOOR_OFFSET_PX:
+                    self.disparity_offsets[k] = offset
+                    log.warning("%s: pair %s–%s: the floor's disparity is off by %+.2f px (about %.2f° of rotation "
+                                "between the cameras); taken out (over %d floor pixels), but the rig wants "
+                                "calibrating again", rig.source or "rig", ref.name, cam.name, offset,
+                                np.degrees(np.arctan(abs(offset) / pair.focal_px)), pixels)
         self.norms = [ray_norms(p.K_rect, p.size) for p in self.pairs]
         self.transfers = [grid_transfer_maps(p, self.pairs[0]) for p in self.pairs[1:]]
         # where each rectified-left pixel of pair 0 comes from in camera 0's image (for the points' colours)
@@ -186,10 +207,21 @@ class StereoProcessor:
         self.close()
 
     # ------------------------------------------------------------------------------------------- steps
+    def _grey(self, name: str, image: np.ndarray) -> np.ndarray:
+        """Camera ``name``'s image in grey, at camera 0's size if it is a partner of another size (cv2.INTER_AREA
+        to shrink, without aliasing; cubic to enlarge)."""
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        size = self._resize.get(name)
+        if size is None:
+            return grey
+        return cv2.resize(grey, size, interpolation=cv2.INTER_AREA if size[0] < grey.shape[1] else cv2.INTER_CUBIC)
+
     def _match(self, k: int, left: np.ndarray, right: np.ndarray,
                roi: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, float]:
         t0 = time.perf_counter()
         disp = compute_disparity(self.matchers[k], self.params[k], left, right, roi)
+        if self.disparity_offsets[k]:
+            disp -= self.disparity_offsets[k]
         x0, y0, x1, y1 = roi
         sigma = np.full_like(disp, np.nan)
         if x1 > x0 and y1 > y0:
@@ -240,10 +272,7 @@ class StereoProcessor:
                  else (0, 0, p.size[0], p.size[1]) for m, p in zip(fg_rect, pairs, strict=True)]
         lap("mask")
 
-        grey = {name: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for name, img in images.items()}
-        for name, size in self._resize.items():  # cv2.INTER_AREA to shrink (no aliasing), cubic to enlarge
-            shrink = size[0] < grey[name].shape[1]
-            grey[name] = cv2.resize(grey[name], size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
+        grey = {name: self._grey(name, img) for name, img in images.items()}
         windows = [match_window(prm, box, p.size) for prm, box, p in zip(self.params, boxes, pairs, strict=True)]
         rect = [(remap_window(grey[p.left], p.maps_left, win, p.size),
                  remap_window(grey[p.right], p.maps_right, win, p.size)) for p, win in zip(pairs, windows, strict=True)]
@@ -299,18 +328,26 @@ def _transfer(stack: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndar
 
 
 def background_for_folder(folder: InputFolder, config: StereoConfig = StereoConfig()) -> dict[str, np.ndarray]:
-    """Camera 0's empty scene: ``DIR/background/`` when present, else a median of sampled frames.
+    """The empty scene of camera 0 and its stereo partners: ``DIR/background/`` where present, else a median
+    of sampled frames (camera 0's for the person's mask; the partners' for the pairs' floor offsets,
+    :mod:`stereo.floor_offset`).
 
     Returns camera name → (H, W, 3) uint8 BGR. The median reads ``config.background_frames`` frames spread
-    over the sequence (one at a time, keeping only camera 0's image).
+    over the sequence (one at a time, keeping only the images of the cameras without a background).
     """
-    ref = folder.rig.cameras[0].name
-    given = read_background(folder)
-    if given is not None and ref in given:
+    used = [folder.rig.cameras[0].name, *(c.name for c in stereo_partners(folder.rig))]
+    given = dict(read_background(folder) or {})
+    missing = [name for name in used if name not in given]
+    if not missing:
         return given
     idx = sample_indices(folder.n_frames, config.background_frames)
-    log.info("no background image for %s: median of %d frames", ref, len(idx))
-    return {ref: median_background([read_frame(folder, int(i))[ref] for i in idx])}
+    log.info("no background image for %s: median of %d frames", ", ".join(missing), len(idx))
+    samples: dict[str, list[np.ndarray]] = {name: [] for name in missing}
+    for i in idx:
+        images = read_frame(folder, int(i))
+        for name in missing:
+            samples[name].append(images[name])
+    return {**given, **{name: median_background(samples[name]) for name in missing}}
 
 
 def iter_clouds(folder: InputFolder, config: StereoConfig = StereoConfig()) -> Iterator[Cloud]:

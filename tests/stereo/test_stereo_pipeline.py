@@ -54,6 +54,34 @@ def test_fronto_parallel_plane_at_3m(rig) -> None:
     assert abs(float(np.mean(cloud.points[:, 1]))) < 0.005  # no depth bias
 
 
+def test_a_pair_turned_by_a_calibration_error_is_set_right_by_the_floor(rig, box_scene) -> None:
+    """rig.yaml says camera 1 is turned 0.2° about its y axis from where it is (the images are the true rig's):
+    the horizontal pair's disparities are off by f·tan(0.2°) ≈ 1.7 px. The offset read off the floor of the
+    background matches it, the vertical pair's stays 0, and the box's cloud lies on its faces again."""
+    from dataclasses import replace
+
+    from stereo.floor_offset import floor_disparity_offset
+
+    bx, images, _, background = box_scene
+    with StereoProcessor(rig, StereoConfig(), background) as proc:
+        assert proc.disparity_offsets == [0.0, 0.0]  # as calibrated: nothing to take out
+        p0 = proc.pairs[0]
+        grey = {name: proc._grey(name, background[name]) for name in ("cam0", "cam1")}
+        own, pixels = floor_disparity_offset(p0, proc.params[0], proc.matchers[0], grey["cam0"], grey["cam1"])
+        assert abs(own) < 0.05 and pixels > 10_000
+    turn, _ = cv2.Rodrigues(np.radians([0.0, 0.2, 0.0]))
+    c1 = rig.cameras[1]
+    wrong = Rig((rig.cameras[0], replace(c1, R=turn @ c1.R, t=turn @ c1.t), rig.cameras[2]), rig.fps)
+    with StereoProcessor(wrong, StereoConfig(), background) as proc:
+        expected = proc.pairs[0].focal_px * np.tan(np.radians(0.2))
+        assert abs(abs(proc.disparity_offsets[0]) - expected) < 0.1 and proc.disparity_offsets[1] == 0.0
+        fixed = distance_to(bx, proc.process(images).points)
+    with StereoProcessor(wrong, StereoConfig(floor_offset=False), background) as proc:
+        left = distance_to(bx, proc.process(images).points)
+    assert np.median(fixed) < 0.012 and (fixed < 0.03).mean() > 0.9
+    assert np.median(left) > 2 * np.median(fixed)
+
+
 def test_a_long_range_rig_searches_as_far_as_its_disparity_allows() -> None:
     """The search's far end: 8 m for a short baseline; where the widest pair sees 8 px for a long-range rig (a
     0.4 m baseline, f = 500 px: 25 m), so that a plane 10 m away is measured, and a given --max-depth holds."""
