@@ -127,6 +127,7 @@ VARIATIONS = (
     Variation("exposure-flicker", _walk(), derive="exposure-flicker"),
     Variation("grey-images", _walk(), derive="grey-images"),
     Variation("two-cameras", _walk(), derive="two-cameras"),
+    Variation("calibration-0.1", _walk(), derive="calibration-0.1"),
     # the body's cast shadow on the room (a renderer that traces shadows, a real scene): from the default light
     # behind the rig, and from a lamp 3 m above the middle of the walk, whose shadow lies around the feet
     Variation("shadows", _walk("--shadows")),
@@ -211,6 +212,8 @@ def derive(kind: str, source: Path, target: Path) -> None:
     image scaled by its own gain in 0.85–1.15 (unsynchronised auto-exposure; JPEG quality 92 again).
     ``grey-images``: every image and background converted to one grey channel (a monochrome rig).
     ``two-cameras``: camera 2 removed from the rig and the folder (a binocular rig: the horizontal pair only).
+    ``calibration-0.1``: rig.yaml says camera 1 is turned 0.1° about its y axis from where it filmed (a rig
+    calibrated a little wrong, or knocked since: 1 px of disparity).
     """
     tmp = target.with_name(target.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -225,6 +228,16 @@ def derive(kind: str, source: Path, target: Path) -> None:
         shutil.rmtree(tmp / "background")
         shutil.copytree(brighter / "background", tmp / "background")
         shutil.rmtree(brighter)
+    elif kind == "calibration-0.1":
+        import cv2
+
+        from stereo.rig import read_rig_yaml
+
+        rig = read_rig_yaml(tmp / "rig.yaml")
+        turn, _ = cv2.Rodrigues(np.radians([0.0, 0.1, 0.0]))
+        c1 = rig.cameras[1]
+        moved = replace(c1, R=turn @ c1.R, t=turn @ c1.t)  # the same centre, the axes turned
+        write_rig_yaml(tmp / "rig.yaml", Rig((rig.cameras[0], moved, *rig.cameras[2:]), rig.fps))
     elif kind == "two-cameras":
         from stereo.rig import read_rig_yaml
 
