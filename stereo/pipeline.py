@@ -64,8 +64,10 @@ __all__ = ["STAGES", "Cloud", "StereoConfig", "StereoProcessor", "background_for
 
 FAR_DEPTH_M = 8.0  # StereoConfig.max_depth_m None: at least this far …
 FAR_DISPARITY_PX = 8.0  # … and on to where the widest pair's disparity falls to this (under 10 px tracks poorly)
-# smaller floor offsets are left: the 116 pairs of the benchmarks' calibrated captures measure 0.06 px at most
+# smaller floor offsets are left: the 116 pairs of the benchmarks' calibrated captures measure 0.06 px at most as
+# a constant, 0.24 px fitted with the floor's height (stereo.floor_offset.FloorOffset)
 MIN_FLOOR_OFFSET_PX = 0.2
+FLOOR_HEIGHT_WARNING_M = 0.05  # a pair that sees the floor this far from z = 0 says so (calibrated: up to 3.5 cm)
 FLOOR_CAMERA_HEIGHT_M = 0.3  # cameras lower than this above z = 0: the rig's world has no floor at z = 0
 
 STAGES = ("rectify", "mask", "sgbm_h", "sgbm_v", "sgbm", "fuse", "filter", "total")
@@ -169,15 +171,23 @@ class StereoProcessor:
             for k, (pair, cam) in enumerate(zip(self.pairs, chosen, strict=True)):
                 if ref.name not in background or cam.name not in background:
                     continue
-                offset, pixels = floor_disparity_offset(pair, self.params[k], self.matchers[k],
-                                                        self._grey(ref.name, background[ref.name]),
-                                                        self._grey(cam.name, background[cam.name]))
-                if offset is not None and abs(offset) >= MIN_FLOOR_OFFSET_PX:
-                    self.disparity_offsets[k] = offset
+                found = floor_disparity_offset(pair, self.params[k], self.matchers[k],
+                                               self._grey(ref.name, background[ref.name]),
+                                               self._grey(cam.name, background[cam.name]))
+                if found is None:
+                    continue
+                if abs(found.floor_z) >= FLOOR_HEIGHT_WARNING_M:
+                    log.warning("%s: pair %s–%s sees the floor at z = %+.3f m, not 0 (rig.yaml's world must have "
+                                "its floor at z = 0)", rig.source or "rig", ref.name, cam.name, found.floor_z)
+                # an offset only where the constant and the fit with the floor's height both find one (a floor a few
+                # cm off z = 0 moves the constant alone; a narrow range of floor depths, the fit alone)
+                if (min(abs(found.constant), abs(found.fitted)) >= MIN_FLOOR_OFFSET_PX
+                        and found.constant * found.fitted > 0):
+                    self.disparity_offsets[k] = offset = found.constant
                     log.warning("%s: pair %s–%s: the floor's disparity is off by %+.2f px (about %.2f° of rotation "
                                 "between the cameras); taken out (over %d floor pixels), but the rig wants "
                                 "calibrating again", rig.source or "rig", ref.name, cam.name, offset,
-                                np.degrees(np.arctan(abs(offset) / pair.focal_px)), pixels)
+                                np.degrees(np.arctan(abs(offset) / pair.focal_px)), found.pixels)
         self.norms = [ray_norms(p.K_rect, p.size) for p in self.pairs]
         self.transfers = [grid_transfer_maps(p, self.pairs[0]) for p in self.pairs[1:]]
         # where each rectified-left pixel of pair 0 comes from in camera 0's image (for the points' colours)

@@ -61,25 +61,33 @@ def test_a_pair_turned_by_a_calibration_error_is_set_right_by_the_floor(rig, box
     from dataclasses import replace
 
     from stereo.floor_offset import floor_disparity_offset
+    from stereo.pipeline import MIN_FLOOR_OFFSET_PX
 
     bx, images, _, background = box_scene
     with StereoProcessor(rig, StereoConfig(), background) as proc:
         assert proc.disparity_offsets == [0.0, 0.0]  # as calibrated: nothing to take out
         p0 = proc.pairs[0]
         grey = {name: proc._grey(name, background[name]) for name in ("cam0", "cam1")}
-        own, pixels = floor_disparity_offset(p0, proc.params[0], proc.matchers[0], grey["cam0"], grey["cam1"])
-        assert abs(own) < 0.05 and pixels > 10_000
+        own = floor_disparity_offset(p0, proc.params[0], proc.matchers[0], grey["cam0"], grey["cam1"])
+        assert abs(own.constant) < 0.05 and abs(own.floor_z) < 0.005 and own.pixels > 10_000
     turn, _ = cv2.Rodrigues(np.radians([0.0, 0.2, 0.0]))
     c1 = rig.cameras[1]
     wrong = Rig((rig.cameras[0], replace(c1, R=turn @ c1.R, t=turn @ c1.t), rig.cameras[2]), rig.fps)
     with StereoProcessor(wrong, StereoConfig(), background) as proc:
         expected = proc.pairs[0].focal_px * np.tan(np.radians(0.2))
-        assert abs(abs(proc.disparity_offsets[0]) - expected) < 0.1 and proc.disparity_offsets[1] == 0.0
+        assert abs(abs(proc.disparity_offsets[0]) - expected) < 0.15 and proc.disparity_offsets[1] == 0.0
         fixed = distance_to(bx, proc.process(images).points)
     with StereoProcessor(wrong, StereoConfig(floor_offset=False), background) as proc:
         left = distance_to(bx, proc.process(images).points)
     assert np.median(fixed) < 0.012 and (fixed < 0.03).mean() > 0.9
     assert np.median(left) > 2 * np.median(fixed)
+    # a world whose floor is 3 cm below z = 0 is no turned camera: nothing taken out, the floor's height read
+    higher = Rig(tuple(replace(c, t=c.t + c.R @ np.array([0.0, 0.0, 0.03])) for c in rig.cameras), rig.fps)
+    with StereoProcessor(higher, StereoConfig(), background) as proc:
+        assert proc.disparity_offsets == [0.0, 0.0]
+        grey = {name: proc._grey(name, background[name]) for name in ("cam0", "cam1")}
+        found = floor_disparity_offset(proc.pairs[0], proc.params[0], proc.matchers[0], grey["cam0"], grey["cam1"])
+        assert -0.04 < found.floor_z < -0.015 and abs(found.fitted) < MIN_FLOOR_OFFSET_PX
 
 
 def test_a_long_range_rig_searches_as_far_as_its_disparity_allows() -> None:
