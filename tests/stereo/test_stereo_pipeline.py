@@ -177,7 +177,7 @@ def test_folder_with_learnt_background_and_ply_round_trip(tmp_path: Path) -> Non
             cv2.imwrite(str(tmp_path / name / f"{k:06d}.png"), img)
     folder = open_input_folder(tmp_path)
     bg = background_for_folder(folder)
-    assert list(bg) == ["cam0"] and bg["cam0"].shape == (240, 320, 3)
+    assert list(bg) == ["cam0", "cam1", "cam2"] and all(b.shape == (240, 320, 3) for b in bg.values())  # the pairs' too
     clouds = list(iter_clouds(folder))
     assert [c.frame for c in clouds] == list(range(5))
     for cloud, bx in zip(clouds, boxes, strict=True):
