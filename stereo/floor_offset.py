@@ -1,4 +1,4 @@
-"""A pair's calibration error read off the floor of the empty scene: its constant disparity offset.
+"""A pair's calibration error read off the floor of the empty scene: its disparity offset.
 
 A small error in the rotation of a partner camera about the axis across its baseline (a yaw of camera 1 for the
 horizontal pair, a pitch of camera 2 for the vertical one) shifts every rectified disparity by about
@@ -13,8 +13,8 @@ on the background images differs from it by the pair's offset plus noise. The fl
 peak in the histogram of (measured − expected) — the walls and everything else differ from the floor's
 disparity by a spread of amounts — measured as a constant, and fitted with one and, apart from it, a floor
 slightly off z = 0 (:class:`FloorOffset`); the stereo stage takes an offset out only where both say so
-(:mod:`stereo.pipeline`). Each pair is measured on its own, so a wrong
-camera 1 does not move the vertical pair.
+(:mod:`stereo.pipeline`). Each pair is measured on its own, so a wrong camera 1 does not move the vertical
+pair.
 """
 
 from __future__ import annotations
