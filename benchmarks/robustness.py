@@ -118,6 +118,7 @@ VARIATIONS = (
     Variation("size-320x240", _walk("--size", "320x240")),
     Variation("rig-linear", _walk(), rig="linear"),
     Variation("rig-mixed-sizes", _walk(), rig="mixed-sizes"),
+    Variation("rig-portrait", _walk(), rig="portrait"),
     Variation("no-background", _walk(), derive="no-background"),
     Variation("background-exposure", _walk(), derive="background-exposure"),
     Variation("turn-45", _walk("--turn", "45")),
@@ -152,11 +153,24 @@ def build_rig(kind: str, path: Path) -> None:
     stronger barrel distortion. ``toed-in``: a general trinocular layout — camera 1 25 cm to the right and
     turned 4° inwards, camera 2 18 cm above and 6 cm to the side, pitched 3° down. ``linear``: three cameras in
     a row (camera 1 12 cm and camera 2 24 cm to the right of camera 0), no vertical baseline at all.
+    ``portrait``: synth's rig with every camera turned a quarter on its axis (480×640 images, the person
+    filling more of their height; camera 1 now above camera 0 in the images, camera 2 beside it).
     ``mixed-sizes``: the L of synth's rig (10 cm baselines, 60° lenses) with cameras of three sensors: camera 0
     640×480, camera 1 960×720, camera 2 480×360 (stereo resizes the partners' images to camera 0's).
     """
     import cv2
 
+    if kind == "portrait":
+        from app.synth_scene import digiclops_rig
+
+        quarter, _ = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(90.0)]))
+        cameras = []
+        for c in digiclops_rig().cameras:
+            k = np.array([[c.K[1, 1], 0.0, c.K[1, 2]], [0.0, c.K[0, 0], c.K[0, 2]], [0.0, 0.0, 1.0]])
+            cameras.append(Camera(name=c.name, width=c.height, height=c.width, K=k, dist=c.dist.copy(),
+                                  R=quarter @ c.R, t=quarter @ c.t))
+        write_rig_yaml(path, Rig(tuple(cameras), 25.0))
+        return
     if kind == "mirrored":
         w, h, hfov, base = 752, 480, 70.0, 0.12
         centre0 = np.array([1.2, -0.6, 1.7])

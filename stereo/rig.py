@@ -123,11 +123,16 @@ def resized_camera(camera: Camera, width: int, height: int) -> Camera:
 
 
 def upright_deviation_deg(rig: Rig) -> float:
-    """The angle (degrees) between the world's +Z and the cameras' mean image-up direction (−y of each camera,
-    in world coordinates): a few to 30 degrees for a rig standing upright in a Z-up world (cameras tilted
-    down at the person), about 90 for a Y-up world, 180 for a Z-down one."""
-    up = -np.mean([cam.R[1] for cam in rig.cameras], axis=0)
-    return float(np.degrees(np.arccos(np.clip(up[2] / max(np.linalg.norm(up), 1e-12), -1.0, 1.0))))
+    """The angle (degrees) between the world's +Z and the cameras' mean image-up direction in world coordinates:
+    −y of each camera, or ±x for cameras turned a quarter on their axis (portrait images), whichever is nearest
+    +Z. A few to 30 degrees for a rig standing upright in a Z-up world (cameras tilted down at the person, in
+    landscape or portrait), about 90 for a Y-up world, 90 or more for a Z-down one (an OpenCV board frame on
+    the floor)."""
+    candidates = (-np.mean([cam.R[1] for cam in rig.cameras], axis=0),
+                  np.mean([cam.R[0] for cam in rig.cameras], axis=0),
+                  -np.mean([cam.R[0] for cam in rig.cameras], axis=0))
+    return float(min(np.degrees(np.arccos(np.clip(up[2] / max(np.linalg.norm(up), 1e-12), -1.0, 1.0)))
+                     for up in candidates))
 
 
 def validate_rig(rig: Rig, where: str) -> None:

@@ -348,4 +348,8 @@ def test_upright_deviation_tells_a_z_up_world_from_a_y_up_one() -> None:
     y_up = Rig(tuple(replace(c, R=c.R @ q.T, t=c.t) for c in rig.cameras), rig.fps)
     assert 85.0 < upright_deviation_deg(y_up) < 95.0
     z_down = Rig(tuple(replace(c, R=c.R @ np.diag([1.0, -1.0, -1.0]), t=c.t) for c in rig.cameras), rig.fps)
-    assert upright_deviation_deg(z_down) > 170.0
+    assert upright_deviation_deg(z_down) > 85.0
+    # cameras turned a quarter on their axes (portrait images) in a Z-up world are upright
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    portrait = Rig(tuple(replace(c, R=quarter @ c.R, t=quarter @ c.t) for c in rig.cameras), rig.fps)
+    assert upright_deviation_deg(portrait) < 5.0
