@@ -320,8 +320,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
     motion = read_bvh(truth / "poses.bvh")  # render exactly what the truth file says (rounded to its digits)
     write_rig_yaml(tmp / "rig.yaml", rig)
     model = CapsuleBody(motion.skeleton) if opts.body_model == "capsules" else BodyModel(motion.skeleton, shape)
-    room = room_for(rig.cameras[0], motion.root_positions, seed=texture_seed,
-                    light_m=None if opts.light_m is None else np.asarray(opts.light_m, dtype=float))
+    room = room_for(rig.cameras[0], motion.root_positions, seed=texture_seed, light_m=opts.light_m)
     reference_m = opts.distance_m
     views = [render_room(cam, room, reference_m) for cam in rig.cameras]
     (tmp / "background").mkdir()

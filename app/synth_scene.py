@@ -101,10 +101,10 @@ class Room:
 
 
 def room_for(camera: Camera, track_m: np.ndarray, *, wall_gap_m: float = 2.0, seed: int = 0,
-             light_m: np.ndarray | None = None) -> Room:
+             light_m: tuple[float, float, float] | np.ndarray | None = None) -> Room:
     """The room around a walk (root track ``track_m`` (F, 3), world m) seen by ``camera`` (camera 0): the
     back wall stands ``wall_gap_m`` behind the track's farthest point along the camera's viewing direction.
-    ``light_m`` (3,): the point light (world m); None: 1.4 m above camera 0, 0.6 m behind it, 0.3 m right."""
+    ``light_m`` (3 numbers): the point light (world m); None: 1.4 m above camera 0, 0.6 m behind it, 0.3 m right."""
     forward = camera.R[2].copy()
     forward[2] = 0.0
     forward /= np.linalg.norm(forward)

@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 from app.export import read_joints_csv  # noqa: E402
 from app.pipeline import compute_clouds, tracker_input, with_stereo_findings  # noqa: E402
 from benchmarks.readme_table import write_table  # noqa: E402
-from stereo.rig import Camera, Rig, look_at, write_rig_yaml  # noqa: E402
+from stereo.rig import Camera, Rig, look_at, read_rig_yaml, write_rig_yaml  # noqa: E402
 from tracking.metrics import evaluate  # noqa: E402
 from tracking.motion_model import load_motion_model  # noqa: E402
 from tracking.tracker import TrackerOptions, track_sequence  # noqa: E402
@@ -245,16 +245,12 @@ def derive(kind: str, source: Path, target: Path) -> None:
     elif kind == "calibration-0.1":
         import cv2
 
-        from stereo.rig import read_rig_yaml
-
         rig = read_rig_yaml(tmp / "rig.yaml")
         turn, _ = cv2.Rodrigues(np.radians([0.0, 0.1, 0.0]))
         c1 = rig.cameras[1]
         moved = replace(c1, R=turn @ c1.R, t=turn @ c1.t)  # the same centre, the axes turned
         write_rig_yaml(tmp / "rig.yaml", Rig((rig.cameras[0], moved, *rig.cameras[2:]), rig.fps))
     elif kind == "two-cameras":
-        from stereo.rig import read_rig_yaml
-
         rig = read_rig_yaml(tmp / "rig.yaml")
         write_rig_yaml(tmp / "rig.yaml", Rig(rig.cameras[:2], rig.fps))
         shutil.rmtree(tmp / rig.cameras[2].name)

@@ -155,8 +155,9 @@ class StereoProcessor:
         bg = None if background is None else background.get(ref.name)
         self._background_blurred = None if bg is None else blur_for_mask(bg, config.foreground)
         self.pairs: list[RectifiedPair] = [rectify_pair(ref, cam, alpha=config.rectify_alpha) for cam in partners]
+        self.focal_baseline = max(p.focal_px * p.baseline_m for p in self.pairs)  # the widest pair's f·B (px·m)
         self.max_depth_m = (config.max_depth_m if config.max_depth_m is not None else
-                            max(FAR_DEPTH_M, max(p.focal_px * p.baseline_m for p in self.pairs) / FAR_DISPARITY_PX))
+                            max(FAR_DEPTH_M, self.focal_baseline / FAR_DISPARITY_PX))
         self.params: list[SGBMParams] = [
             sgbm_params_for(p.focal_px, p.baseline_m, min_depth_m=config.min_depth_m,
                             max_depth_m=self.max_depth_m, block_size=config.block_size, mode=config.mode,
@@ -165,40 +166,23 @@ class StereoProcessor:
                             refine_window=config.refine_window)
             for p in self.pairs]
         self.matchers = [make_matcher(p) for p in self.params]
+        # the floor at z = 0 (CleanParams.floor_m, the pairs' floor offsets) only where the rig has one: every
+        # camera above it
+        heights = [float(c.center_world[2]) for c in (ref, *chosen)]
+        has_floor = min(heights) >= FLOOR_CAMERA_HEIGHT_M
+        self._floor_m = config.clean.floor_m if has_floor else None
+        if not has_floor and (config.clean.floor_m is not None or config.floor_offset):
+            log.info("%s: camera at z = %.2f m: no floor at z = 0, points near it kept, no floor offsets",
+                     rig.source or "rig", min(heights))
         # a calibration error's constant disparity offset of each pair, read off the floor of the empty scene
-        self.disparity_offsets = [0.0] * len(self.pairs)
-        if config.floor_offset and background is not None:
-            for k, (pair, cam) in enumerate(zip(self.pairs, chosen, strict=True)):
-                if ref.name not in background or cam.name not in background:
-                    continue
-                found = floor_disparity_offset(pair, self.params[k], self.matchers[k],
-                                               self._grey(ref.name, background[ref.name]),
-                                               self._grey(cam.name, background[cam.name]))
-                if found is None:
-                    continue
-                if abs(found.floor_z) >= FLOOR_HEIGHT_WARNING_M:
-                    log.warning("%s: pair %s–%s sees the floor at z = %+.3f m, not 0 (rig.yaml's world must have "
-                                "its floor at z = 0)", rig.source or "rig", ref.name, cam.name, found.floor_z)
-                # an offset only where the constant and the fit with the floor's height both find one (a floor a few
-                # cm off z = 0 moves the constant alone; a narrow range of floor depths, the fit alone)
-                if (min(abs(found.constant), abs(found.fitted)) >= MIN_FLOOR_OFFSET_PX
-                        and found.constant * found.fitted > 0):
-                    self.disparity_offsets[k] = offset = found.constant
-                    log.warning("%s: pair %s–%s: the floor's disparity is off by %+.2f px (about %.2f° of rotation "
-                                "between the cameras); taken out (over %d floor pixels), but the rig wants "
-                                "calibrating again", rig.source or "rig", ref.name, cam.name, offset,
-                                np.degrees(np.arctan(abs(offset) / pair.focal_px)), found.pixels)
+        self.disparity_offsets = (self._floor_offsets(chosen, background)
+                                  if config.floor_offset and has_floor and background is not None
+                                  else [0.0] * len(self.pairs))
         self.norms = [ray_norms(p.K_rect, p.size) for p in self.pairs]
         self.transfers = [grid_transfer_maps(p, self.pairs[0]) for p in self.pairs[1:]]
         # where each rectified-left pixel of pair 0 comes from in camera 0's image (for the points' colours)
         self._source_xy = cv2.convertMaps(*self.pairs[0].maps_left, cv2.CV_32FC1)
         self._pool = ThreadPoolExecutor(max_workers=2) if config.parallel and len(self.pairs) > 1 else None
-        # the floor at z = 0 (CleanParams.floor_m) only where the rig has one: every camera above it
-        heights = [float(c.center_world[2]) for c in (ref, *chosen)]
-        self._floor_m = config.clean.floor_m if min(heights) >= FLOOR_CAMERA_HEIGHT_M else None
-        if config.clean.floor_m is not None and self._floor_m is None:
-            log.info("%s: camera at z = %.2f m: no floor at z = 0, points near it kept", rig.source or "rig",
-                     min(heights))
 
     @classmethod
     def for_folder(cls, folder: InputFolder, config: StereoConfig = StereoConfig()) -> StereoProcessor:
@@ -217,6 +201,33 @@ class StereoProcessor:
         self.close()
 
     # ------------------------------------------------------------------------------------------- steps
+    def _floor_offsets(self, partners: tuple, background: dict[str, np.ndarray]) -> list[float]:
+        """Each pair's disparity offset (pixels) to take out, read off the floor of the background images
+        (:func:`stereo.floor_offset.floor_disparity_offset`; 0 where a camera has no background, the floor is
+        not seen, or the offset is under :data:`MIN_FLOOR_OFFSET_PX`), each one found with a warning."""
+        ref, where = self.rig.cameras[0], self.rig.source or "rig"
+        offsets = [0.0] * len(self.pairs)
+        for k, (pair, cam) in enumerate(zip(self.pairs, partners, strict=True)):
+            if ref.name not in background or cam.name not in background:
+                continue
+            found = floor_disparity_offset(pair, self.params[k], self.matchers[k],
+                                           self._grey(ref.name, background[ref.name]),
+                                           self._grey(cam.name, background[cam.name]))
+            if found is None:
+                continue
+            if abs(found.floor_z) >= FLOOR_HEIGHT_WARNING_M:
+                log.warning("%s: pair %s–%s sees the floor at z = %+.3f m, not 0 (rig.yaml's world must have its "
+                            "floor at z = 0)", where, ref.name, cam.name, found.floor_z)
+            # an offset only where the constant and the fit with the floor's height both find one (a floor a few cm
+            # off z = 0 moves the constant alone; a narrow range of floor depths, the fit alone)
+            if min(abs(found.constant), abs(found.fitted)) >= MIN_FLOOR_OFFSET_PX and found.constant * found.fitted > 0:
+                offsets[k] = found.constant
+                log.warning("%s: pair %s–%s: the floor's disparity is off by %+.2f px (about %.2f° of rotation "
+                            "between the cameras); taken out (over %d floor pixels), but the rig wants calibrating "
+                            "again", where, ref.name, cam.name, found.constant,
+                            np.degrees(np.arctan(abs(found.constant) / pair.focal_px)), found.pixels)
+        return offsets
+
     def _grey(self, name: str, image: np.ndarray) -> np.ndarray:
         """Camera ``name``'s image in grey, at camera 0's size if it is a partner of another size (cv2.INTER_AREA
         to shrink, without aliasing; cubic to enlarge)."""
