@@ -55,7 +55,6 @@ from stereo.rig import Rig, read_rig_yaml, write_rig_yaml
 from tracking.body import BodyModel, BodyShape
 from tracking.bvh import read_bvh, write_bvh
 from tracking.proportions import sole_heights
-from tracking.rotations import quaternion_to_matrix
 from tracking.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -335,7 +334,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
         log.warning("the person is partly out of view of %s in %d of %d frames (see truth/meta.json in_view)",
                     rig.cameras[0].name, int(np.sum(in_view < 1.0)), motion.n_frames)
     if opts.motion_blur > 0:
-        quaternions, positions = joint_frames(motion.skeleton, poses, motion.rotations)
+        bones, quaternions, positions = joint_frames(motion.skeleton, poses, motion.rotations)
         carriers = part_joints(motion.skeleton, model.part_names)
     start = time.perf_counter()
     with Progress("synth", total=motion.n_frames, quiet=opts.quiet) as progress:
@@ -343,7 +342,7 @@ def _write_sequence(opts, tmp: Path, rig: Rig, seq: SynthMotion, placed, placeme
             skin = model.skin_mesh(poses[f], motion.rotations[f], voxel_m=opts.voxel_m)
             albedo = skin_albedo(skin, model.part_names, texture_seed, opts.texture_contrast)
             if opts.motion_blur > 0:  # the mean of renders over the open shutter (app.synth_blur)
-                here = quaternion_to_matrix(quaternions[f]), positions[f]
+                here = bones[f], positions[f]
                 instants = shutter_instants(f, motion.n_frames, opts.motion_blur, MOTION_BLUR_SAMPLES)
                 renders = [render_frame(views, room, carried_skin(skin, carriers, here,
                                                                   joint_frames_at(quaternions, positions, s)),

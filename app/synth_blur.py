@@ -31,10 +31,11 @@ def shutter_instants(frame: int, n_frames: int, shutter: float, samples: int) ->
 
 
 def joint_frames(skeleton: Skeleton, global_poses: np.ndarray, rotations: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Every frame's joint world rotations (F, J, 3, 3) as quaternions (F, J, 4) and positions (F, J, 3)."""
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every frame's joint world rotations (F, J, 3, 3), the same as quaternions (F, J, 4) (for
+    :func:`joint_frames_at`), and positions (F, J, 3)."""
     rot, pos = forward_kinematics(skeleton, global_poses, rotations)
-    return matrix_to_quaternion(rot), pos
+    return rot, matrix_to_quaternion(rot), pos
 
 
 def joint_frames_at(quaternions: np.ndarray, positions: np.ndarray, instant: float

@@ -341,10 +341,11 @@ def test_motion_blur_sweeps_the_body_over_the_open_shutter(tmp_path):
     motion = read_bvh(RUN)
     body = BodyModel(motion.skeleton)
     poses = motion.global_poses()[20:23]
-    q, p = joint_frames(motion.skeleton, poses, motion.rotations[20:23])
+    r, q, p = joint_frames(motion.skeleton, poses, motion.rotations[20:23])
     skin = body.skin_mesh(poses[1], motion.rotations[21], voxel_m=0.03)
     carriers = part_joints(motion.skeleton, body.part_names)
-    here = (quaternion_to_matrix(q[1]), p[1])
+    np.testing.assert_allclose(quaternion_to_matrix(q), r, atol=1e-9)
+    here = (r[1], p[1])
     same = carried_skin(skin, carriers, here, joint_frames_at(q, p, 1.0))
     np.testing.assert_allclose(same.vertices, skin.vertices, atol=1e-9)
     later = carried_skin(skin, carriers, here, joint_frames_at(q, p, 2.0))  # the next frame's bones
